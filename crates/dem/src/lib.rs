@@ -11,6 +11,7 @@
 //! - [`space`]: box, minimum image, wrapping;
 //! - [`neighbor`]: cell list and Verlet half list, brute-force oracle;
 //! - [`contact`]: the contact law and the per-contact memory;
+//! - [`law_batch`]: the same law over a batch of contacts in vector lanes;
 //! - [`history`]: carrying contact memory across rebuilds by stable ids;
 //! - [`walls`]: wall geometry and curvature convention;
 //! - [`integrate`]: velocity Verlet;
@@ -20,7 +21,9 @@ pub mod contact;
 pub mod error;
 pub mod history;
 pub mod integrate;
+pub mod law_batch;
 pub mod neighbor;
+mod pair_phase;
 pub mod simulation;
 pub mod space;
 pub mod state;

@@ -4,10 +4,12 @@
 //! 1. half kick and drift ([`integrate::initial_integrate_step`], which also tests the skin and counts the flow plane);
 //! 2. if a grain moved more than skin/2 since the last build (or walls changed): wrap into the
 //!    periodic box, rebuild the half list and the wall candidates, carry histories over by id;
-//! 3. forces: every listed pair in parallel by blocks of grains, each block summing its own
-//!    grains' pairs and leaving the reaction in a per-pair buffer; then every grain adds the
-//!    pairs in which it is second (ascending partner), gravity, then its wall contacts
-//!    (deterministic: no atomics, no thread-dependent summation order);
+//! 3. forces ([`crate::pair_phase`]): blocks of consecutive grains in parallel, each testing
+//!    its grains' pairs, evaluating the touching ones in vector batches, and adding each force
+//!    to its grains and each reaction to its partner (or to the block's spill buffer when the
+//!    partner lies beyond the block); then every grain adds the spills that reach it (in block
+//!    order), gravity, then its wall contacts (deterministic: no atomics, no thread-dependent
+//!    summation order);
 //! 4. half kick ([`integrate::final_integrate`]).
 //!
 //! Before the first step, forces are computed once without advancing the tangential history
@@ -17,7 +19,8 @@ use crate::contact::{hertz_history, ContactHist, ContactIn, ContactOut, LawParam
 use crate::error::{out_of_range, DemError, Result};
 use crate::history::{PairRecord, PairStore, WallRecord, WallStore};
 use crate::integrate;
-use crate::neighbor::{build_half_list, HalfList, Incidence};
+use crate::neighbor::{build_half_list, HalfList};
+use crate::pair_phase::{self, Blocks, Spill};
 use crate::space::SimBox;
 use crate::state::Particles;
 use crate::vec3::{add, dot, is_finite, scale, sub, V3};
@@ -54,7 +57,7 @@ pub const MIN_STEPS_PER_CONTACT: f64 = 10.0;
 
 /// Steps of `dt` that an undamped Hertz collision at normal approach speed `v` lasts.
 #[inline]
-fn steps_per_contact(law: &LawParams, reff: f64, meff: f64, v: f64, dt: f64) -> f64 {
+pub(crate) fn steps_per_contact(law: &LawParams, reff: f64, meff: f64, v: f64, dt: f64) -> f64 {
     let k = law.kn * reff.sqrt();
     let dmax = (5.0 * meff * v * v / (4.0 * k)).powf(0.4);
     2.9432 * dmax / v / dt
@@ -184,15 +187,6 @@ pub struct WallContact {
     pub f: V3,
 }
 
-/// A pair's output of the last evaluation: the force on the first grain, n x F_t, and
-/// whether the contact began at that step.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-struct PairOut {
-    f: V3,
-    tq: V3,
-    began: bool,
-}
-
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct WallCand {
     grain: u32,
@@ -224,19 +218,19 @@ pub struct Snapshot {
 }
 
 #[derive(Default)]
-struct PhaseReport {
-    worst: Option<(f64, usize, String)>,
-    ended: Vec<EndedContact>,
+pub(crate) struct PhaseReport {
+    pub(crate) worst: Option<(f64, usize, String)>,
+    pub(crate) ended: Vec<EndedContact>,
 }
 
 impl PhaseReport {
-    fn note(&mut self, ratio: f64, grain: usize, what: impl FnOnce() -> String) {
+    pub(crate) fn note(&mut self, ratio: f64, grain: usize, what: impl FnOnce() -> String) {
         if self.worst.as_ref().is_none_or(|w| ratio > w.0) {
             self.worst = Some((ratio, grain, what()));
         }
     }
 
-    fn merge(mut self, other: PhaseReport) -> Self {
+    pub(crate) fn merge(mut self, other: PhaseReport) -> Self {
         if let Some((r, g, w)) = other.worst {
             if self.worst.as_ref().is_none_or(|s| r > s.0) {
                 self.worst = Some((r, g, w));
@@ -256,11 +250,14 @@ pub struct Simulation {
     next_wall_id: u64,
     x_ref: Vec<V3>,
     list: HalfList,
-    inc: Incidence,
-    blocks: Vec<(usize, usize)>,
+    blocks: Blocks,
+    /// Reactions of each block on grains beyond it (see `pair_phase`).
+    spill: Vec<Spill>,
     pair_hist: Vec<ContactHist>,
-    pair_out: Vec<PairOut>,
-    /// Scratch: whether a grain's own pairs began a contact at this step.
+    /// The force on the first grain of each touching pair, in slot order, from the last
+    /// evaluation of a `run` (the diagnostics read it; steps inside a run do not write it).
+    contact_f: Vec<V3>,
+    /// Scratch: whether a contact of the grain began at this step.
     began: Vec<bool>,
     /// Per pair slot, whether it touched at the last evaluation (mirrors
     /// `ContactHist::touching`, one byte, so that the pairs that are apart, most of the
@@ -327,10 +324,10 @@ impl Simulation {
                 start: vec![0; n + 1],
                 nbr: Vec::new(),
             },
-            inc: Incidence::default(),
-            blocks: Vec::new(),
+            blocks: Blocks::default(),
+            spill: Vec::new(),
             pair_hist: Vec::new(),
-            pair_out: Vec::new(),
+            contact_f: Vec::new(),
             began: Vec::new(),
             pair_touch: Vec::new(),
             wall_cand: Vec::new(),
@@ -552,8 +549,8 @@ impl Simulation {
             if self.needs_setup {
                 self.setup()?;
             }
-            for _ in 0..nsteps {
-                self.step_once()?;
+            for k in 0..nsteps {
+                self.step_once(k + 1 == nsteps)?;
             }
             Ok(())
         })
@@ -562,12 +559,14 @@ impl Simulation {
     /// Forces at the current state without advancing history (LAMMPS' setup).
     fn setup(&mut self) -> Result<()> {
         self.rebuild(true, true)?;
-        self.compute_forces(false)?;
+        self.compute_forces(false, true)?;
         self.needs_setup = false;
         Ok(())
     }
 
-    fn step_once(&mut self) -> Result<()> {
+    /// One step; `keep` keeps each contact's force for the diagnostics (the last step of a
+    /// `run`).
+    fn step_once(&mut self, keep: bool) -> Result<()> {
         let dt = self.set.dt;
         let t0 = std::time::Instant::now();
         let trigger = 0.25 * self.set.skin * self.set.skin;
@@ -586,7 +585,7 @@ impl Simulation {
             self.timings.builds += 1;
         }
         let t2 = std::time::Instant::now();
-        self.compute_forces(true)?;
+        self.compute_forces(true, keep)?;
         let t3 = std::time::Instant::now();
         integrate::final_integrate(&mut self.p, dt);
         self.step += 1;
@@ -645,12 +644,8 @@ impl Simulation {
             start: vec![0; n + 1],
             nbr: Vec::new(),
         };
-        self.inc = Incidence {
-            start: vec![0; n + 1],
-            slot: Vec::new(),
-        };
         self.pair_hist = Vec::new();
-        self.pair_out = Vec::new();
+        self.contact_f = Vec::new();
         self.pair_touch = Vec::new();
         if wrap {
             let sbox = self.sbox;
@@ -691,11 +686,8 @@ impl Simulation {
     fn build_from_ref(&mut self, pairs: PairStore, walls: WallStore) {
         let n = self.p.len();
         self.list = build_half_list(&self.sbox, &self.x_ref, &self.p.radius, self.set.skin);
-        self.inc = Incidence::build(&self.list, n);
-        self.blocks = (0..n)
-            .step_by(BLOCK)
-            .map(|g0| (g0, (g0 + BLOCK).min(n)))
-            .collect();
+        self.blocks = Blocks::build(&self.list, n, BLOCK);
+        self.spill = vec![Spill::default(); self.blocks.spill_len()];
         let id = &self.p.id;
         let list = &self.list;
         self.pair_hist = (0..n)
@@ -706,7 +698,6 @@ impl Simulation {
             })
             .map(|(i, j)| pairs.get(id[i], id[j]))
             .collect();
-        self.pair_out = vec![PairOut::default(); self.list.nbr.len()];
         self.pair_touch = self.pair_hist.iter().map(|h| h.touching).collect();
 
         // Wall candidates: grains within R + skin of a facet, sorted by grain then wall.
@@ -743,7 +734,7 @@ impl Simulation {
     }
 
     /// All forces and torques at the current positions and velocities.
-    fn compute_forces(&mut self, update: bool) -> Result<()> {
+    fn compute_forces(&mut self, update: bool, keep: bool) -> Result<()> {
         let dt = self.set.dt;
         let t_start = std::time::Instant::now();
         // The forces of a step belong to the step being completed; setup's to the current one.
@@ -768,150 +759,85 @@ impl Simulation {
         } = &mut self.p;
         let (id, x, v, omega, radius, mass) = (&*id, &*x, &*v, &*omega, &*radius, &*mass);
 
-        // Pair phase, by blocks of grains: each block evaluates its grains' pairs (i < j),
-        // sums them into its own grains' force and torque (in slot order), counts their
-        // collisions, and leaves each pair's force for the second grain in the pair buffer.
-        // Disjoint slices of every buffer go to each block: no shared writes.
+        // Pair phase (see `pair_phase`): blocks of grains in parallel, each writing only its
+        // own grains and its spill buffer.
         self.began.resize(x.len(), false);
-        let mut jobs = Vec::with_capacity(self.blocks.len());
+        self.spill.resize(self.blocks.spill_len(), Spill::default());
+        let ctx = pair_phase::Ctx {
+            sbox,
+            law,
+            list,
+            id,
+            x,
+            v,
+            omega,
+            radius,
+            mass,
+            dt,
+            step,
+            update,
+            record,
+            keep,
+            max_overlap,
+        };
+        let mut jobs = Vec::with_capacity(self.blocks.range.len());
         {
             let mut h_rest: &mut [ContactHist] = &mut self.pair_hist;
-            let mut o_rest: &mut [PairOut] = &mut self.pair_out;
             let mut p_rest: &mut [bool] = &mut self.pair_touch;
             let mut f_rest: &mut [V3] = force;
             let mut t_rest: &mut [V3] = torque;
             let mut c_rest: &mut [u32] = collisions;
             let mut b_rest: &mut [bool] = &mut self.began;
-            for &(g0, g1) in &self.blocks {
+            let mut s_rest: &mut [Spill] = &mut self.spill;
+            for (bi, &(g0, g1)) in self.blocks.range.iter().enumerate() {
                 let len = (list.start[g1] - list.start[g0]) as usize;
-                let (h, hr) = std::mem::take(&mut h_rest).split_at_mut(len);
-                let (o, or) = std::mem::take(&mut o_rest).split_at_mut(len);
-                let (pt, ptr) = std::mem::take(&mut p_rest).split_at_mut(len);
+                let slen = self.blocks.spill_start[bi + 1] - self.blocks.spill_start[bi];
+                let (hist, hr) = std::mem::take(&mut h_rest).split_at_mut(len);
+                let (touch, ptr) = std::mem::take(&mut p_rest).split_at_mut(len);
                 let (f, fr) = std::mem::take(&mut f_rest).split_at_mut(g1 - g0);
                 let (t, tr) = std::mem::take(&mut t_rest).split_at_mut(g1 - g0);
-                let (c, cr) = std::mem::take(&mut c_rest).split_at_mut(g1 - g0);
-                let (b, br) = std::mem::take(&mut b_rest).split_at_mut(g1 - g0);
-                (h_rest, o_rest, p_rest, f_rest, t_rest, c_rest, b_rest) =
-                    (hr, or, ptr, fr, tr, cr, br);
-                jobs.push((g0, g1, h, o, pt, f, t, c, b));
+                let (coll, cr) = std::mem::take(&mut c_rest).split_at_mut(g1 - g0);
+                let (began, br) = std::mem::take(&mut b_rest).split_at_mut(g1 - g0);
+                let (spill, sr) = std::mem::take(&mut s_rest).split_at_mut(slen);
+                (h_rest, p_rest, f_rest, t_rest, c_rest, b_rest, s_rest) =
+                    (hr, ptr, fr, tr, cr, br, sr);
+                jobs.push(pair_phase::BlockOut {
+                    g0,
+                    g1,
+                    hist,
+                    touch,
+                    f,
+                    t,
+                    coll,
+                    began,
+                    spill,
+                });
             }
         }
-        let report = jobs
+        let results: Vec<(PhaseReport, Vec<V3>)> = jobs
             .into_par_iter()
-            .map(|(g0, g1, hist, out, touch, fo, to, co, bo)| {
-                let mut rep = PhaseReport::default();
-                let base = list.start[g0] as usize;
-                for i in g0..g1 {
-                    let (xi, vi, wi, ri, mi) = (x[i], v[i], omega[i], radius[i], mass[i]);
-                    let mut fsum = [0.0; 3];
-                    let mut tsum = [0.0; 3];
-                    let mut nbegan = 0u32;
-                    for slot in list.start[i] as usize..list.start[i + 1] as usize {
-                        let j = list.nbr[slot] as usize;
-                        let del = sbox.delta(xi, x[j]);
-                        let rsq = dot(del, del);
-                        let rj = radius[j];
-                        let radsum = ri + rj;
-                        if rsq < radsum * radsum {
-                            let h = &mut hist[slot - base];
-                            let began = !touch[slot - base];
-                            if began {
-                                touch[slot - base] = true;
-                                *h = ContactHist {
-                                    start_step: step,
-                                    touching: true,
-                                    ..ContactHist::default()
-                                };
-                            }
-                            let r = rsq.sqrt();
-                            let delta = radsum - r;
-                            let mj = mass[j];
-                            let c = ContactIn {
-                                del,
-                                rsq,
-                                r,
-                                delta,
-                                reff: ri * rj / radsum,
-                                vr: sub(vi, v[j]),
-                                wsum: add(scale(wi, ri), scale(omega[j], rj)),
-                                meff: mi * mj / (mi + mj),
-                                mu: law.mu,
-                            };
-                            let o = hertz_history(law, &c, &mut h.s, dt, update);
-                            if began || !update {
-                                // Approach speed along the normal (vnnr < 0 when closing).
-                                let v_in = -dot(c.vr, del) / r;
-                                if v_in > 0.0 {
-                                    let steps = steps_per_contact(law, c.reff, c.meff, v_in, dt);
-                                    // (An overflowing law gives 0 or NaN here: its non-finite
-                                    // force is reported below instead.)
-                                    if steps > 0.0 && steps < MIN_STEPS_PER_CONTACT {
-                                        rep.note(f64::INFINITY, i, || {
-                                            format!(
-                                                "its collision with grain id {} at {v_in:.3} sqrt(g d) lasts only \
-                                                 {steps:.2} steps (at least {MIN_STEPS_PER_CONTACT} are needed; \
-                                                 dt <= {:.3e} would give 30)",
-                                                id[j],
-                                                steps * dt / 30.0
-                                            )
-                                        });
-                                    }
-                                }
-                            }
-                            let began = began && update;
-                            if update {
-                                h.impulse += o.fnorm * dt;
-                            }
-                            out[slot - base] = PairOut {
-                                f: o.f,
-                                tq: o.tq,
-                                began,
-                            };
-                            fsum = add(fsum, o.f);
-                            tsum = add(tsum, o.tq);
-                            nbegan += began as u32;
-                            if delta > max_overlap * 2.0 * ri.min(rj) {
-                                let ratio = delta / (2.0 * ri.min(rj));
-                                rep.note(ratio, i, || {
-                                    format!(
-                                        "overlaps grain id {} by {:.3} of the smaller diameter",
-                                        id[j], ratio
-                                    )
-                                });
-                            }
-                        } else if touch[slot - base] {
-                            touch[slot - base] = false;
-                            let h = &mut hist[slot - base];
-                            if record {
-                                rep.ended.push(EndedContact {
-                                    id: id[i],
-                                    partner: id[j],
-                                    is_wall: false,
-                                    impulse: h.impulse,
-                                    start_step: h.start_step,
-                                    end_step: step,
-                                    position: sub(xi, scale(del, 0.5)),
-                                });
-                            }
-                            *h = ContactHist::default();
-                            out[slot - base] = PairOut::default();
-                        }
-                    }
-                    fo[i - g0] = fsum;
-                    to[i - g0] = scale(tsum, -ri);
-                    co[i - g0] += nbegan;
-                    bo[i - g0] = nbegan > 0;
-                }
-                rep
+            .map_init(pair_phase::Scratch::default, |sc, mut o| {
+                pair_phase::run_block(&ctx, &mut o, sc)
             })
-            .reduce(PhaseReport::default, PhaseReport::merge);
+            .collect();
+        let mut report = PhaseReport::default();
+        if keep {
+            self.contact_f.clear();
+        }
+        for (rep, kept) in results {
+            report = report.merge(rep);
+            if keep {
+                self.contact_f.extend_from_slice(&kept);
+            }
+        }
 
         let t_pairs = std::time::Instant::now();
-        // Gather: each grain adds the pairs in which it is the second grain (ascending
-        // partner), then gravity. A pair that began at this step is a collision of both.
-        let inc = &self.inc;
-        let pair_out = &self.pair_out;
-        let began_own = &self.began;
+        // Combine: each grain adds the spills of earlier blocks that reach it (ascending
+        // block order), then gravity; its torque is -R times the summed n x F_t. A contact
+        // that began at this step is a collision of both grains.
+        let blocks = &self.blocks;
+        let spill = &self.spill;
+        let began_any = &self.began;
         let g = self.set.gravity;
         let want_intervals = self.record_intervals && update;
         let intervals: Vec<(Vec<CollisionInterval>, Option<usize>)> = force
@@ -923,6 +849,7 @@ impl Simulation {
             .map(|(b, (((fc, tc), cc), lc))| {
                 let mut found = Vec::new();
                 let mut bad = None;
+                let nbegan = pair_phase::add_spills(blocks, spill, b, fc, tc);
                 for (o_k, (((f, t), coll), last)) in fc
                     .iter_mut()
                     .zip(tc.iter_mut())
@@ -931,17 +858,9 @@ impl Simulation {
                     .enumerate()
                 {
                     let k = b * BLOCK + o_k;
-                    let mut fs = [0.0; 3];
-                    let mut ts = [0.0; 3];
-                    let mut nbegan = 0u32;
-                    for &slot in &inc.slot[inc.start[k] as usize..inc.start[k + 1] as usize] {
-                        let o = &pair_out[slot as usize];
-                        fs = sub(fs, o.f);
-                        ts = add(ts, o.tq);
-                        nbegan += o.began as u32;
-                    }
-                    *coll += nbegan;
-                    if nbegan > 0 || began_own[k] {
+                    let nb = nbegan.get(o_k).copied().unwrap_or(0);
+                    *coll += nb;
+                    if nb > 0 || began_any[k] {
                         if want_intervals && *last != crate::state::NO_STEP {
                             found.push(CollisionInterval {
                                 id: id[k],
@@ -953,12 +872,8 @@ impl Simulation {
                     }
                     let m = mass[k];
                     let rk = radius[k];
-                    *f = [
-                        f[0] + fs[0] + m * g[0],
-                        f[1] + fs[1] + m * g[1],
-                        f[2] + fs[2] + m * g[2],
-                    ];
-                    *t = [t[0] - rk * ts[0], t[1] - rk * ts[1], t[2] - rk * ts[2]];
+                    *f = [f[0] + m * g[0], f[1] + m * g[1], f[2] + m * g[2]];
+                    *t = scale(*t, -rk);
                     if bad.is_none() && !(is_finite(*f) && is_finite(*t)) {
                         bad = Some(k);
                     }
@@ -1113,66 +1028,68 @@ impl Simulation {
 
     // ---- diagnostics -----------------------------------------------------------------------
 
-    /// Pair-only force and torque on each grain (memory order) from the last evaluation,
-    /// summed in the order the step sums them.
+    /// The touching pairs of the last evaluation with their forces, in slot order:
+    /// (i, j, force on i). Empty if the lists changed since (until the next `run`).
+    fn touching_pairs(&self) -> Vec<(usize, usize, V3)> {
+        let mut out = Vec::with_capacity(self.contact_f.len());
+        if self.pair_touch.len() != self.list.nbr.len() {
+            return out;
+        }
+        let mut forces = self.contact_f.iter();
+        for i in 0..self.p.len() {
+            for slot in self.list.start[i] as usize..self.list.start[i + 1] as usize {
+                if self.pair_touch[slot] {
+                    match forces.next() {
+                        Some(&f) => out.push((i, self.list.nbr[slot] as usize, f)),
+                        None => return Vec::new(),
+                    }
+                }
+            }
+        }
+        if forces.next().is_some() {
+            return Vec::new();
+        }
+        out
+    }
+
+    /// Force and torque on each grain from grain-grain contacts alone, at the last force
+    /// evaluation (a diagnostic: summed in contact order, which may differ from the step's
+    /// order at round-off).
     pub fn pair_forces(&self) -> (Vec<V3>, Vec<V3>) {
         let n = self.p.len();
         let mut f = vec![[0.0; 3]; n];
         let mut t = vec![[0.0; 3]; n];
-        if self.pair_out.len() != self.list.nbr.len() {
-            return (f, t);
-        }
-        for k in 0..n {
-            let r = self.p.radius[k];
-            let mut fo = [0.0; 3];
-            let mut to = [0.0; 3];
-            for o in &self.pair_out[self.list.start[k] as usize..self.list.start[k + 1] as usize] {
-                fo = add(fo, o.f);
-                to = add(to, o.tq);
-            }
-            let mut fs = [0.0; 3];
-            let mut ts = [0.0; 3];
-            for &slot in &self.inc.slot[self.inc.start[k] as usize..self.inc.start[k + 1] as usize]
-            {
-                let o = &self.pair_out[slot as usize];
-                fs = sub(fs, o.f);
-                ts = add(ts, o.tq);
-            }
-            let to = scale(to, -r);
-            f[k] = add(fo, fs);
-            t[k] = [to[0] - r * ts[0], to[1] - r * ts[1], to[2] - r * ts[2]];
+        for (i, j, fi) in self.touching_pairs() {
+            let del = self.sbox.delta(self.p.x[i], self.p.x[j]);
+            // n x F = n x F_t: the torque on grain k is -R_k n x F_t.
+            let tq = scale(crate::vec3::cross(del, fi), 1.0 / dot(del, del).sqrt());
+            f[i] = add(f[i], fi);
+            f[j] = sub(f[j], fi);
+            t[i] = sub(t[i], scale(tq, self.p.radius[i]));
+            t[j] = sub(t[j], scale(tq, self.p.radius[j]));
         }
         (f, t)
     }
 
     /// The grain-grain contacts of the last force evaluation.
     pub fn contacts(&self) -> Vec<PairContact> {
-        let mut out = Vec::new();
-        if self.pair_out.len() != self.list.nbr.len() {
-            return out;
-        }
-        for i in 0..self.p.len() {
-            for slot in self.list.start[i] as usize..self.list.start[i + 1] as usize {
-                if !self.pair_hist[slot].touching {
-                    continue;
-                }
-                let j = self.list.nbr[slot] as usize;
-                let o = self.pair_out[slot];
+        self.touching_pairs()
+            .into_iter()
+            .map(|(i, j, f)| {
                 let del = self.sbox.delta(self.p.x[i], self.p.x[j]);
                 let r = dot(del, del).sqrt();
                 let n = scale(del, 1.0 / r);
-                out.push(PairContact {
+                PairContact {
                     id_i: self.p.id[i],
                     id_j: self.p.id[j],
                     normal: n,
                     overlap: self.p.radius[i] + self.p.radius[j] - r,
-                    fnorm: dot(o.f, n),
-                    ft: sub(o.f, scale(n, dot(o.f, n))),
+                    fnorm: dot(f, n),
+                    ft: sub(f, scale(n, dot(f, n))),
                     position: sub(self.p.x[i], scale(del, 0.5)),
-                });
-            }
-        }
-        out
+                }
+            })
+            .collect()
     }
 
     /// The grain-wall contacts of the last force evaluation.
@@ -1344,9 +1261,8 @@ impl Simulation {
                 start: vec![0; n + 1],
                 nbr: Vec::new(),
             };
-            self.inc = Incidence::default();
             self.pair_hist.clear();
-            self.pair_out.clear();
+            self.contact_f.clear();
             self.wall_cand.clear();
             self.wall_hist.clear();
             self.wall_out.clear();
@@ -1372,7 +1288,7 @@ impl Simulation {
         let saved_hist = self.pair_hist.clone();
         let saved_touch = self.pair_touch.clone();
         let saved_wall = self.wall_hist.clone();
-        let _ = self.compute_forces(false);
+        let _ = self.compute_forces(false, true);
         self.pair_hist = saved_hist;
         self.pair_touch = saved_touch;
         self.wall_hist = saved_wall;

@@ -1,0 +1,385 @@
+//! The contact law over a batch of grain-grain contacts held as struct-of-arrays lanes, so
+//! that the compiler evaluates several contacts per instruction (AVX2 or AVX-512 where the
+//! CPU has them, chosen at run time).
+//!
+//! The arithmetic is that of [`crate::contact::hertz_history`], operation for operation, with
+//! its branches turned into selects. The results are bitwise identical to the scalar law:
+//! IEEE addition, multiplication, division and square root round the same way in vector and
+//! scalar units, and Rust never contracts `a * b + c` into a fused multiply-add. The tests
+//! below and `tests/law_batch_props.rs` check it on random contacts, sliding ones included.
+
+use crate::contact::{ContactHist, LawParams};
+use crate::vec3::V3;
+
+/// Contacts per batch: enough to amortise the set-up of a batch, few enough that a batch
+/// (about 14 KiB) stays in the L1 cache between being filled and being applied.
+pub const BATCH: usize = 64;
+
+/// One batch: inputs filled by the caller, history updated in place, outputs written by
+/// [`Batch::evaluate`]. Lane `k` is contact `k`; only the first `n` lanes are meaningful.
+#[derive(Clone)]
+pub struct Batch {
+    pub n: usize,
+    /// x_i - x_j (minimum image).
+    pub del: [[f64; BATCH]; 3],
+    pub rsq: [f64; BATCH],
+    /// R_i + R_j.
+    pub radsum: [f64; BATCH],
+    /// Radii and masses of the two grains.
+    pub ri: [f64; BATCH],
+    pub rj: [f64; BATCH],
+    pub mi: [f64; BATCH],
+    pub mj: [f64; BATCH],
+    /// v_i - v_j.
+    pub vr: [[f64; BATCH]; 3],
+    /// R_i w_i + R_j w_j.
+    pub wsum: [[f64; BATCH]; 3],
+    /// Tangential history, read and written back.
+    pub s: [[f64; BATCH]; 3],
+    // Outputs.
+    /// R_i R_j / (R_i + R_j) and m_i m_j / (m_i + m_j).
+    pub reff: [f64; BATCH],
+    pub meff: [f64; BATCH],
+    pub r: [f64; BATCH],
+    pub delta: [f64; BATCH],
+    /// Force on i.
+    pub f: [[f64; BATCH]; 3],
+    /// n x F_t (the torque on body k is -R_k times this).
+    pub tq: [[f64; BATCH]; 3],
+    pub fnorm: [f64; BATCH],
+}
+
+impl Default for Batch {
+    fn default() -> Self {
+        let z = [0.0; BATCH];
+        Self {
+            n: 0,
+            del: [z; 3],
+            rsq: z,
+            radsum: z,
+            ri: z,
+            rj: z,
+            mi: z,
+            mj: z,
+            reff: z,
+            meff: z,
+            vr: [z; 3],
+            wsum: [z; 3],
+            s: [z; 3],
+            r: z,
+            delta: z,
+            f: [z; 3],
+            tq: [z; 3],
+            fnorm: z,
+        }
+    }
+}
+
+impl Batch {
+    pub fn is_full(&self) -> bool {
+        self.n == BATCH
+    }
+
+    /// Evaluate the law on the first `n` lanes (see [`crate::contact::hertz_history`]; `mu`
+    /// is the friction coefficient of every contact in the batch).
+    pub fn evaluate(&mut self, p: &LawParams, mu: f64, dt: f64, update: bool) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: `evaluate_avx512` only differs from `evaluate_lanes` in being
+                // compiled for AVX-512F, which the CPU has (checked on the line above).
+                unsafe { evaluate_avx512(self, p, mu, dt, update) };
+                return;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: as above, for AVX2 (checked on the line above).
+                unsafe { evaluate_avx2(self, p, mu, dt, update) };
+                return;
+            }
+        }
+        evaluate_lanes(self, p, mu, dt, update);
+    }
+}
+
+/// Per-grain arrays that a batch reads its contacts' kinematics from.
+pub struct Grains<'a> {
+    pub v: &'a [V3],
+    pub omega: &'a [V3],
+    pub radius: &'a [f64],
+    pub mass: &'a [f64],
+}
+
+impl Batch {
+    /// Fill the kinematic lanes (v_i - v_j, R_i w_i + R_j w_j, radii, masses) of the first
+    /// `n` contacts, grains `i[k]` and `j[k]`, and their history from `s[slot[k]]`.
+    pub fn load(
+        &mut self,
+        g: &Grains,
+        i: &[u32; BATCH],
+        j: &[u32; BATCH],
+        hist: &[ContactHist],
+        slot: &[u32; BATCH],
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: compiled for AVX-512F, which the CPU has (checked on the line above).
+                unsafe { load_avx512(self, g, i, j, hist, slot) };
+                return;
+            }
+        }
+        load_lanes(self, g, i, j, hist, slot);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn load_avx512(
+    b: &mut Batch,
+    g: &Grains,
+    i: &[u32; BATCH],
+    j: &[u32; BATCH],
+    hist: &[ContactHist],
+    slot: &[u32; BATCH],
+) {
+    load_lanes(b, g, i, j, hist, slot);
+}
+
+#[inline(always)]
+fn load_lanes(
+    b: &mut Batch,
+    g: &Grains,
+    i: &[u32; BATCH],
+    j: &[u32; BATCH],
+    hist: &[ContactHist],
+    slot: &[u32; BATCH],
+) {
+    let n = b.n;
+    for k in 0..n {
+        let (i, j) = (i[k] as usize, j[k] as usize);
+        let (ri, rj) = (g.radius[i], g.radius[j]);
+        let (vi, vj, wi, wj) = (g.v[i], g.v[j], g.omega[i], g.omega[j]);
+        let s = hist[slot[k] as usize].s;
+        for a in 0..3 {
+            b.vr[a][k] = vi[a] - vj[a];
+            b.wsum[a][k] = wi[a] * ri + wj[a] * rj;
+            b.s[a][k] = s[a];
+        }
+        b.ri[k] = ri;
+        b.rj[k] = rj;
+        b.mi[k] = g.mass[i];
+        b.mj[k] = g.mass[j];
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn evaluate_avx512(b: &mut Batch, p: &LawParams, mu: f64, dt: f64, update: bool) {
+    evaluate_lanes(b, p, mu, dt, update);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn evaluate_avx2(b: &mut Batch, p: &LawParams, mu: f64, dt: f64, update: bool) {
+    evaluate_lanes(b, p, mu, dt, update);
+}
+
+/// The law, lane by lane; `inline(always)` so that each caller compiles it for its own
+/// target features.
+#[inline(always)]
+fn evaluate_lanes(b: &mut Batch, p: &LawParams, mu: f64, dt: f64, update: bool) {
+    // Round the lane count up to a whole vector: the extra lanes compute on stale or zero
+    // inputs and are never read.
+    let n = b.n.div_ceil(8) * 8;
+    let n = n.min(BATCH);
+    let (kn, kt, gn, gt) = (p.kn, p.kt, p.gamma_n, p.gamma_t);
+    let kt_pos = kt > 0.0;
+    for k in 0..n {
+        let del = [b.del[0][k], b.del[1][k], b.del[2][k]];
+        let vr = [b.vr[0][k], b.vr[1][k], b.vr[2][k]];
+        let wsum = [b.wsum[0][k], b.wsum[1][k], b.wsum[2][k]];
+        let mut s = [b.s[0][k], b.s[1][k], b.s[2][k]];
+        let rsq = b.rsq[k];
+        let (ri, rj, mi, mj) = (b.ri[k], b.rj[k], b.mi[k], b.mj[k]);
+        let reff = ri * rj / b.radsum[k];
+        let meff = mi * mj / (mi + mj);
+        let r = rsq.sqrt();
+        let delta = b.radsum[k] - r;
+        let rinv = 1.0 / r;
+        let rsqinv = rinv * rinv;
+
+        let vnnr = vr[0] * del[0] + vr[1] * del[1] + vr[2] * del[2];
+        let vns = vnnr * rsqinv;
+        let vt = [
+            vr[0] - del[0] * vns,
+            vr[1] - del[1] * vns,
+            vr[2] - del[2] * vns,
+        ];
+        let wr = [wsum[0] * rinv, wsum[1] * rinv, wsum[2] * rinv];
+        let damp = meff * gn * vns;
+        let h = (delta * reff).sqrt();
+        let ccel = (kn * delta * rinv - damp) * h;
+        let vtr = [
+            vt[0] - (del[2] * wr[1] - del[1] * wr[2]),
+            vt[1] - (del[0] * wr[2] - del[2] * wr[0]),
+            vt[2] - (del[1] * wr[0] - del[0] * wr[1]),
+        ];
+        if update {
+            s[0] += vtr[0] * dt;
+            s[1] += vtr[1] * dt;
+            s[2] += vtr[2] * dt;
+        }
+        let shrsq = s[0] * s[0] + s[1] * s[1] + s[2] * s[2];
+        if update {
+            let rsht = (s[0] * del[0] + s[1] * del[1] + s[2] * del[2]) * rsqinv;
+            s[0] -= rsht * del[0];
+            s[1] -= rsht * del[1];
+            s[2] -= rsht * del[2];
+        }
+        let mgt = meff * gt;
+        let fs = [
+            -h * (kt * s[0] + mgt * vtr[0]),
+            -h * (kt * s[1] + mgt * vtr[1]),
+            -h * (kt * s[2] + mgt * vtr[2]),
+        ];
+        let fssq = fs[0] * fs[0] + fs[1] * fs[1] + fs[2] * fs[2];
+        let fnmax = mu * (ccel * r).abs();
+        // Coulomb limit, as selects: `slide` lanes take the rescaled values.
+        let slide = fssq > fnmax * fnmax;
+        let nonzero = shrsq != 0.0;
+        let ratio = fnmax / fssq.sqrt();
+        let g = mgt / kt;
+        let mut fs_out = fs;
+        for a in 0..3 {
+            let s_slid = ratio * (s[a] + g * vtr[a]) - g * vtr[a];
+            s[a] = if slide && nonzero && kt_pos {
+                s_slid
+            } else {
+                s[a]
+            };
+            let fs_slid = if nonzero { fs[a] * ratio } else { 0.0 };
+            fs_out[a] = if slide { fs_slid } else { fs[a] };
+        }
+        let fs = fs_out;
+        let tq = [
+            del[1] * fs[2] - del[2] * fs[1],
+            del[2] * fs[0] - del[0] * fs[2],
+            del[0] * fs[1] - del[1] * fs[0],
+        ];
+        for a in 0..3 {
+            b.s[a][k] = s[a];
+            b.f[a][k] = del[a] * ccel + fs[a];
+            b.tq[a][k] = tq[a] * rinv;
+        }
+        b.reff[k] = reff;
+        b.meff[k] = meff;
+        b.r[k] = r;
+        b.delta[k] = delta;
+        b.fnorm[k] = ccel * r;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::contact::{hertz_history, ContactIn};
+
+    /// A small deterministic generator (the tests must not depend on a crate's stream).
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        }
+    }
+
+    #[test]
+    #[allow(clippy::needless_range_loop)] // lanes are indexed by contact
+    fn batch_is_bitwise_the_scalar_law() {
+        let mut g = Lcg(7);
+        for (law, update) in [
+            (LawParams::default(), true),
+            (LawParams::default(), false),
+            (
+                LawParams {
+                    gamma_t: 30.0,
+                    ..LawParams::default()
+                },
+                true,
+            ),
+            (
+                LawParams {
+                    kt: 0.0,
+                    ..LawParams::default()
+                },
+                true,
+            ),
+        ] {
+            let mut b = Batch::default();
+            let mut want = Vec::new();
+            for k in 0..BATCH - 3 {
+                let dir = [g.next(), g.next(), g.next()];
+                let nd = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
+                let r = 1.0 - 0.01 * (g.next() + 0.5);
+                let del = [dir[0] / nd * r, dir[1] / nd * r, dir[2] / nd * r];
+                let vr = [g.next(), g.next(), g.next()];
+                let wsum = [g.next(), g.next(), g.next()];
+                // Every fourth contact has no history; others large (sliding) or small.
+                let amp = [0.0, 1e-1, 1e-4, 1e-6][k % 4];
+                let s = [amp * g.next(), amp * g.next(), amp * g.next()];
+                let rsq = del[0] * del[0] + del[1] * del[1] + del[2] * del[2];
+                for a in 0..3 {
+                    b.del[a][k] = del[a];
+                    b.vr[a][k] = vr[a];
+                    b.wsum[a][k] = wsum[a];
+                    b.s[a][k] = s[a];
+                }
+                b.rsq[k] = rsq;
+                b.radsum[k] = 1.0;
+                b.ri[k] = 0.5;
+                b.rj[k] = 0.5;
+                b.mi[k] = 0.52;
+                b.mj[k] = 0.52;
+                b.n = k + 1;
+                let rr = rsq.sqrt();
+                let c = ContactIn {
+                    del,
+                    rsq,
+                    r: rr,
+                    delta: 1.0 - rr,
+                    reff: 0.5 * 0.5 / 1.0,
+                    vr,
+                    wsum,
+                    meff: 0.52 * 0.52 / (0.52 + 0.52),
+                    mu: 0.5,
+                };
+                let mut s2 = s;
+                let o = hertz_history(&law, &c, &mut s2, 1e-4, update);
+                want.push((o, s2));
+            }
+            b.evaluate(&law, 0.5, 1e-4, update);
+            let mut slid = 0;
+            for (k, (o, s2)) in want.iter().enumerate() {
+                for a in 0..3 {
+                    assert_eq!(b.f[a][k].to_bits(), o.f[a].to_bits(), "f lane {k}");
+                    assert_eq!(b.tq[a][k].to_bits(), o.tq[a].to_bits(), "tq lane {k}");
+                    assert_eq!(b.s[a][k].to_bits(), s2[a].to_bits(), "s lane {k}");
+                }
+                assert_eq!(b.fnorm[k].to_bits(), o.fnorm.to_bits());
+                let ft = [
+                    o.f[0] - b.del[0][k] * o.fnorm / b.rsq[k],
+                    o.f[1] - b.del[1][k] * o.fnorm / b.rsq[k],
+                    o.f[2] - b.del[2][k] * o.fnorm / b.rsq[k],
+                ];
+                let ftm = (ft[0] * ft[0] + ft[1] * ft[1] + ft[2] * ft[2]).sqrt();
+                slid += (ftm > 0.499 * o.fnorm.abs()) as u32;
+            }
+            if law.kt > 0.0 && update {
+                assert!(slid > 5, "the batch must include sliding contacts ({slid})");
+            }
+        }
+    }
+}

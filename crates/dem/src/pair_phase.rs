@@ -1,0 +1,369 @@
+//! The grain-grain force phase of a step, by blocks of consecutive grains.
+//!
+//! Each block is one serial job, and blocks run in parallel. A block walks its grains' half
+//! list (pairs i < j), tests each pair for overlap, and queues the touching ones into a
+//! [`Batch`], which evaluates the law in vector lanes. The batch's results are then applied
+//! in contact order: the force on i is added to i, its reaction to j. A block owns the force,
+//! torque and collision counters of its own grains; a reaction on a grain beyond the block
+//! (j >= the block's end) goes to the block's *spill* buffer instead. [`combine`] then adds
+//! to each grain the spills that reach it, in ascending block order, and gravity.
+//!
+//! Every sum therefore runs in an order fixed by the list alone: within a block, contact
+//! order; across blocks, block order. Blocks are a fixed number of grains, so results are
+//! bitwise identical whatever the number of threads, without atomics and without a per-pair
+//! output buffer (a reaction is written once, into a cache-resident block window, instead of
+//! being stored per pair and gathered per grain). Because grains are sorted by cell at each
+//! build, a grain's partners lie close above it in memory and spills are short.
+
+use crate::contact::{ContactHist, LawParams};
+use crate::law_batch::{Batch, Grains, BATCH};
+use crate::neighbor::HalfList;
+use crate::simulation::{steps_per_contact, EndedContact, PhaseReport, MIN_STEPS_PER_CONTACT};
+use crate::space::SimBox;
+use crate::vec3::{add, dot, scale, sub, V3};
+
+/// Reactions a block leaves for one grain beyond its own range.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub(crate) struct Spill {
+    /// Sum of the reactions (forces on the grain).
+    pub f: V3,
+    /// Sum of n x F_t (the torque is -R times the total).
+    pub t: V3,
+    /// Contacts with the grain that began at this step.
+    pub nbegan: u32,
+}
+
+/// The work blocks of the pair phase, fixed at each neighbor build.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Blocks {
+    /// Grain ranges [g0, g1).
+    pub range: Vec<(usize, usize)>,
+    /// Block b's spill covers grains g1_b .. g1_b + len, stored at
+    /// `spill[spill_start[b]..spill_start[b + 1]]`.
+    pub spill_start: Vec<usize>,
+    /// For each block, the earlier blocks whose spill reaches into it, ascending.
+    pub sources: Vec<Vec<u32>>,
+}
+
+impl Blocks {
+    pub fn build(list: &HalfList, n: usize, block: usize) -> Self {
+        let range: Vec<(usize, usize)> = (0..n)
+            .step_by(block)
+            .map(|g0| (g0, (g0 + block).min(n)))
+            .collect();
+        let mut spill_start = Vec::with_capacity(range.len() + 1);
+        spill_start.push(0);
+        let mut reach = Vec::with_capacity(range.len());
+        for &(g0, g1) in &range {
+            let slots = list.start[g0] as usize..list.start[g1] as usize;
+            // Partners ascend within a grain's list; the block's farthest partner is the
+            // largest of its grains' last partners.
+            let jmax = (g0..g1)
+                .filter(|&i| list.start[i + 1] > list.start[i])
+                .map(|i| list.nbr[list.start[i + 1] as usize - 1] as usize)
+                .max();
+            let len = match jmax {
+                Some(j) if !slots.is_empty() && j >= g1 => j + 1 - g1,
+                _ => 0,
+            };
+            reach.push(g1 + len);
+            spill_start.push(spill_start.last().copied().unwrap_or(0) + len);
+        }
+        let sources = range
+            .iter()
+            .enumerate()
+            .map(|(c, &(g0, _))| {
+                (0..c)
+                    .filter(|&b| reach[b] > g0)
+                    .map(|b| b as u32)
+                    .collect()
+            })
+            .collect();
+        Self {
+            range,
+            spill_start,
+            sources,
+        }
+    }
+
+    pub fn spill_len(&self) -> usize {
+        self.spill_start.last().copied().unwrap_or(0)
+    }
+}
+
+/// What every block reads.
+pub(crate) struct Ctx<'a> {
+    pub sbox: &'a SimBox,
+    pub law: &'a LawParams,
+    pub list: &'a HalfList,
+    pub id: &'a [u64],
+    pub x: &'a [V3],
+    pub v: &'a [V3],
+    pub omega: &'a [V3],
+    pub radius: &'a [f64],
+    pub mass: &'a [f64],
+    pub dt: f64,
+    /// The step these forces belong to (start step of contacts that begin now).
+    pub step: u64,
+    /// Advance the history (false at setup).
+    pub update: bool,
+    /// Record the contacts that end.
+    pub record: bool,
+    /// Keep each contact's force (for the diagnostics after a run).
+    pub keep: bool,
+    pub max_overlap: f64,
+}
+
+/// The parts of the state one block writes: its own slices.
+pub(crate) struct BlockOut<'a> {
+    pub g0: usize,
+    pub g1: usize,
+    /// History and touching flags of the block's pair slots.
+    pub hist: &'a mut [ContactHist],
+    pub touch: &'a mut [bool],
+    /// The block's grains: force (sum of contact forces), torque (sum of n x F_t),
+    /// collision counter, and whether a contact of theirs began at this step.
+    pub f: &'a mut [V3],
+    pub t: &'a mut [V3],
+    pub coll: &'a mut [u32],
+    pub began: &'a mut [bool],
+    pub spill: &'a mut [Spill],
+}
+
+/// Which contact each lane of a batch is.
+struct Lanes {
+    i: [u32; BATCH],
+    j: [u32; BATCH],
+    slot: [u32; BATCH],
+    began: [bool; BATCH],
+}
+
+/// Per-thread scratch: the batch and its lane map.
+pub(crate) struct Scratch {
+    batch: Box<Batch>,
+    lanes: Box<Lanes>,
+}
+
+impl Default for Scratch {
+    fn default() -> Self {
+        Self {
+            batch: Box::default(),
+            lanes: Box::new(Lanes {
+                i: [0; BATCH],
+                j: [0; BATCH],
+                slot: [0; BATCH],
+                began: [false; BATCH],
+            }),
+        }
+    }
+}
+
+/// Evaluate one block. Returns the block's report and, with `keep`, its contact forces in
+/// slot order.
+#[inline(never)]
+pub(crate) fn run_block(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseReport, Vec<V3>) {
+    let mut rep = PhaseReport::default();
+    let mut kept = Vec::new();
+    let list = c.list;
+    let (g0, g1) = (o.g0, o.g1);
+    let base = list.start[g0] as usize;
+    o.f.fill([0.0; 3]);
+    o.t.fill([0.0; 3]);
+    o.began.fill(false);
+    o.spill.fill(Spill::default());
+    let Scratch { batch: b, lanes } = sc;
+    b.n = 0;
+    // Local slices: the compiler then keeps their pointers in registers.
+    let (start, nbr, x, radius) = (&list.start[..], &list.nbr[..], c.x, c.radius);
+    let sbox = *c.sbox;
+    for i in g0..g1 {
+        let xi = x[i];
+        let ri = radius[i];
+        let (s0, s1) = (start[i] as usize, start[i + 1] as usize);
+        for (slot, &j) in (s0..s1).zip(&nbr[s0..s1]) {
+            let j = j as usize;
+            let del = sbox.delta(xi, x[j]);
+            let rsq = dot(del, del);
+            let radsum = ri + radius[j];
+            let ls = slot - base;
+            let touching = rsq < radsum * radsum;
+            // Every pair is written into the next lane, and the lane is kept only if the
+            // pair touches: no branch on the overlap test, whose outcome is a coin flip in a
+            // dense packing. Only the rare changes of state branch.
+            let k = b.n;
+            b.del[0][k] = del[0];
+            b.del[1][k] = del[1];
+            b.del[2][k] = del[2];
+            b.rsq[k] = rsq;
+            b.radsum[k] = radsum;
+            lanes.i[k] = i as u32;
+            lanes.j[k] = j as u32;
+            lanes.slot[k] = ls as u32;
+            let was = o.touch[ls];
+            lanes.began[k] = touching && !was;
+            if touching != was {
+                o.touch[ls] = touching;
+                let h = &mut o.hist[ls];
+                if touching {
+                    *h = ContactHist {
+                        start_step: c.step,
+                        touching: true,
+                        ..ContactHist::default()
+                    };
+                } else {
+                    if c.record {
+                        rep.ended.push(EndedContact {
+                            id: c.id[i],
+                            partner: c.id[j],
+                            is_wall: false,
+                            impulse: h.impulse,
+                            start_step: h.start_step,
+                            end_step: c.step,
+                            position: sub(xi, scale(del, 0.5)),
+                        });
+                    }
+                    *h = ContactHist::default();
+                }
+            }
+            b.n += touching as usize;
+            if b.is_full() {
+                apply(c, o, b, lanes, &mut rep, &mut kept);
+            }
+        }
+    }
+    if b.n > 0 {
+        apply(c, o, b, lanes, &mut rep, &mut kept);
+    }
+    (rep, kept)
+}
+
+/// Evaluate a filled batch and apply it in contact order.
+#[inline(never)]
+fn apply(
+    c: &Ctx,
+    o: &mut BlockOut,
+    b: &mut Batch,
+    lanes: &Lanes,
+    rep: &mut PhaseReport,
+    kept: &mut Vec<V3>,
+) {
+    // The rest of each touching contact's input.
+    let g = Grains {
+        v: c.v,
+        omega: c.omega,
+        radius: c.radius,
+        mass: c.mass,
+    };
+    b.load(&g, &lanes.i, &lanes.j, o.hist, &lanes.slot);
+    b.evaluate(c.law, c.law.mu, c.dt, c.update);
+    let (g0, g1) = (o.g0, o.g1);
+    for k in 0..b.n {
+        let (i, j) = (lanes.i[k] as usize, lanes.j[k] as usize);
+        let h = &mut o.hist[lanes.slot[k] as usize];
+        h.s = [b.s[0][k], b.s[1][k], b.s[2][k]];
+        if c.update {
+            h.impulse += b.fnorm[k] * c.dt;
+        }
+        let f = [b.f[0][k], b.f[1][k], b.f[2][k]];
+        let tq = [b.tq[0][k], b.tq[1][k], b.tq[2][k]];
+        let began = lanes.began[k];
+        if began || !c.update {
+            check_contact_time(c, b, k, i, j, rep);
+        }
+        let (ri, rj) = (b.ri[k], b.rj[k]);
+        let delta = b.delta[k];
+        if delta > c.max_overlap * 2.0 * ri.min(rj) {
+            let ratio = delta / (2.0 * ri.min(rj));
+            let idj = c.id[j];
+            rep.note(ratio, i, || {
+                format!("overlaps grain id {idj} by {ratio:.3} of the smaller diameter")
+            });
+        }
+        let li = i - g0;
+        o.f[li] = add(o.f[li], f);
+        o.t[li] = add(o.t[li], tq);
+        let began = began && c.update;
+        if began {
+            o.coll[li] += 1;
+            o.began[li] = true;
+        }
+        if j < g1 {
+            let lj = j - g0;
+            o.f[lj] = sub(o.f[lj], f);
+            o.t[lj] = add(o.t[lj], tq);
+            if began {
+                o.coll[lj] += 1;
+                o.began[lj] = true;
+            }
+        } else {
+            let sp = &mut o.spill[j - g1];
+            sp.f = sub(sp.f, f);
+            sp.t = add(sp.t, tq);
+            sp.nbegan += began as u32;
+        }
+        if c.keep {
+            kept.push(f);
+        }
+    }
+    b.n = 0;
+}
+
+/// A contact that begins while approaching must last at least `MIN_STEPS_PER_CONTACT` steps.
+#[cold]
+fn check_contact_time(c: &Ctx, b: &Batch, k: usize, i: usize, j: usize, rep: &mut PhaseReport) {
+    let del = [b.del[0][k], b.del[1][k], b.del[2][k]];
+    let vr = [b.vr[0][k], b.vr[1][k], b.vr[2][k]];
+    // Approach speed along the normal (vnnr < 0 when closing).
+    let v_in = -dot(vr, del) / b.r[k];
+    if v_in > 0.0 {
+        let steps = steps_per_contact(c.law, b.reff[k], b.meff[k], v_in, c.dt);
+        // (An overflowing law gives 0 or NaN here: its non-finite force is reported later.)
+        if steps > 0.0 && steps < MIN_STEPS_PER_CONTACT {
+            let idj = c.id[j];
+            let dt = c.dt;
+            rep.note(f64::INFINITY, i, || {
+                format!(
+                    "its collision with grain id {idj} at {v_in:.3} sqrt(g d) lasts only \
+                     {steps:.2} steps (at least {MIN_STEPS_PER_CONTACT} are needed; \
+                     dt <= {:.3e} would give 30)",
+                    steps * dt / 30.0
+                )
+            });
+        }
+    }
+}
+
+/// After every block: add to the grains of block `bi` (forces `f`, torques `t`) the spills
+/// of earlier blocks that reach them, in ascending block order. Returns, per grain of the
+/// block, how many of those spilled contacts began at this step (empty if none reach it).
+pub(crate) fn add_spills(
+    blocks: &Blocks,
+    spill: &[Spill],
+    bi: usize,
+    f: &mut [V3],
+    t: &mut [V3],
+) -> Vec<u32> {
+    let mut nbegan = Vec::new();
+    let g0 = blocks.range[bi].0;
+    for &b in &blocks.sources[bi] {
+        let b = b as usize;
+        // Block b's spill covers grains lo.. lo + s.len().
+        let lo = blocks.range[b].1;
+        let s = &spill[blocks.spill_start[b]..blocks.spill_start[b + 1]];
+        let from = lo.max(g0);
+        let to = (lo + s.len()).min(g0 + f.len());
+        for k in from..to {
+            let sp = &s[k - lo];
+            let l = k - g0;
+            f[l] = add(f[l], sp.f);
+            t[l] = add(t[l], sp.t);
+            if sp.nbegan > 0 {
+                if nbegan.is_empty() {
+                    nbegan = vec![0; f.len()];
+                }
+                nbegan[l] += sp.nbegan;
+            }
+        }
+    }
+    nbegan
+}
