@@ -189,8 +189,9 @@ pub(crate) fn run_block(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseRe
             let touching = rsq < radsum * radsum;
             // Every pair is written into the next lane, and the lane is kept only if the
             // pair touches: no branch on the overlap test, whose outcome is a coin flip in a
-            // dense packing. Only the rare changes of state branch.
-            let k = b.n;
+            // dense packing. Only the rare changes of state branch. (b.n < BATCH, a power of
+            // two: the mask tells the compiler so, and drops the bounds checks.)
+            let k = b.n & (BATCH - 1);
             b.del[0][k] = del[0];
             b.del[1][k] = del[1];
             b.del[2][k] = del[2];
@@ -257,7 +258,7 @@ fn apply(
     b.load(&g, &lanes.i, &lanes.j, o.hist, &lanes.slot);
     b.evaluate(c.law, c.law.mu, c.dt, c.update);
     let (g0, g1) = (o.g0, o.g1);
-    for k in 0..b.n {
+    for k in 0..b.n.min(BATCH) {
         let (i, j) = (lanes.i[k] as usize, lanes.j[k] as usize);
         let h = &mut o.hist[lanes.slot[k] as usize];
         h.s = [b.s[0][k], b.s[1][k], b.s[2][k]];

@@ -67,7 +67,7 @@ pub(crate) fn steps_per_contact(law: &LawParams, reff: f64, meff: f64, v: f64, d
 const MIN_GRAINS_PER_THREAD: usize = 4000;
 
 /// Grains per work block of the pair phase.
-const BLOCK: usize = 256;
+const BLOCK: usize = 2048;
 
 /// Numerical settings of a run.
 #[derive(Debug, Clone, Copy, PartialEq)]
