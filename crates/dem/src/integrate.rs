@@ -16,6 +16,19 @@ pub struct DriftReport {
     pub moved: bool,
 }
 
+/// Grains per parallel chunk of the integrator.
+const CHUNK: usize = 4096;
+
+/// Constants of a drift pass.
+#[derive(Clone, Copy)]
+struct Drift {
+    dt: f64,
+    dtf: f64,
+    dtfrot: f64,
+    z0: f64,
+    trigger: f64,
+}
+
 /// First half: v += dt/2 F/m, w += dt/2 T/I, x += dt v, in one pass that also tests the
 /// displacement since the last neighbor build (`x_ref`, squared distance `trigger`) and,
 /// with `plane = Some(z0)`, counts grains whose drift takes them from z >= z0 to z < z0
@@ -28,57 +41,225 @@ pub fn initial_integrate_step(
     plane: Option<f64>,
 ) -> DriftReport {
     let dtf = 0.5 * dt;
-    let dtfrot = dtf / INERTIA_SPHERE;
-    let z0 = plane.unwrap_or(f64::NEG_INFINITY);
+    let k = Drift {
+        dt,
+        dtf,
+        dtfrot: dtf / INERTIA_SPHERE,
+        z0: plane.unwrap_or(f64::NEG_INFINITY),
+        // Without reference positions every grain counts as moved.
+        trigger: if x_ref.len() == p.x.len() {
+            trigger
+        } else {
+            f64::NEG_INFINITY
+        },
+    };
     let have_ref = x_ref.len() == p.x.len();
+    let n = p.x.len();
+    let zeros;
+    let x_ref = if have_ref {
+        x_ref
+    } else {
+        zeros = vec![[0.0; 3]; n];
+        &zeros
+    };
     let mut passes = std::mem::take(&mut p.passes);
-    let (crossings, moved) =
-        p.x.par_iter_mut()
-            .zip(p.v.par_iter_mut())
-            .zip(p.omega.par_iter_mut())
-            .zip(p.force.par_iter().zip(p.torque.par_iter()))
-            .zip(p.mass.par_iter().zip(p.radius.par_iter()))
-            .zip(passes.par_iter_mut())
-            .enumerate()
-            .map(|(k, (((((x, v), w), (f, t)), (&m, &r)), pass))| {
-                let dtfm = dtf / m;
-                let dtirot = dtfrot / (r * r * m);
-                let z_old = x[2];
-                for a in 0..3 {
-                    v[a] += dtfm * f[a];
-                    x[a] += dt * v[a];
-                    w[a] += dtirot * t[a];
-                }
-                let mut c = 0u64;
-                if z_old >= z0 && x[2] < z0 {
-                    *pass += 1;
-                    c = 1;
-                }
-                let moved = !have_ref || {
-                    let d = [x[0] - x_ref[k][0], x[1] - x_ref[k][1], x[2] - x_ref[k][2]];
-                    d[0] * d[0] + d[1] * d[1] + d[2] * d[2] > trigger
-                };
-                (c, moved)
-            })
-            .reduce(|| (0, false), |a, b| (a.0 + b.0, a.1 || b.1));
+    let (crossings, moved) = p
+        .x
+        .par_chunks_mut(CHUNK)
+        .zip(p.v.par_chunks_mut(CHUNK))
+        .zip(p.omega.par_chunks_mut(CHUNK))
+        .zip(passes.par_chunks_mut(CHUNK))
+        .zip(
+            p.force
+                .par_chunks(CHUNK)
+                .zip(p.torque.par_chunks(CHUNK))
+                .zip(p.mass.par_chunks(CHUNK).zip(p.radius.par_chunks(CHUNK)))
+                .zip(x_ref.par_chunks(CHUNK)),
+        )
+        .map(|((((x, v), w), pass), (((f, t), (m, r)), xr))| {
+            drift_dispatch(k, x, v, w, pass, f, t, m, r, xr)
+        })
+        .reduce(|| (0, false), |a, b| (a.0 + b.0, a.1 || b.1));
     p.passes = passes;
     DriftReport { crossings, moved }
+}
+
+/// Run the drift of one chunk compiled for the widest vector unit the CPU has.
+#[allow(clippy::too_many_arguments)]
+fn drift_dispatch(
+    k: Drift,
+    x: &mut [V3],
+    v: &mut [V3],
+    w: &mut [V3],
+    pass: &mut [u32],
+    f: &[V3],
+    t: &[V3],
+    m: &[f64],
+    r: &[f64],
+    xr: &[V3],
+) -> (u64, bool) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the same code compiled for AVX-512F, which the CPU has (checked above).
+            return unsafe { drift_avx512(k, x, v, w, pass, f, t, m, r, xr) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: as above, for AVX2 (checked above).
+            return unsafe { drift_avx2(k, x, v, w, pass, f, t, m, r, xr) };
+        }
+    }
+    drift_chunk(k, x, v, w, pass, f, t, m, r, xr)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+fn drift_avx512(
+    k: Drift,
+    x: &mut [V3],
+    v: &mut [V3],
+    w: &mut [V3],
+    pass: &mut [u32],
+    f: &[V3],
+    t: &[V3],
+    m: &[f64],
+    r: &[f64],
+    xr: &[V3],
+) -> (u64, bool) {
+    drift_chunk(k, x, v, w, pass, f, t, m, r, xr)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+fn drift_avx2(
+    k: Drift,
+    x: &mut [V3],
+    v: &mut [V3],
+    w: &mut [V3],
+    pass: &mut [u32],
+    f: &[V3],
+    t: &[V3],
+    m: &[f64],
+    r: &[f64],
+    xr: &[V3],
+) -> (u64, bool) {
+    drift_chunk(k, x, v, w, pass, f, t, m, r, xr)
+}
+
+/// The drift, branch-free so that it vectorises (LAMMPS' arithmetic: dtf/m, dtfrot/(R^2 m)).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn drift_chunk(
+    k: Drift,
+    x: &mut [V3],
+    v: &mut [V3],
+    w: &mut [V3],
+    pass: &mut [u32],
+    f: &[V3],
+    t: &[V3],
+    m: &[f64],
+    r: &[f64],
+    xr: &[V3],
+) -> (u64, bool) {
+    let mut crossings = 0u64;
+    let mut moved = false;
+    let it = x
+        .iter_mut()
+        .zip(v.iter_mut())
+        .zip(w.iter_mut())
+        .zip(pass.iter_mut())
+        .zip(f.iter().zip(t).zip(m.iter().zip(r)).zip(xr));
+    for ((((x, v), w), pass), (((f, t), (&m, &r)), xr)) in it {
+        let dtfm = k.dtf / m;
+        let dtirot = k.dtfrot / (r * r * m);
+        let z_old = x[2];
+        for a in 0..3 {
+            v[a] += dtfm * f[a];
+            x[a] += k.dt * v[a];
+            w[a] += dtirot * t[a];
+        }
+        let crossed = z_old >= k.z0 && x[2] < k.z0;
+        *pass += crossed as u32;
+        crossings += crossed as u64;
+        let d = [x[0] - xr[0], x[1] - xr[1], x[2] - xr[2]];
+        moved |= d[0] * d[0] + d[1] * d[1] + d[2] * d[2] > k.trigger;
+    }
+    (crossings, moved)
 }
 
 /// Second half: v += dt/2 F/m, w += dt/2 T/I.
 pub fn final_integrate(p: &mut Particles, dt: f64) {
     let dtf = 0.5 * dt;
     let dtfrot = dtf / INERTIA_SPHERE;
-    p.v.par_iter_mut()
-        .zip(p.omega.par_iter_mut())
-        .zip(p.force.par_iter().zip(p.torque.par_iter()))
-        .zip(p.mass.par_iter().zip(p.radius.par_iter()))
-        .for_each(|(((v, w), (f, t)), (&m, &r))| {
-            let dtfm = dtf / m;
-            let dtirot = dtfrot / (r * r * m);
-            for a in 0..3 {
-                v[a] += dtfm * f[a];
-                w[a] += dtirot * t[a];
-            }
-        });
+    p.v.par_chunks_mut(CHUNK)
+        .zip(p.omega.par_chunks_mut(CHUNK))
+        .zip(p.force.par_chunks(CHUNK).zip(p.torque.par_chunks(CHUNK)))
+        .zip(p.mass.par_chunks(CHUNK).zip(p.radius.par_chunks(CHUNK)))
+        .for_each(|(((v, w), (f, t)), (m, r))| kick_dispatch(dtf, dtfrot, v, w, f, t, m, r));
+}
+
+#[allow(clippy::too_many_arguments)]
+fn kick_dispatch(
+    dtf: f64,
+    dtfrot: f64,
+    v: &mut [V3],
+    w: &mut [V3],
+    f: &[V3],
+    t: &[V3],
+    m: &[f64],
+    r: &[f64],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the same code compiled for AVX-512F, which the CPU has (checked above).
+            return unsafe { kick_avx512(dtf, dtfrot, v, w, f, t, m, r) };
+        }
+    }
+    kick_chunk(dtf, dtfrot, v, w, f, t, m, r)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+fn kick_avx512(
+    dtf: f64,
+    dtfrot: f64,
+    v: &mut [V3],
+    w: &mut [V3],
+    f: &[V3],
+    t: &[V3],
+    m: &[f64],
+    r: &[f64],
+) {
+    kick_chunk(dtf, dtfrot, v, w, f, t, m, r)
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn kick_chunk(
+    dtf: f64,
+    dtfrot: f64,
+    v: &mut [V3],
+    w: &mut [V3],
+    f: &[V3],
+    t: &[V3],
+    m: &[f64],
+    r: &[f64],
+) {
+    let it = v
+        .iter_mut()
+        .zip(w.iter_mut())
+        .zip(f.iter().zip(t))
+        .zip(m.iter().zip(r));
+    for (((v, w), (f, t)), (&m, &r)) in it {
+        let dtfm = dtf / m;
+        let dtirot = dtfrot / (r * r * m);
+        for a in 0..3 {
+            v[a] += dtfm * f[a];
+            w[a] += dtirot * t[a];
+        }
+    }
 }
