@@ -8,7 +8,8 @@
 //! scalar units, and Rust never contracts `a * b + c` into a fused multiply-add. The tests
 //! below and `tests/law_batch_props.rs` check it on random contacts, sliding ones included.
 
-use crate::contact::{ContactHist, LawParams};
+use crate::contact::LawParams;
+use crate::pair_phase::Hot;
 use crate::vec3::V3;
 
 /// Contacts per batch: enough to amortise the set-up of a batch, few enough that a batch
@@ -113,12 +114,12 @@ pub struct Grains<'a> {
 impl Batch {
     /// Fill the kinematic lanes (v_i - v_j, R_i w_i + R_j w_j, radii, masses) of the first
     /// `n` contacts, grains `i[k]` and `j[k]`, and their history from `s[slot[k]]`.
-    pub fn load(
+    pub(crate) fn load(
         &mut self,
         g: &Grains,
         i: &[u32; BATCH],
         j: &[u32; BATCH],
-        hist: &[ContactHist],
+        hist: &[Hot],
         slot: &[u32; BATCH],
     ) {
         #[cfg(target_arch = "x86_64")]
@@ -140,7 +141,7 @@ fn load_avx512(
     g: &Grains,
     i: &[u32; BATCH],
     j: &[u32; BATCH],
-    hist: &[ContactHist],
+    hist: &[Hot],
     slot: &[u32; BATCH],
 ) {
     load_lanes(b, g, i, j, hist, slot);
@@ -152,7 +153,7 @@ fn load_lanes(
     g: &Grains,
     i: &[u32; BATCH],
     j: &[u32; BATCH],
-    hist: &[ContactHist],
+    hist: &[Hot],
     slot: &[u32; BATCH],
 ) {
     let n = b.n.min(BATCH);

@@ -22,6 +22,54 @@ use crate::simulation::{steps_per_contact, EndedContact, PhaseReport, MIN_STEPS_
 use crate::space::SimBox;
 use crate::vec3::{add, dot, scale, sub, V3};
 
+/// The per-contact state read and written at every step: 32 bytes, two to a cache line.
+/// (The start step is read only when a contact begins or ends, and lives apart, so that the
+/// step streams a third less contact memory.)
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub(crate) struct Hot {
+    pub s: V3,
+    pub impulse: f64,
+}
+
+/// The contact memory of every slot of the half list, split by how often it is used.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(crate) struct PairMem {
+    pub hot: Vec<Hot>,
+    pub start: Vec<u64>,
+    /// Whether the pair touched at the last evaluation.
+    pub touch: Vec<bool>,
+}
+
+impl PairMem {
+    pub fn len(&self) -> usize {
+        self.hot.len()
+    }
+
+    pub fn get(&self, slot: usize) -> ContactHist {
+        ContactHist {
+            s: self.hot[slot].s,
+            impulse: self.hot[slot].impulse,
+            start_step: self.start[slot],
+            touching: self.touch[slot],
+        }
+    }
+}
+
+impl FromIterator<ContactHist> for PairMem {
+    fn from_iter<T: IntoIterator<Item = ContactHist>>(it: T) -> Self {
+        let mut m = PairMem::default();
+        for h in it {
+            m.hot.push(Hot {
+                s: h.s,
+                impulse: h.impulse,
+            });
+            m.start.push(h.start_step);
+            m.touch.push(h.touching);
+        }
+        m
+    }
+}
+
 /// Reactions a block leaves for one grain beyond its own range.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub(crate) struct Spill {
@@ -118,8 +166,9 @@ pub(crate) struct Ctx<'a> {
 pub(crate) struct BlockOut<'a> {
     pub g0: usize,
     pub g1: usize,
-    /// History and touching flags of the block's pair slots.
-    pub hist: &'a mut [ContactHist],
+    /// Contact memory of the block's pair slots (see [`PairMem`]).
+    pub hot: &'a mut [Hot],
+    pub start: &'a mut [u64],
     pub touch: &'a mut [bool],
     /// The block's grains: force (sum of contact forces), torque (sum of n x F_t),
     /// collision counter, and whether a contact of theirs began at this step.
@@ -204,26 +253,23 @@ pub(crate) fn run_block(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseRe
             lanes.began[k] = touching && !was;
             if touching != was {
                 o.touch[ls] = touching;
-                let h = &mut o.hist[ls];
                 if touching {
-                    *h = ContactHist {
-                        start_step: c.step,
-                        touching: true,
-                        ..ContactHist::default()
-                    };
+                    o.hot[ls] = Hot::default();
+                    o.start[ls] = c.step;
                 } else {
                     if c.record {
                         rep.ended.push(EndedContact {
                             id: c.id[i],
                             partner: c.id[j],
                             is_wall: false,
-                            impulse: h.impulse,
-                            start_step: h.start_step,
+                            impulse: o.hot[ls].impulse,
+                            start_step: o.start[ls],
                             end_step: c.step,
                             position: sub(xi, scale(del, 0.5)),
                         });
                     }
-                    *h = ContactHist::default();
+                    o.hot[ls] = Hot::default();
+                    o.start[ls] = 0;
                 }
             }
             b.n += touching as usize;
@@ -255,12 +301,12 @@ fn apply(
         radius: c.radius,
         mass: c.mass,
     };
-    b.load(&g, &lanes.i, &lanes.j, o.hist, &lanes.slot);
+    b.load(&g, &lanes.i, &lanes.j, o.hot, &lanes.slot);
     b.evaluate(c.law, c.law.mu, c.dt, c.update);
     let (g0, g1) = (o.g0, o.g1);
     for k in 0..b.n.min(BATCH) {
         let (i, j) = (lanes.i[k] as usize, lanes.j[k] as usize);
-        let h = &mut o.hist[lanes.slot[k] as usize];
+        let h = &mut o.hot[lanes.slot[k] as usize];
         h.s = [b.s[0][k], b.s[1][k], b.s[2][k]];
         if c.update {
             h.impulse += b.fnorm[k] * c.dt;

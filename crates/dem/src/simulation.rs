@@ -20,7 +20,7 @@ use crate::error::{out_of_range, DemError, Result};
 use crate::history::{PairRecord, PairStore, WallRecord, WallStore};
 use crate::integrate;
 use crate::neighbor::{build_half_list, HalfList};
-use crate::pair_phase::{self, Blocks, Spill};
+use crate::pair_phase::{self, Blocks, Hot, PairMem, Spill};
 use crate::space::SimBox;
 use crate::state::Particles;
 use crate::vec3::{add, dot, is_finite, scale, sub, V3};
@@ -253,7 +253,8 @@ pub struct Simulation {
     blocks: Blocks,
     /// Reactions of each block on grains beyond it (see `pair_phase`).
     spill: Vec<Spill>,
-    pair_hist: Vec<ContactHist>,
+    /// Contact memory per slot of the half list.
+    pair_mem: PairMem,
     /// The force on the first grain of each touching pair, in slot order, from the last
     /// evaluation of a `run` (the diagnostics read it; steps inside a run do not write it).
     contact_f: Vec<V3>,
@@ -262,7 +263,7 @@ pub struct Simulation {
     /// Per pair slot, whether it touched at the last evaluation (mirrors
     /// `ContactHist::touching`, one byte, so that the pairs that are apart, most of the
     /// list, are tested without reading their history).
-    pair_touch: Vec<bool>,
+
     wall_cand: Vec<WallCand>,
     wall_hist: Vec<ContactHist>,
     wall_out: Vec<ContactOut>,
@@ -326,10 +327,9 @@ impl Simulation {
             },
             blocks: Blocks::default(),
             spill: Vec::new(),
-            pair_hist: Vec::new(),
+            pair_mem: PairMem::default(),
             contact_f: Vec::new(),
             began: Vec::new(),
-            pair_touch: Vec::new(),
             wall_cand: Vec::new(),
             wall_hist: Vec::new(),
             wall_out: Vec::new(),
@@ -360,7 +360,7 @@ impl Simulation {
 
     /// Mutable access to the grains; the next `run` recomputes forces (setup) first.
     pub fn particles_mut(&mut self) -> &mut Particles {
-        if self.pending.is_none() && self.pair_hist.len() == self.list.nbr.len() {
+        if self.pending.is_none() && self.pair_mem.len() == self.list.nbr.len() {
             // The caller may re-order or resize the arrays: keep the memory by id.
             self.pending = Some(self.records());
         }
@@ -604,8 +604,8 @@ impl Simulation {
         let mut pairs = Vec::new();
         for i in 0..self.p.len() {
             for slot in self.list.start[i] as usize..self.list.start[i + 1] as usize {
-                let h = self.pair_hist[slot];
-                if h.touching {
+                if self.pair_mem.touch[slot] {
+                    let h = self.pair_mem.get(slot);
                     pairs.push(PairRecord::new(id[i], id[self.list.nbr[slot] as usize], h));
                 }
             }
@@ -632,7 +632,7 @@ impl Simulation {
     fn rebuild(&mut self, wrap: bool, setup: bool) -> Result<()> {
         let (pairs, walls) = if let Some(pending) = self.pending.take() {
             pending
-        } else if self.pair_hist.len() == self.list.nbr.len() {
+        } else if self.pair_mem.len() == self.list.nbr.len() {
             self.records()
         } else {
             (Vec::new(), Vec::new())
@@ -644,9 +644,8 @@ impl Simulation {
             start: vec![0; n + 1],
             nbr: Vec::new(),
         };
-        self.pair_hist = Vec::new();
+        self.pair_mem = PairMem::default();
         self.contact_f = Vec::new();
-        self.pair_touch = Vec::new();
         if wrap {
             let sbox = self.sbox;
             let bad = self
@@ -690,15 +689,16 @@ impl Simulation {
         self.spill = vec![Spill::default(); self.blocks.spill_len()];
         let id = &self.p.id;
         let list = &self.list;
-        self.pair_hist = (0..n)
+        self.pair_mem = (0..n)
             .into_par_iter()
             .flat_map_iter(|i| {
                 (list.start[i] as usize..list.start[i + 1] as usize)
                     .map(move |slot| (i, list.nbr[slot] as usize))
             })
             .map(|(i, j)| pairs.get(id[i], id[j]))
+            .collect::<Vec<_>>()
+            .into_iter()
             .collect();
-        self.pair_touch = self.pair_hist.iter().map(|h| h.touching).collect();
 
         // Wall candidates: grains within R + skin of a facet, sorted by grain then wall.
         let walls_ref = &self.walls;
@@ -782,8 +782,9 @@ impl Simulation {
         };
         let mut jobs = Vec::with_capacity(self.blocks.range.len());
         {
-            let mut h_rest: &mut [ContactHist] = &mut self.pair_hist;
-            let mut p_rest: &mut [bool] = &mut self.pair_touch;
+            let mut h_rest: &mut [Hot] = &mut self.pair_mem.hot;
+            let mut st_rest: &mut [u64] = &mut self.pair_mem.start;
+            let mut p_rest: &mut [bool] = &mut self.pair_mem.touch;
             let mut f_rest: &mut [V3] = force;
             let mut t_rest: &mut [V3] = torque;
             let mut c_rest: &mut [u32] = collisions;
@@ -792,19 +793,21 @@ impl Simulation {
             for (bi, &(g0, g1)) in self.blocks.range.iter().enumerate() {
                 let len = (list.start[g1] - list.start[g0]) as usize;
                 let slen = self.blocks.spill_start[bi + 1] - self.blocks.spill_start[bi];
-                let (hist, hr) = std::mem::take(&mut h_rest).split_at_mut(len);
+                let (hot, hr) = std::mem::take(&mut h_rest).split_at_mut(len);
+                let (start, str_) = std::mem::take(&mut st_rest).split_at_mut(len);
                 let (touch, ptr) = std::mem::take(&mut p_rest).split_at_mut(len);
                 let (f, fr) = std::mem::take(&mut f_rest).split_at_mut(g1 - g0);
                 let (t, tr) = std::mem::take(&mut t_rest).split_at_mut(g1 - g0);
                 let (coll, cr) = std::mem::take(&mut c_rest).split_at_mut(g1 - g0);
                 let (began, br) = std::mem::take(&mut b_rest).split_at_mut(g1 - g0);
                 let (spill, sr) = std::mem::take(&mut s_rest).split_at_mut(slen);
-                (h_rest, p_rest, f_rest, t_rest, c_rest, b_rest, s_rest) =
-                    (hr, ptr, fr, tr, cr, br, sr);
+                (h_rest, st_rest, p_rest, f_rest, t_rest, c_rest, b_rest, s_rest) =
+                    (hr, str_, ptr, fr, tr, cr, br, sr);
                 jobs.push(pair_phase::BlockOut {
                     g0,
                     g1,
-                    hist,
+                    hot,
+                    start,
                     touch,
                     f,
                     t,
@@ -1032,13 +1035,13 @@ impl Simulation {
     /// (i, j, force on i). Empty if the lists changed since (until the next `run`).
     fn touching_pairs(&self) -> Vec<(usize, usize, V3)> {
         let mut out = Vec::with_capacity(self.contact_f.len());
-        if self.pair_touch.len() != self.list.nbr.len() {
+        if self.pair_mem.len() != self.list.nbr.len() {
             return out;
         }
         let mut forces = self.contact_f.iter();
         for i in 0..self.p.len() {
             for slot in self.list.start[i] as usize..self.list.start[i + 1] as usize {
-                if self.pair_touch[slot] {
+                if self.pair_mem.touch[slot] {
                     match forces.next() {
                         Some(&f) => out.push((i, self.list.nbr[slot] as usize, f)),
                         None => return Vec::new(),
@@ -1132,13 +1135,13 @@ impl Simulation {
             0.4 * kn * reff.sqrt() * delta.powf(2.5) + 0.5 * (delta * reff).sqrt() * kt * dot(s, s)
         };
         let mut e = 0.0;
-        if self.pair_hist.len() == self.list.nbr.len() {
+        if self.pair_mem.len() == self.list.nbr.len() {
             for i in 0..self.p.len() {
                 for slot in self.list.start[i] as usize..self.list.start[i + 1] as usize {
-                    let h = &self.pair_hist[slot];
-                    if !h.touching {
+                    if !self.pair_mem.touch[slot] {
                         continue;
                     }
+                    let h = self.pair_mem.get(slot);
                     let j = self.list.nbr[slot] as usize;
                     let (ri, rj) = (self.p.radius[i], self.p.radius[j]);
                     let del = self.sbox.delta(self.p.x[i], self.p.x[j]);
@@ -1173,7 +1176,7 @@ impl Simulation {
     pub fn snapshot(&self) -> Snapshot {
         let (pairs, walls) = if let Some(p) = &self.pending {
             p.clone()
-        } else if self.pair_hist.len() == self.list.nbr.len() {
+        } else if self.pair_mem.len() == self.list.nbr.len() {
             self.records()
         } else {
             (vec![], vec![])
@@ -1261,7 +1264,7 @@ impl Simulation {
                 start: vec![0; n + 1],
                 nbr: Vec::new(),
             };
-            self.pair_hist.clear();
+            self.pair_mem = PairMem::default();
             self.contact_f.clear();
             self.wall_cand.clear();
             self.wall_hist.clear();
@@ -1285,12 +1288,10 @@ impl Simulation {
     fn refresh_outputs(&mut self) {
         let saved_f = self.p.force.clone();
         let saved_t = self.p.torque.clone();
-        let saved_hist = self.pair_hist.clone();
-        let saved_touch = self.pair_touch.clone();
+        let saved_mem = self.pair_mem.clone();
         let saved_wall = self.wall_hist.clone();
         let _ = self.compute_forces(false, true);
-        self.pair_hist = saved_hist;
-        self.pair_touch = saved_touch;
+        self.pair_mem = saved_mem;
         self.wall_hist = saved_wall;
         self.p.force = saved_f;
         self.p.torque = saved_t;
