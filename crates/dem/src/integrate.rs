@@ -63,23 +63,22 @@ pub fn initial_integrate_step(
         &zeros
     };
     let mut passes = std::mem::take(&mut p.passes);
-    let (crossings, moved) = p
-        .x
-        .par_chunks_mut(CHUNK)
-        .zip(p.v.par_chunks_mut(CHUNK))
-        .zip(p.omega.par_chunks_mut(CHUNK))
-        .zip(passes.par_chunks_mut(CHUNK))
-        .zip(
-            p.force
-                .par_chunks(CHUNK)
-                .zip(p.torque.par_chunks(CHUNK))
-                .zip(p.mass.par_chunks(CHUNK).zip(p.radius.par_chunks(CHUNK)))
-                .zip(x_ref.par_chunks(CHUNK)),
-        )
-        .map(|((((x, v), w), pass), (((f, t), (m, r)), xr))| {
-            drift_dispatch(k, x, v, w, pass, f, t, m, r, xr)
-        })
-        .reduce(|| (0, false), |a, b| (a.0 + b.0, a.1 || b.1));
+    let (crossings, moved) =
+        p.x.par_chunks_mut(CHUNK)
+            .zip(p.v.par_chunks_mut(CHUNK))
+            .zip(p.omega.par_chunks_mut(CHUNK))
+            .zip(passes.par_chunks_mut(CHUNK))
+            .zip(
+                p.force
+                    .par_chunks(CHUNK)
+                    .zip(p.torque.par_chunks(CHUNK))
+                    .zip(p.mass.par_chunks(CHUNK).zip(p.radius.par_chunks(CHUNK)))
+                    .zip(x_ref.par_chunks(CHUNK)),
+            )
+            .map(|((((x, v), w), pass), (((f, t), (m, r)), xr))| {
+                drift_dispatch(k, x, v, w, pass, f, t, m, r, xr)
+            })
+            .reduce(|| (0, false), |a, b| (a.0 + b.0, a.1 || b.1));
     p.passes = passes;
     DriftReport { crossings, moved }
 }

@@ -84,22 +84,42 @@ impl Batch {
 
     /// Evaluate the law on the first `n` lanes (see [`crate::contact::hertz_history`]; `mu`
     /// is the friction coefficient of every contact in the batch).
-    pub fn evaluate(&mut self, p: &LawParams, mu: f64, dt: f64, update: bool) {
+    ///
+    /// With `uniform = Some((R, m))` (every lane's grains of radius R and mass m), R_eff and
+    /// m_eff are computed once for the batch, by the same operations as per lane.
+    pub fn evaluate(
+        &mut self,
+        p: &LawParams,
+        mu: f64,
+        dt: f64,
+        update: bool,
+        uniform: Option<(f64, f64)>,
+    ) {
+        let c = Consts {
+            kn: p.kn,
+            kt: p.kt,
+            gn: p.gamma_n,
+            gt: p.gamma_t,
+            mu,
+            dt,
+            update,
+            eff: uniform.map(|(r, m)| (r * r / (r + r), m * m / (m + m))),
+        };
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx512f") {
                 // SAFETY: `evaluate_avx512` only differs from `evaluate_lanes` in being
                 // compiled for AVX-512F, which the CPU has (checked on the line above).
-                unsafe { evaluate_avx512(self, p, mu, dt, update) };
+                unsafe { evaluate_avx512(self, &c) };
                 return;
             }
             if std::arch::is_x86_feature_detected!("avx2") {
                 // SAFETY: as above, for AVX2 (checked on the line above).
-                unsafe { evaluate_avx2(self, p, mu, dt, update) };
+                unsafe { evaluate_avx2(self, &c) };
                 return;
             }
         }
-        evaluate_lanes(self, p, mu, dt, update);
+        evaluate_any(self, &c);
     }
 }
 
@@ -109,6 +129,9 @@ pub struct Grains<'a> {
     pub omega: &'a [V3],
     pub radius: &'a [f64],
     pub mass: &'a [f64],
+    /// `Some((R, m))` when every grain has radius R and mass m (the radii and masses are
+    /// then not read per contact, and R_eff, m_eff not divided out per contact).
+    pub uniform: Option<(f64, f64)>,
 }
 
 impl Batch {
@@ -159,7 +182,10 @@ fn load_lanes(
     let n = b.n.min(BATCH);
     for k in 0..n {
         let (i, j) = (i[k] as usize, j[k] as usize);
-        let (ri, rj) = (g.radius[i], g.radius[j]);
+        let (ri, rj, mi, mj) = match g.uniform {
+            Some((r, m)) => (r, r, m, m),
+            None => (g.radius[i], g.radius[j], g.mass[i], g.mass[j]),
+        };
         let (vi, vj, wi, wj) = (g.v[i], g.v[j], g.omega[i], g.omega[j]);
         let s = hist[slot[k] as usize].s;
         for a in 0..3 {
@@ -169,32 +195,59 @@ fn load_lanes(
         }
         b.ri[k] = ri;
         b.rj[k] = rj;
-        b.mi[k] = g.mass[i];
-        b.mj[k] = g.mass[j];
+        b.mi[k] = mi;
+        b.mj[k] = mj;
     }
+}
+
+/// What every lane of a batch shares.
+struct Consts {
+    kn: f64,
+    kt: f64,
+    gn: f64,
+    gt: f64,
+    mu: f64,
+    dt: f64,
+    update: bool,
+    /// (R_eff, m_eff) of every lane, when all grains are alike.
+    eff: Option<(f64, f64)>,
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-fn evaluate_avx512(b: &mut Batch, p: &LawParams, mu: f64, dt: f64, update: bool) {
-    evaluate_lanes(b, p, mu, dt, update);
+fn evaluate_avx512(b: &mut Batch, c: &Consts) {
+    evaluate_any(b, c);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn evaluate_avx2(b: &mut Batch, p: &LawParams, mu: f64, dt: f64, update: bool) {
-    evaluate_lanes(b, p, mu, dt, update);
+fn evaluate_avx2(b: &mut Batch, c: &Consts) {
+    evaluate_any(b, c);
+}
+
+/// Pick the loop specialised for alike grains and for no tangential damping (where
+/// m_eff gamma_t / k_t is exactly 0 and need not be divided out per lane).
+#[inline(always)]
+fn evaluate_any(b: &mut Batch, c: &Consts) {
+    let no_gt = c.gt == 0.0 && c.kt > 0.0;
+    match (c.eff.is_some(), no_gt) {
+        (true, true) => evaluate_lanes::<true, true>(b, c),
+        (true, false) => evaluate_lanes::<true, false>(b, c),
+        (false, true) => evaluate_lanes::<false, true>(b, c),
+        (false, false) => evaluate_lanes::<false, false>(b, c),
+    }
 }
 
 /// The law, lane by lane; `inline(always)` so that each caller compiles it for its own
 /// target features.
 #[inline(always)]
-fn evaluate_lanes(b: &mut Batch, p: &LawParams, mu: f64, dt: f64, update: bool) {
+fn evaluate_lanes<const UNIFORM: bool, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
     // Round the lane count up to a whole vector: the extra lanes compute on stale or zero
     // inputs and are never read.
     let n = b.n.div_ceil(8) * 8;
     let n = n.min(BATCH);
-    let (kn, kt, gn, gt) = (p.kn, p.kt, p.gamma_n, p.gamma_t);
+    let (kn, kt, gn, gt, mu, dt, update) = (c.kn, c.kt, c.gn, c.gt, c.mu, c.dt, c.update);
+    let (reff0, meff0) = c.eff.unwrap_or((0.0, 0.0));
     let kt_pos = kt > 0.0;
     for k in 0..n {
         let del = [b.del[0][k], b.del[1][k], b.del[2][k]];
@@ -202,9 +255,12 @@ fn evaluate_lanes(b: &mut Batch, p: &LawParams, mu: f64, dt: f64, update: bool) 
         let wsum = [b.wsum[0][k], b.wsum[1][k], b.wsum[2][k]];
         let mut s = [b.s[0][k], b.s[1][k], b.s[2][k]];
         let rsq = b.rsq[k];
-        let (ri, rj, mi, mj) = (b.ri[k], b.rj[k], b.mi[k], b.mj[k]);
-        let reff = ri * rj / b.radsum[k];
-        let meff = mi * mj / (mi + mj);
+        let (reff, meff) = if UNIFORM {
+            (reff0, meff0)
+        } else {
+            let (ri, rj, mi, mj) = (b.ri[k], b.rj[k], b.mi[k], b.mj[k]);
+            (ri * rj / b.radsum[k], mi * mj / (mi + mj))
+        };
         let r = rsq.sqrt();
         let delta = b.radsum[k] - r;
         let rinv = 1.0 / r;
@@ -250,7 +306,8 @@ fn evaluate_lanes(b: &mut Batch, p: &LawParams, mu: f64, dt: f64, update: bool) 
         let slide = fssq > fnmax * fnmax;
         let nonzero = shrsq != 0.0;
         let ratio = fnmax / fssq.sqrt();
-        let g = mgt / kt;
+        // With gamma_t = 0 and k_t > 0, mgt / kt is exactly +0.
+        let g = if NO_GT { 0.0 } else { mgt / kt };
         let mut fs_out = fs;
         for a in 0..3 {
             let s_slid = ratio * (s[a] + g * vtr[a]) - g * vtr[a];
@@ -322,6 +379,7 @@ mod tests {
         ] {
             let mut b = Batch::default();
             let mut want = Vec::new();
+            let mut slid = 0;
             for k in 0..BATCH - 3 {
                 let dir = [g.next(), g.next(), g.next()];
                 let nd = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
@@ -362,22 +420,26 @@ mod tests {
                 let o = hertz_history(&law, &c, &mut s2, 1e-4, update);
                 want.push((o, s2));
             }
-            b.evaluate(&law, 0.5, 1e-4, update);
-            let mut slid = 0;
-            for (k, (o, s2)) in want.iter().enumerate() {
-                for a in 0..3 {
-                    assert_eq!(b.f[a][k].to_bits(), o.f[a].to_bits(), "f lane {k}");
-                    assert_eq!(b.tq[a][k].to_bits(), o.tq[a].to_bits(), "tq lane {k}");
-                    assert_eq!(b.s[a][k].to_bits(), s2[a].to_bits(), "s lane {k}");
+            let input = b.clone();
+            for uniform in [None, Some((0.5, 0.52))] {
+                let mut b = input.clone();
+                b.evaluate(&law, 0.5, 1e-4, update, uniform);
+                slid = 0;
+                for (k, (o, s2)) in want.iter().enumerate() {
+                    for a in 0..3 {
+                        assert_eq!(b.f[a][k].to_bits(), o.f[a].to_bits(), "f lane {k}");
+                        assert_eq!(b.tq[a][k].to_bits(), o.tq[a].to_bits(), "tq lane {k}");
+                        assert_eq!(b.s[a][k].to_bits(), s2[a].to_bits(), "s lane {k}");
+                    }
+                    assert_eq!(b.fnorm[k].to_bits(), o.fnorm.to_bits());
+                    let ft = [
+                        o.f[0] - b.del[0][k] * o.fnorm / b.rsq[k],
+                        o.f[1] - b.del[1][k] * o.fnorm / b.rsq[k],
+                        o.f[2] - b.del[2][k] * o.fnorm / b.rsq[k],
+                    ];
+                    let ftm = (ft[0] * ft[0] + ft[1] * ft[1] + ft[2] * ft[2]).sqrt();
+                    slid += (ftm > 0.499 * o.fnorm.abs()) as u32;
                 }
-                assert_eq!(b.fnorm[k].to_bits(), o.fnorm.to_bits());
-                let ft = [
-                    o.f[0] - b.del[0][k] * o.fnorm / b.rsq[k],
-                    o.f[1] - b.del[1][k] * o.fnorm / b.rsq[k],
-                    o.f[2] - b.del[2][k] * o.fnorm / b.rsq[k],
-                ];
-                let ftm = (ft[0] * ft[0] + ft[1] * ft[1] + ft[2] * ft[2]).sqrt();
-                slid += (ftm > 0.499 * o.fnorm.abs()) as u32;
             }
             if law.kt > 0.0 && update {
                 assert!(slid > 5, "the batch must include sliding contacts ({slid})");

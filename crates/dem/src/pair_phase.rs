@@ -150,6 +150,8 @@ pub(crate) struct Ctx<'a> {
     pub omega: &'a [V3],
     pub radius: &'a [f64],
     pub mass: &'a [f64],
+    /// `Some((R, m))` when all grains have radius R and mass m.
+    pub uniform: Option<(f64, f64)>,
     pub dt: f64,
     /// The step these forces belong to (start step of contacts that begin now).
     pub step: u64,
@@ -300,9 +302,10 @@ fn apply(
         omega: c.omega,
         radius: c.radius,
         mass: c.mass,
+        uniform: c.uniform,
     };
     b.load(&g, &lanes.i, &lanes.j, o.hot, &lanes.slot);
-    b.evaluate(c.law, c.law.mu, c.dt, c.update);
+    b.evaluate(c.law, c.law.mu, c.dt, c.update, c.uniform);
     let (g0, g1) = (o.g0, o.g1);
     for k in 0..b.n.min(BATCH) {
         let (i, j) = (lanes.i[k] as usize, lanes.j[k] as usize);

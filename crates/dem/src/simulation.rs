@@ -255,6 +255,9 @@ pub struct Simulation {
     spill: Vec<Spill>,
     /// Contact memory per slot of the half list.
     pair_mem: PairMem,
+    /// `Some((R, m))` when every grain has radius R and mass m (set at each build: the
+    /// grains can only change through `particles_mut`, which forces a build).
+    uniform: Option<(f64, f64)>,
     /// The force on the first grain of each touching pair, in slot order, from the last
     /// evaluation of a `run` (the diagnostics read it; steps inside a run do not write it).
     contact_f: Vec<V3>,
@@ -263,7 +266,6 @@ pub struct Simulation {
     /// Per pair slot, whether it touched at the last evaluation (mirrors
     /// `ContactHist::touching`, one byte, so that the pairs that are apart, most of the
     /// list, are tested without reading their history).
-
     wall_cand: Vec<WallCand>,
     wall_hist: Vec<ContactHist>,
     wall_out: Vec<ContactOut>,
@@ -328,6 +330,7 @@ impl Simulation {
             blocks: Blocks::default(),
             spill: Vec::new(),
             pair_mem: PairMem::default(),
+            uniform: None,
             contact_f: Vec::new(),
             began: Vec::new(),
             wall_cand: Vec::new(),
@@ -686,6 +689,15 @@ impl Simulation {
         let n = self.p.len();
         self.list = build_half_list(&self.sbox, &self.x_ref, &self.p.radius, self.set.skin);
         self.blocks = Blocks::build(&self.list, n, BLOCK);
+        self.uniform = match (self.p.radius.first(), self.p.mass.first()) {
+            (Some(&r), Some(&m))
+                if self.p.radius.iter().all(|&x| x.to_bits() == r.to_bits())
+                    && self.p.mass.iter().all(|&x| x.to_bits() == m.to_bits()) =>
+            {
+                Some((r, m))
+            }
+            _ => None,
+        };
         self.spill = vec![Spill::default(); self.blocks.spill_len()];
         let id = &self.p.id;
         let list = &self.list;
@@ -773,6 +785,7 @@ impl Simulation {
             omega,
             radius,
             mass,
+            uniform: self.uniform,
             dt,
             step,
             update,
@@ -801,8 +814,9 @@ impl Simulation {
                 let (coll, cr) = std::mem::take(&mut c_rest).split_at_mut(g1 - g0);
                 let (began, br) = std::mem::take(&mut b_rest).split_at_mut(g1 - g0);
                 let (spill, sr) = std::mem::take(&mut s_rest).split_at_mut(slen);
-                (h_rest, st_rest, p_rest, f_rest, t_rest, c_rest, b_rest, s_rest) =
-                    (hr, str_, ptr, fr, tr, cr, br, sr);
+                (
+                    h_rest, st_rest, p_rest, f_rest, t_rest, c_rest, b_rest, s_rest,
+                ) = (hr, str_, ptr, fr, tr, cr, br, sr);
                 jobs.push(pair_phase::BlockOut {
                     g0,
                     g1,
