@@ -223,7 +223,9 @@ pub(crate) fn run_block(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseRe
     o.began.fill(false);
     o.spill.fill(Spill::default());
     let Scratch { batch: b, lanes } = sc;
-    b.n = 0;
+    // The lane count lives in a register while pairs are tested (in the batch it would be
+    // a store and a reload per pair).
+    let mut n = 0usize;
     // Local slices: the compiler then keeps their pointers in registers.
     let (start, nbr, x, radius) = (&list.start[..], &list.nbr[..], c.x, c.radius);
     let sbox = *c.sbox;
@@ -242,7 +244,7 @@ pub(crate) fn run_block(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseRe
             // pair touches: no branch on the overlap test, whose outcome is a coin flip in a
             // dense packing. Only the rare changes of state branch. (b.n < BATCH, a power of
             // two: the mask tells the compiler so, and drops the bounds checks.)
-            let k = b.n & (BATCH - 1);
+            let k = n & (BATCH - 1);
             b.del[0][k] = del[0];
             b.del[1][k] = del[1];
             b.del[2][k] = del[2];
@@ -274,13 +276,16 @@ pub(crate) fn run_block(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseRe
                     o.start[ls] = 0;
                 }
             }
-            b.n += touching as usize;
-            if b.is_full() {
+            n += touching as usize;
+            if n == BATCH {
+                b.n = n;
                 apply(c, o, b, lanes, &mut rep, &mut kept);
+                n = 0;
             }
         }
     }
-    if b.n > 0 {
+    if n > 0 {
+        b.n = n;
         apply(c, o, b, lanes, &mut rep, &mut kept);
     }
     (rep, kept)

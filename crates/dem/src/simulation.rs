@@ -19,7 +19,7 @@ use crate::contact::{hertz_history, ContactHist, ContactIn, ContactOut, LawParam
 use crate::error::{out_of_range, DemError, Result};
 use crate::history::{PairRecord, PairStore, WallRecord, WallStore};
 use crate::integrate;
-use crate::neighbor::{build_half_list, HalfList};
+use crate::neighbor::{build_half_list, cell_order, HalfList};
 use crate::pair_phase::{self, Blocks, Hot, PairMem, Spill};
 use crate::space::SimBox;
 use crate::state::Particles;
@@ -676,6 +676,15 @@ impl Simulation {
                     )
                 };
                 return Err(self.unstable(k, what));
+            }
+        }
+        if self.sort_grains {
+            // Cell order (z slowest): a grain's list partners then lie a few hundred
+            // indices above it, so the pair phase reads them from cache, and spills are
+            // short. Contact memory is carried by id, so it survives the re-ordering.
+            let perm = cell_order(&self.sbox, &self.p.x, &self.p.radius, self.set.skin);
+            if perm.iter().enumerate().any(|(k, &q)| k != q) {
+                self.p.permute(&perm);
             }
         }
         self.x_ref.clear();
