@@ -15,7 +15,7 @@ use crate::vec3::V3;
 /// Contacts per batch: enough to amortise the set-up of a batch, few enough that a batch
 /// (about 14 KiB) stays in the L1 cache between being filled and being applied.
 pub const BATCH: usize = 64;
-const _: () = assert!(BATCH.is_power_of_two() && BATCH % 8 == 0);
+const _: () = assert!(BATCH.is_power_of_two() && BATCH.is_multiple_of(8));
 
 /// One batch: inputs filled by the caller, history updated in place, outputs written by
 /// [`Batch::evaluate`]. Lane `k` is contact `k`; only the first `n` lanes are meaningful.

@@ -18,6 +18,8 @@
 //! - [`simulation`]: one timestep, diagnostics, snapshots.
 
 pub mod contact;
+#[cfg(target_arch = "x86_64")]
+mod detect_simd;
 pub mod error;
 pub mod history;
 pub mod integrate;

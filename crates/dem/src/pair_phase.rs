@@ -16,6 +16,8 @@
 //! build, a grain's partners lie close above it in memory and spills are short.
 
 use crate::contact::{ContactHist, LawParams};
+#[cfg(target_arch = "x86_64")]
+use crate::detect_simd;
 use crate::law_batch::{Batch, Grains, BATCH};
 use crate::neighbor::HalfList;
 use crate::simulation::{steps_per_contact, EndedContact, PhaseReport, MIN_STEPS_PER_CONTACT};
@@ -144,6 +146,8 @@ pub(crate) struct Ctx<'a> {
     pub sbox: &'a SimBox,
     pub law: &'a LawParams,
     pub list: &'a HalfList,
+    /// The first grain of each slot of the list (`i` for the slots of grain i).
+    pub owner: &'a [u32],
     pub id: &'a [u64],
     pub x: &'a [V3],
     pub v: &'a [V3],
@@ -162,6 +166,10 @@ pub(crate) struct Ctx<'a> {
     /// Keep each contact's force (for the diagnostics after a run).
     pub keep: bool,
     pub max_overlap: f64,
+    /// Every partner index in the list is below the grain count n, `owner` matches the list,
+    /// every grain array holds n grains, and 3 n + 2 fits an i32: the vector path may then gather without bounds
+    /// checks (set by the caller, which checks it once per neighbor build).
+    pub simd_ok: bool,
 }
 
 /// The parts of the state one block writes: its own slices.
@@ -182,17 +190,17 @@ pub(crate) struct BlockOut<'a> {
 }
 
 /// Which contact each lane of a batch is.
-struct Lanes {
-    i: [u32; BATCH],
-    j: [u32; BATCH],
-    slot: [u32; BATCH],
-    began: [bool; BATCH],
+pub(crate) struct Lanes {
+    pub i: [u32; BATCH],
+    pub j: [u32; BATCH],
+    pub slot: [u32; BATCH],
+    pub began: [bool; BATCH],
 }
 
 /// Per-thread scratch: the batch and its lane map.
 pub(crate) struct Scratch {
-    batch: Box<Batch>,
-    lanes: Box<Lanes>,
+    pub batch: Box<Batch>,
+    pub lanes: Box<Lanes>,
 }
 
 impl Default for Scratch {
@@ -213,15 +221,27 @@ impl Default for Scratch {
 /// slot order.
 #[inline(never)]
 pub(crate) fn run_block(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseReport, Vec<V3>) {
+    o.f.fill([0.0; 3]);
+    o.t.fill([0.0; 3]);
+    o.began.fill(false);
+    o.spill.fill(Spill::default());
+    #[cfg(target_arch = "x86_64")]
+    if c.simd_ok && detect_simd::available() {
+        // SAFETY: `simd_ok` says that every partner index of the list is below the grain
+        // count, that the grain arrays hold that many grains, and that 3 n fits an i32 (see
+        // `Ctx::simd_ok`); the CPU has the features (checked on this line).
+        return unsafe { detect_simd::run_block(c, o, sc) };
+    }
+    run_block_scalar(c, o, sc)
+}
+
+/// The overlap test pair by pair (any CPU).
+fn run_block_scalar(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseReport, Vec<V3>) {
     let mut rep = PhaseReport::default();
     let mut kept = Vec::new();
     let list = c.list;
     let (g0, g1) = (o.g0, o.g1);
     let base = list.start[g0] as usize;
-    o.f.fill([0.0; 3]);
-    o.t.fill([0.0; 3]);
-    o.began.fill(false);
-    o.spill.fill(Spill::default());
     let Scratch { batch: b, lanes } = sc;
     // The lane count lives in a register while pairs are tested (in the batch it would be
     // a store and a reload per pair).
@@ -256,25 +276,7 @@ pub(crate) fn run_block(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseRe
             let was = o.touch[ls];
             lanes.began[k] = touching && !was;
             if touching != was {
-                o.touch[ls] = touching;
-                if touching {
-                    o.hot[ls] = Hot::default();
-                    o.start[ls] = c.step;
-                } else {
-                    if c.record {
-                        rep.ended.push(EndedContact {
-                            id: c.id[i],
-                            partner: c.id[j],
-                            is_wall: false,
-                            impulse: o.hot[ls].impulse,
-                            start_step: o.start[ls],
-                            end_step: c.step,
-                            position: sub(xi, scale(del, 0.5)),
-                        });
-                    }
-                    o.hot[ls] = Hot::default();
-                    o.start[ls] = 0;
-                }
+                transition(c, o, &mut rep, touching, i, j, ls, del);
             }
             n += touching as usize;
             if n == BATCH {
@@ -291,9 +293,43 @@ pub(crate) fn run_block(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseRe
     (rep, kept)
 }
 
+/// A pair starts or stops touching: reset its memory, or record the contact that ended.
+#[cold]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn transition(
+    c: &Ctx,
+    o: &mut BlockOut,
+    rep: &mut PhaseReport,
+    touching: bool,
+    i: usize,
+    j: usize,
+    ls: usize,
+    del: V3,
+) {
+    o.touch[ls] = touching;
+    if touching {
+        o.hot[ls] = Hot::default();
+        o.start[ls] = c.step;
+    } else {
+        if c.record {
+            rep.ended.push(EndedContact {
+                id: c.id[i],
+                partner: c.id[j],
+                is_wall: false,
+                impulse: o.hot[ls].impulse,
+                start_step: o.start[ls],
+                end_step: c.step,
+                position: sub(c.x[i], scale(del, 0.5)),
+            });
+        }
+        o.hot[ls] = Hot::default();
+        o.start[ls] = 0;
+    }
+}
+
 /// Evaluate a filled batch and apply it in contact order.
 #[inline(never)]
-fn apply(
+pub(crate) fn apply(
     c: &Ctx,
     o: &mut BlockOut,
     b: &mut Batch,

@@ -258,6 +258,14 @@ pub struct Simulation {
     /// `Some((R, m))` when every grain has radius R and mass m (set at each build: the
     /// grains can only change through `particles_mut`, which forces a build).
     uniform: Option<(f64, f64)>,
+    /// Every partner index of the list is below the grain count and 3 n + 2 fits an i32
+    /// (checked at each build; the vector overlap test relies on it).
+    simd_ok: bool,
+    /// The first grain of each slot of the half list.
+    owner: Vec<u32>,
+    /// Use the vector overlap test where the CPU has it (a switch for tests; results are
+    /// the same either way).
+    vector_overlap: bool,
     /// The force on the first grain of each touching pair, in slot order, from the last
     /// evaluation of a `run` (the diagnostics read it; steps inside a run do not write it).
     contact_f: Vec<V3>,
@@ -331,6 +339,9 @@ impl Simulation {
             spill: Vec::new(),
             pair_mem: PairMem::default(),
             uniform: None,
+            simd_ok: false,
+            owner: Vec::new(),
+            vector_overlap: true,
             contact_f: Vec::new(),
             began: Vec::new(),
             wall_cand: Vec::new(),
@@ -431,6 +442,13 @@ impl Simulation {
 
     /// Whether grains are re-ordered in memory by cell at each neighbor build (default on;
     /// results are deterministic either way, but differ in the last bits between the two).
+    /// Whether the pair phase may use the AVX-512 overlap test (default on; where the CPU
+    /// lacks AVX-512 the scalar test runs anyway). Results are bitwise the same either way;
+    /// the switch exists so that tests can check that.
+    pub fn set_vector_overlap(&mut self, on: bool) {
+        self.vector_overlap = on;
+    }
+
     pub fn set_sort_grains(&mut self, on: bool) {
         self.sort_grains = on;
     }
@@ -649,6 +667,8 @@ impl Simulation {
         };
         self.pair_mem = PairMem::default();
         self.contact_f = Vec::new();
+        self.owner = Vec::new();
+        self.simd_ok = false;
         if wrap {
             let sbox = self.sbox;
             let bad = self
@@ -698,6 +718,18 @@ impl Simulation {
         let n = self.p.len();
         self.list = build_half_list(&self.sbox, &self.x_ref, &self.p.radius, self.set.skin);
         self.blocks = Blocks::build(&self.list, n, BLOCK);
+        self.owner = (0..n)
+            .into_par_iter()
+            .flat_map_iter(|i| {
+                let k = (self.list.start[i + 1] - self.list.start[i]) as usize;
+                std::iter::repeat_n(i as u32, k)
+            })
+            .collect();
+        self.simd_ok = n > 0
+            && self.owner.len() == self.list.nbr.len()
+            && self.list.start.len() == n + 1
+            && 3 * n + 2 <= i32::MAX as usize
+            && self.list.nbr.par_iter().all(|&j| (j as usize) < n);
         self.uniform = match (self.p.radius.first(), self.p.mass.first()) {
             (Some(&r), Some(&m))
                 if self.p.radius.iter().all(|&x| x.to_bits() == r.to_bits())
@@ -782,12 +814,14 @@ impl Simulation {
 
         // Pair phase (see `pair_phase`): blocks of grains in parallel, each writing only its
         // own grains and its spill buffer.
+        let n_grains = self.list.start.len().saturating_sub(1);
         self.began.resize(x.len(), false);
         self.spill.resize(self.blocks.spill_len(), Spill::default());
         let ctx = pair_phase::Ctx {
             sbox,
             law,
             list,
+            owner: &self.owner,
             id,
             x,
             v,
@@ -801,6 +835,11 @@ impl Simulation {
             record,
             keep,
             max_overlap,
+            simd_ok: self.vector_overlap
+                && self.simd_ok
+                && x.len() == n_grains
+                && radius.len() == n_grains
+                && self.owner.len() == list.nbr.len(),
         };
         let mut jobs = Vec::with_capacity(self.blocks.range.len());
         {
@@ -1289,6 +1328,8 @@ impl Simulation {
             };
             self.pair_mem = PairMem::default();
             self.contact_f.clear();
+            self.owner.clear();
+            self.simd_ok = false;
             self.wall_cand.clear();
             self.wall_hist.clear();
             self.wall_out.clear();

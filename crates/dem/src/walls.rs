@@ -403,7 +403,7 @@ impl Wall {
                 w.curvature = curvature;
                 Ok(w)
             }
-            1 if params.len() >= 6 && params.len() % 2 == 0 => {
+            1 if params.len() >= 6 && params.len().is_multiple_of(2) => {
                 let profile = params[2..].chunks(2).map(|q| [q[0], q[1]]).collect();
                 Wall::revolution([params[0], params[1]], profile, mu, curvature)
             }

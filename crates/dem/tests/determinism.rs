@@ -175,6 +175,65 @@ fn one_and_two_threads_agree_bitwise() {
     assert_eq!(bits(&f1), bits(&f2));
 }
 
+/// A periodic box of alike grains (the batch law's uniform path), dense enough for contacts
+/// across every periodic face.
+fn periodic_alike() -> Simulation {
+    let mut rng = SplitMix::new(77);
+    let l = 9.0;
+    let mut grains = Vec::new();
+    for iz in 0..9 {
+        for iy in 0..9 {
+            for ix in 0..9 {
+                let x = [
+                    ix as f64 + 0.5 + 0.02 * rng.normal(),
+                    iy as f64 + 0.5 + 0.02 * rng.normal(),
+                    iz as f64 + 0.5 + 0.02 * rng.normal(),
+                ];
+                let v = [rng.normal(), rng.normal(), rng.normal()];
+                let w = [rng.normal(), rng.normal(), rng.normal()];
+                grains.push(Grain::unit(5 + grains.len() as u64, x).with_v(v).with_w(w));
+            }
+        }
+    }
+    let sbox = SimBox::new([0.0; 3], [l; 3], [true; 3]).unwrap();
+    sim(
+        &grains,
+        sbox,
+        LawParams::default(),
+        settings(1e-4, 0.1, [0.0; 3]),
+    )
+}
+
+#[test]
+fn vector_and_scalar_overlap_tests_agree_bitwise() {
+    for (name, make) in [
+        ("poured, polydisperse", (|| poured(1)) as fn() -> Simulation),
+        ("periodic, alike", periodic_alike),
+    ] {
+        let mut a = make();
+        let mut b = make();
+        b.set_vector_overlap(false);
+        a.run(400).unwrap();
+        b.run(400).unwrap();
+        let (fa, fb) = (fingerprint(&a), fingerprint(&b));
+        eprintln!(
+            "{name}: {} grains, {} pair contacts, bitwise equal: {}",
+            fa.0.len(),
+            fa.1.len(),
+            bits(&fa) == bits(&fb)
+        );
+        assert!(
+            fa.1.len() > fa.0.len() / 3,
+            "{name}: the system must be dense"
+        );
+        assert_eq!(
+            bits(&fa),
+            bits(&fb),
+            "{name}: vector and scalar paths differ"
+        );
+    }
+}
+
 #[test]
 fn snapshot_restore_continues_bitwise() {
     let n = 150;

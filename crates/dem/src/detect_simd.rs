@@ -1,0 +1,154 @@
+//! The overlap test of the pair phase on CPUs with AVX-512 (F, VL, BW): eight listed pairs
+//! per instruction, positions and radii gathered, and the touching pairs compressed into the
+//! next lanes of the batch (`vcompress`), with no branch per pair. The scalar loop in
+//! `pair_phase` does the same pair by pair; both produce the same lanes in the same order
+//! with the same arithmetic (separate multiplies and adds, never fused), so results are
+//! bitwise identical whichever runs (`tests/determinism.rs` compares them).
+
+use crate::law_batch::BATCH;
+use crate::pair_phase::{apply, transition, BlockOut, Ctx, Scratch};
+use crate::simulation::PhaseReport;
+use crate::vec3::V3;
+use std::arch::x86_64::*;
+
+/// Whether this CPU can run [`run_block`] (checked once, then cached).
+pub(crate) fn available() -> bool {
+    use std::sync::OnceLock;
+    static OK: OnceLock<bool> = OnceLock::new();
+    *OK.get_or_init(|| {
+        std::env::var_os("HOPPERFLOW_NO_SIMD").is_none()
+            && is_x86_feature_detected!("avx512f")
+            && is_x86_feature_detected!("avx512vl")
+            && is_x86_feature_detected!("avx512bw")
+    })
+}
+
+/// One block of the pair phase (see `pair_phase::run_block_scalar`, which this mirrors).
+///
+/// # Safety
+/// The CPU must have AVX-512 F, VL and BW, and `c.simd_ok` must hold: every partner index
+/// in `c.list` is below n = `c.x.len()` = `c.radius.len()`, and 3 n + 2 fits an `i32`. The
+/// gathers then read only inside `c.x` and `c.radius`; every other access below is a masked
+/// load of a slice's own elements or a store into the batch arrays at an offset of at most
+/// `BATCH - 8` (the batch is applied as soon as it holds more than `BATCH - 8` contacts).
+#[target_feature(enable = "avx512f,avx512vl,avx512bw")]
+pub(crate) unsafe fn run_block(
+    c: &Ctx,
+    o: &mut BlockOut,
+    sc: &mut Scratch,
+) -> (PhaseReport, Vec<V3>) {
+    let mut rep = PhaseReport::default();
+    let mut kept = Vec::new();
+    let list = c.list;
+    let (g0, g1) = (o.g0, o.g1);
+    let base = list.start[g0] as usize;
+    let end = list.start[g1] as usize;
+    let m = end - base;
+    let Scratch { batch: b, lanes } = sc;
+    let nbr = &list.nbr[base..end];
+    let owner = &c.owner[base..end];
+    let xp = c.x.as_ptr() as *const f64;
+    let rp = c.radius.as_ptr();
+    let mut half = [0.0; 3];
+    let mut len = [0.0; 3];
+    for a in 0..3 {
+        len[a] = c.sbox.length(a);
+        half[a] = 0.5 * len[a];
+    }
+    let periodic = c.sbox.periodic;
+    let step8 = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let mut n = 0usize;
+    let mut q = 0usize;
+    while q < m {
+        let rem = m - q;
+        let valid: __mmask8 = if rem >= 8 {
+            0xFF
+        } else {
+            ((1u32 << rem) - 1) as u8
+        };
+        // Masked-off lanes load index 0 (grain 0 exists: the block has a slot).
+        let jv = _mm256_maskz_loadu_epi32(valid, nbr.as_ptr().add(q) as *const i32);
+        let iv = _mm256_maskz_loadu_epi32(valid, owner.as_ptr().add(q) as *const i32);
+        let j3 = _mm256_add_epi32(_mm256_add_epi32(jv, jv), jv);
+        let i3 = _mm256_add_epi32(_mm256_add_epi32(iv, iv), iv);
+        let mut d = [_mm512_setzero_pd(); 3];
+        for (a, da) in d.iter_mut().enumerate() {
+            let xi = _mm512_i32gather_pd::<8>(i3, xp.add(a));
+            let xj = _mm512_i32gather_pd::<8>(j3, xp.add(a));
+            let mut v = _mm512_sub_pd(xi, xj);
+            if periodic[a] {
+                // As SimBox::delta: if d > L/2 { d -= L } else if d < -L/2 { d += L }.
+                let gt = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(v, _mm512_set1_pd(half[a]));
+                let lt = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(v, _mm512_set1_pd(-half[a])) & !gt;
+                let l = _mm512_set1_pd(len[a]);
+                v = _mm512_mask_sub_pd(v, gt, v, l);
+                v = _mm512_mask_add_pd(v, lt, v, l);
+            }
+            *da = v;
+        }
+        let rsq = _mm512_add_pd(
+            _mm512_add_pd(_mm512_mul_pd(d[0], d[0]), _mm512_mul_pd(d[1], d[1])),
+            _mm512_mul_pd(d[2], d[2]),
+        );
+        let ri = _mm512_i32gather_pd::<8>(iv, rp);
+        let rj = _mm512_i32gather_pd::<8>(jv, rp);
+        let radsum = _mm512_add_pd(ri, rj);
+        let touching = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(rsq, _mm512_mul_pd(radsum, radsum)) & valid;
+        let tb = _mm_maskz_loadu_epi8(valid as u16, o.touch.as_ptr().add(q) as *const i8);
+        let was = _mm_test_epi8_mask(tb, tb) as u8;
+        let changed = (touching ^ was) & valid;
+
+        let at = n;
+        _mm512_mask_compressstoreu_pd(b.del[0].as_mut_ptr().add(at), touching, d[0]);
+        _mm512_mask_compressstoreu_pd(b.del[1].as_mut_ptr().add(at), touching, d[1]);
+        _mm512_mask_compressstoreu_pd(b.del[2].as_mut_ptr().add(at), touching, d[2]);
+        _mm512_mask_compressstoreu_pd(b.rsq.as_mut_ptr().add(at), touching, rsq);
+        _mm512_mask_compressstoreu_pd(b.radsum.as_mut_ptr().add(at), touching, radsum);
+        _mm256_mask_compressstoreu_epi32(lanes.i.as_mut_ptr().add(at) as *mut i32, touching, iv);
+        _mm256_mask_compressstoreu_epi32(lanes.j.as_mut_ptr().add(at) as *mut i32, touching, jv);
+        let sv = _mm256_add_epi32(_mm256_set1_epi32(q as i32), step8);
+        _mm256_mask_compressstoreu_epi32(lanes.slot.as_mut_ptr().add(at) as *mut i32, touching, sv);
+        lanes.began[at..at + 8].fill(false);
+        if changed != 0 {
+            let mut dd = [[0.0f64; 8]; 3];
+            for a in 0..3 {
+                _mm512_storeu_pd(dd[a].as_mut_ptr(), d[a]);
+            }
+            #[allow(clippy::needless_range_loop)]
+            // l is a lane: it indexes three arrays and two masks
+            for l in 0..8 {
+                if changed >> l & 1 == 1 {
+                    let now = touching >> l & 1 == 1;
+                    let ls = q + l;
+                    let del = [dd[0][l], dd[1][l], dd[2][l]];
+                    transition(
+                        c,
+                        o,
+                        &mut rep,
+                        now,
+                        owner[ls] as usize,
+                        nbr[ls] as usize,
+                        ls,
+                        del,
+                    );
+                    if now {
+                        let below = (touching as u32) & ((1u32 << l) - 1);
+                        lanes.began[at + below.count_ones() as usize] = true;
+                    }
+                }
+            }
+        }
+        n += touching.count_ones() as usize;
+        if n > BATCH - 8 {
+            b.n = n;
+            apply(c, o, b, lanes, &mut rep, &mut kept);
+            n = 0;
+        }
+        q += 8;
+    }
+    if n > 0 {
+        b.n = n;
+        apply(c, o, b, lanes, &mut rep, &mut kept);
+    }
+    (rep, kept)
+}
