@@ -5,8 +5,8 @@
 //! with the same arithmetic (separate multiplies and adds, never fused), so results are
 //! bitwise identical whichever runs (`tests/determinism.rs` compares them).
 
-use crate::law_batch::BATCH;
-use crate::pair_phase::{apply, transition, BlockOut, Ctx, Scratch};
+use crate::law_batch::{Batch, BATCH};
+use crate::pair_phase::{apply, transition, BlockOut, Ctx, Hot, Lanes, Scratch};
 use crate::simulation::PhaseReport;
 use crate::vec3::V3;
 use std::arch::x86_64::*;
@@ -151,4 +151,66 @@ pub(crate) unsafe fn run_block(
         apply(c, o, b, lanes, &mut rep, &mut kept);
     }
     (rep, kept)
+}
+
+/// Fill the kinematic lanes of a batch (as `Batch::load`): eight contacts per instruction,
+/// velocities, spins and histories gathered by the lanes' grain and slot indices.
+///
+/// # Safety
+/// As [`run_block`]: the CPU has AVX-512 F and VL, `c.simd_ok` holds (so every grain index
+/// in `lanes` for the first `b.n` lanes is below the grain count: they come from the list),
+/// and every slot index of those lanes is below `hot.len()` (they are the block's own slots).
+/// Lanes from `b.n` on are masked off: nothing is read for them.
+#[target_feature(enable = "avx512f,avx512vl")]
+pub(crate) unsafe fn load_batch(c: &Ctx, hot: &[Hot], b: &mut Batch, lanes: &Lanes) {
+    let n = b.n.min(BATCH);
+    let vp = c.v.as_ptr() as *const f64;
+    let wp = c.omega.as_ptr() as *const f64;
+    let hp = hot.as_ptr() as *const f64;
+    let (rp, mp) = (c.radius.as_ptr(), c.mass.as_ptr());
+    let mut k = 0;
+    while k < n {
+        let rem = n - k;
+        let m: __mmask8 = if rem >= 8 {
+            0xFF
+        } else {
+            ((1u32 << rem) - 1) as u8
+        };
+        let iv = _mm256_maskz_loadu_epi32(m, lanes.i.as_ptr().add(k) as *const i32);
+        let jv = _mm256_maskz_loadu_epi32(m, lanes.j.as_ptr().add(k) as *const i32);
+        let sv = _mm256_maskz_loadu_epi32(m, lanes.slot.as_ptr().add(k) as *const i32);
+        let i3 = _mm256_add_epi32(_mm256_add_epi32(iv, iv), iv);
+        let j3 = _mm256_add_epi32(_mm256_add_epi32(jv, jv), jv);
+        // A `Hot` is four f64: s[0], s[1], s[2], impulse.
+        let s4 = _mm256_slli_epi32::<2>(sv);
+        let z = _mm512_setzero_pd();
+        let (ri, rj, mi, mj) = match c.uniform {
+            Some((r, ms)) => {
+                let (r, ms) = (_mm512_set1_pd(r), _mm512_set1_pd(ms));
+                (r, r, ms, ms)
+            }
+            None => (
+                _mm512_mask_i32gather_pd::<8>(z, m, iv, rp),
+                _mm512_mask_i32gather_pd::<8>(z, m, jv, rp),
+                _mm512_mask_i32gather_pd::<8>(z, m, iv, mp),
+                _mm512_mask_i32gather_pd::<8>(z, m, jv, mp),
+            ),
+        };
+        for a in 0..3 {
+            let vi = _mm512_mask_i32gather_pd::<8>(z, m, i3, vp.add(a));
+            let vj = _mm512_mask_i32gather_pd::<8>(z, m, j3, vp.add(a));
+            let wi = _mm512_mask_i32gather_pd::<8>(z, m, i3, wp.add(a));
+            let wj = _mm512_mask_i32gather_pd::<8>(z, m, j3, wp.add(a));
+            let s = _mm512_mask_i32gather_pd::<8>(z, m, s4, hp.add(a));
+            _mm512_storeu_pd(b.vr[a].as_mut_ptr().add(k), _mm512_sub_pd(vi, vj));
+            let ws = _mm512_add_pd(_mm512_mul_pd(wi, ri), _mm512_mul_pd(wj, rj));
+            _mm512_storeu_pd(b.wsum[a].as_mut_ptr().add(k), ws);
+            _mm512_storeu_pd(b.s[a].as_mut_ptr().add(k), s);
+        }
+        _mm512_storeu_pd(b.ri.as_mut_ptr().add(k), ri);
+        _mm512_storeu_pd(b.rj.as_mut_ptr().add(k), rj);
+        _mm512_storeu_pd(b.mi.as_mut_ptr().add(k), mi);
+        _mm512_storeu_pd(b.mj.as_mut_ptr().add(k), mj);
+        k += 8;
+    }
 }

@@ -49,6 +49,8 @@ pub struct Batch {
     /// n x F_t (the torque on body k is -R_k times this).
     pub tq: [[f64; BATCH]; 3],
     pub fnorm: [f64; BATCH],
+    /// Whether some lane overlaps by more than the limit given to [`Batch::evaluate`].
+    pub overlapping: bool,
 }
 
 impl Default for Batch {
@@ -73,6 +75,7 @@ impl Default for Batch {
             f: [z; 3],
             tq: [z; 3],
             fnorm: z,
+            overlapping: false,
         }
     }
 }
@@ -94,6 +97,7 @@ impl Batch {
         dt: f64,
         update: bool,
         uniform: Option<(f64, f64)>,
+        overlap_limit: f64,
     ) {
         let c = Consts {
             kn: p.kn,
@@ -104,6 +108,7 @@ impl Batch {
             dt,
             update,
             eff: uniform.map(|(r, m)| (r * r / (r + r), m * m / (m + m))),
+            olim: overlap_limit,
         };
         #[cfg(target_arch = "x86_64")]
         {
@@ -211,6 +216,8 @@ struct Consts {
     update: bool,
     /// (R_eff, m_eff) of every lane, when all grains are alike.
     eff: Option<(f64, f64)>,
+    /// A lane overlaps too much if delta > olim min(R_i, R_j).
+    olim: f64,
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -249,6 +256,8 @@ fn evaluate_lanes<const UNIFORM: bool, const NO_GT: bool>(b: &mut Batch, c: &Con
     let (kn, kt, gn, gt, mu, dt, update) = (c.kn, c.kt, c.gn, c.gt, c.mu, c.dt, c.update);
     let (reff0, meff0) = c.eff.unwrap_or((0.0, 0.0));
     let kt_pos = kt > 0.0;
+    let real = b.n;
+    let mut over = false;
     for k in 0..n {
         let del = [b.del[0][k], b.del[1][k], b.del[2][k]];
         let vr = [b.vr[0][k], b.vr[1][k], b.vr[2][k]];
@@ -330,12 +339,14 @@ fn evaluate_lanes<const UNIFORM: bool, const NO_GT: bool>(b: &mut Batch, c: &Con
             b.f[a][k] = del[a] * ccel + fs[a];
             b.tq[a][k] = tq[a] * rinv;
         }
+        over |= (k < real) & (delta > c.olim * b.ri[k].min(b.rj[k]));
         b.reff[k] = reff;
         b.meff[k] = meff;
         b.r[k] = r;
         b.delta[k] = delta;
         b.fnorm[k] = ccel * r;
     }
+    b.overlapping = over;
 }
 
 #[cfg(test)]
@@ -423,7 +434,7 @@ mod tests {
             let input = b.clone();
             for uniform in [None, Some((0.5, 0.52))] {
                 let mut b = input.clone();
-                b.evaluate(&law, 0.5, 1e-4, update, uniform);
+                b.evaluate(&law, 0.5, 1e-4, update, uniform, 0.1);
                 slid = 0;
                 for (k, (o, s2)) in want.iter().enumerate() {
                     for a in 0..3 {

@@ -338,6 +338,14 @@ pub(crate) fn apply(
     kept: &mut Vec<V3>,
 ) {
     // The rest of each touching contact's input.
+    #[cfg(target_arch = "x86_64")]
+    if c.simd_ok && detect_simd::available() {
+        // SAFETY: `simd_ok` (see `Ctx`) bounds the lanes' grain indices, which come from
+        // the list, and their slots are the block's own (below `o.hot.len()`); the CPU has
+        // the features (checked on this line).
+        unsafe { detect_simd::load_batch(c, o.hot, b, lanes) };
+        return evaluate_and_apply(c, o, b, lanes, rep, kept);
+    }
     let g = Grains {
         v: c.v,
         omega: c.omega,
@@ -346,15 +354,36 @@ pub(crate) fn apply(
         uniform: c.uniform,
     };
     b.load(&g, &lanes.i, &lanes.j, o.hot, &lanes.slot);
-    b.evaluate(c.law, c.law.mu, c.dt, c.update, c.uniform);
-    let (g0, g1) = (o.g0, o.g1);
+    evaluate_and_apply(c, o, b, lanes, rep, kept);
+}
+
+/// Evaluate a loaded batch and apply it in contact order.
+fn evaluate_and_apply(
+    c: &Ctx,
+    o: &mut BlockOut,
+    b: &mut Batch,
+    lanes: &Lanes,
+    rep: &mut PhaseReport,
+    kept: &mut Vec<V3>,
+) {
+    b.evaluate(
+        c.law,
+        c.law.mu,
+        c.dt,
+        c.update,
+        c.uniform,
+        c.max_overlap * 2.0,
+    );
     for k in 0..b.n.min(BATCH) {
-        let (i, j) = (lanes.i[k] as usize, lanes.j[k] as usize);
         let h = &mut o.hot[lanes.slot[k] as usize];
         h.s = [b.s[0][k], b.s[1][k], b.s[2][k]];
         if c.update {
             h.impulse += b.fnorm[k] * c.dt;
         }
+    }
+    let (g0, g1) = (o.g0, o.g1);
+    for k in 0..b.n.min(BATCH) {
+        let (i, j) = (lanes.i[k] as usize, lanes.j[k] as usize);
         let f = [b.f[0][k], b.f[1][k], b.f[2][k]];
         let tq = [b.tq[0][k], b.tq[1][k], b.tq[2][k]];
         let began = lanes.began[k];
@@ -363,7 +392,8 @@ pub(crate) fn apply(
         }
         let (ri, rj) = (b.ri[k], b.rj[k]);
         let delta = b.delta[k];
-        if delta > c.max_overlap * 2.0 * ri.min(rj) {
+        // (`overlapping` says whether any lane of the batch passes this test.)
+        if b.overlapping && delta > c.max_overlap * 2.0 * ri.min(rj) {
             let ratio = delta / (2.0 * ri.min(rj));
             let idj = c.id[j];
             rep.note(ratio, i, || {
