@@ -962,8 +962,9 @@ impl Simulation {
             .par_iter()
             .zip(self.wall_hist.par_iter_mut())
             .zip(self.wall_out.par_iter_mut())
-            .map(|((c, h), o)| {
-                let mut rep = PhaseReport::default();
+            // One report per run of candidates, not per candidate; fold then reduce keep the
+            // candidates' order, so the first of equally bad contacts is the one reported.
+            .fold(PhaseReport::default, |mut rep, ((c, h), o)| {
                 let k = c.grain as usize;
                 let (wid, wall) = &walls[c.slot as usize];
                 let ri = p.radius[k];

@@ -265,7 +265,12 @@ impl Wall {
                 let k = facet as usize;
                 let nseg = profile.len() - 1;
                 let (a, b) = (profile[k], profile[k + 1]);
-                let (t, _, _, d) = seg_foot(a, b, rho, z);
+                let (t, rc, zc, d) = seg_foot(a, b, rho, z);
+                // Out of reach whatever the end conditions below (most candidates, most
+                // steps): decided before the costlier tests of the segment's ends.
+                if d >= cutoff {
+                    return None;
+                }
                 if t > 1.0 {
                     // Beyond the top end: a contact only with a free rim.
                     if k + 1 != nseg {
@@ -301,11 +306,7 @@ impl Wall {
                         return None;
                     }
                 }
-                if d >= cutoff {
-                    return None;
-                }
                 let rim = !(0.0..=1.0).contains(&t);
-                let (_, rc, zc, _) = seg_foot(a, b, rho, z);
                 let dr = rho - rc;
                 let dz = z - zc;
                 // Unit radial direction (any horizontal one on the axis itself).
