@@ -57,18 +57,30 @@ impl PairMem {
     }
 }
 
-impl FromIterator<ContactHist> for PairMem {
-    fn from_iter<T: IntoIterator<Item = ContactHist>>(it: T) -> Self {
-        let mut m = PairMem::default();
-        for h in it {
-            m.hot.push(Hot {
-                s: h.s,
-                impulse: h.impulse,
-            });
-            m.start.push(h.start_step);
-            m.touch.push(h.touching);
-        }
-        m
+impl rayon::iter::FromParallelIterator<ContactHist> for PairMem {
+    /// Straight into the three arrays (no intermediate array of whole records: this runs at
+    /// every neighbor build, and its peak memory is the run's).
+    fn from_par_iter<I>(it: I) -> Self
+    where
+        I: rayon::iter::IntoParallelIterator<Item = ContactHist>,
+    {
+        use rayon::iter::ParallelIterator;
+        let ((hot, start), touch): ((Vec<Hot>, Vec<u64>), Vec<bool>) = it
+            .into_par_iter()
+            .map(|h| {
+                (
+                    (
+                        Hot {
+                            s: h.s,
+                            impulse: h.impulse,
+                        },
+                        h.start_step,
+                    ),
+                    h.touching,
+                )
+            })
+            .unzip();
+        PairMem { hot, start, touch }
     }
 }
 

@@ -749,8 +749,6 @@ impl Simulation {
                     .map(move |slot| (i, list.nbr[slot] as usize))
             })
             .map(|(i, j)| pairs.get(id[i], id[j]))
-            .collect::<Vec<_>>()
-            .into_iter()
             .collect();
 
         // Wall candidates: grains within R + skin of a facet, sorted by grain then wall.
