@@ -35,37 +35,6 @@ impl HalfList {
     }
 }
 
-/// For the deterministic gather: for grain k, the slots of the pairs in which k is the
-/// second grain (partner index < k), in ascending partner index. (The pairs in which k is
-/// the first grain are its own list, summed where they are evaluated.)
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Incidence {
-    pub start: Vec<u32>,
-    pub slot: Vec<u32>,
-}
-
-impl Incidence {
-    pub fn build(list: &HalfList, n: usize) -> Self {
-        let mut start = vec![0u32; n + 1];
-        for &j in &list.nbr {
-            start[j as usize + 1] += 1;
-        }
-        for k in 0..n {
-            start[k + 1] += start[k];
-        }
-        let mut fill: Vec<u32> = start[..n].to_vec();
-        let mut slot = vec![0u32; list.nbr.len()];
-        for i in 0..n {
-            for p in list.start[i] as usize..list.start[i + 1] as usize {
-                let j = list.nbr[p] as usize;
-                slot[fill[j] as usize] = p as u32;
-                fill[j] += 1;
-            }
-        }
-        Self { start, slot }
-    }
-}
-
 /// A uniform grid of cells at least `cell` wide covering the box.
 #[derive(Debug, Clone)]
 struct Grid {
@@ -244,15 +213,26 @@ mod tests {
     use super::*;
 
     #[test]
-    fn incidence_orders_partners() {
-        let list = HalfList {
-            start: vec![0, 2, 3, 3],
-            nbr: vec![1, 2, 2],
-        };
-        let inc = Incidence::build(&list, 3);
-        // pairs: slot 0 = (0, 1), slot 1 = (0, 2), slot 2 = (1, 2). Grain 0 is never second;
-        // grain 1 is second in slot 0; grain 2 in slots 1 and 2, by ascending partner.
-        assert_eq!(inc.start, vec![0, 0, 1, 3]);
-        assert_eq!(inc.slot, vec![0, 1, 2]);
+    fn cell_order_sorts_by_cell_with_z_slowest() {
+        let b = SimBox::new([0.0; 3], [10.0; 3], [false, false, true]).unwrap();
+        // Grains given top to bottom: the order must put the lowest z first.
+        let x: Vec<V3> = (0..50)
+            .map(|k| {
+                let k = k as f64;
+                [(k * 3.7) % 10.0, (k * 1.3) % 10.0, 9.9 - k * 0.19]
+            })
+            .collect();
+        let r = vec![0.5; x.len()];
+        let perm = cell_order(&b, &x, &r, 0.2);
+        let mut seen = perm.clone();
+        seen.sort_unstable();
+        assert_eq!(seen, (0..x.len()).collect::<Vec<_>>(), "a permutation");
+        let grid = Grid::new(&b, 1.2);
+        let keys: Vec<usize> = perm.iter().map(|&k| grid.flat(grid.coord(x[k]))).collect();
+        assert!(keys.windows(2).all(|w| w[0] <= w[1]), "cell keys ascend");
+        assert!(
+            x[perm[0]][2] < x[perm[x.len() - 1]][2],
+            "z is the slowest axis"
+        );
     }
 }
