@@ -96,40 +96,65 @@ pub(crate) struct Spill {
 }
 
 /// The work blocks of the pair phase, fixed at each neighbor build.
+///
+/// A block's spill has one entry per distinct grain beyond the block that one of its pairs
+/// reaches (sorted by grain), not one per grain of the index range up to the farthest
+/// partner: in a large system the grains a block reaches in the next layer of cells lie a
+/// whole layer away in memory order, and a dense window would be mostly empty.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct Blocks {
     /// Grain ranges [g0, g1).
     pub range: Vec<(usize, usize)>,
-    /// Block b's spill covers grains g1_b .. g1_b + len, stored at
-    /// `spill[spill_start[b]..spill_start[b + 1]]`.
+    /// Block b's spill entries are `spill_start[b]..spill_start[b + 1]`, for the grains
+    /// `target[spill_start[b]..spill_start[b + 1]]` (ascending).
     pub spill_start: Vec<usize>,
+    pub target: Vec<u32>,
+    /// Per list slot whose partner lies beyond its block: the index of the partner's entry
+    /// within the block's spill (unused for the other slots).
+    pub spill_pos: Vec<u32>,
     /// For each block, the earlier blocks whose spill reaches into it, ascending.
     pub sources: Vec<Vec<u32>>,
 }
 
 impl Blocks {
     pub fn build(list: &HalfList, n: usize, block: usize) -> Self {
+        use rayon::prelude::*;
         let range: Vec<(usize, usize)> = (0..n)
             .step_by(block)
             .map(|g0| (g0, (g0 + block).min(n)))
             .collect();
+        // Per block: its distinct far partners, and each far slot's position among them.
+        let per_block: Vec<(Vec<u32>, Vec<u32>)> = range
+            .par_iter()
+            .map(|&(g0, g1)| {
+                let (s0, s1) = (list.start[g0] as usize, list.start[g1] as usize);
+                let nbr = &list.nbr[s0..s1];
+                let mut far: Vec<u32> = nbr.iter().copied().filter(|&j| j as usize >= g1).collect();
+                far.sort_unstable();
+                far.dedup();
+                let pos = nbr
+                    .iter()
+                    .map(|&j| {
+                        if (j as usize) < g1 {
+                            0
+                        } else {
+                            far.binary_search(&j).map_or(0, |p| p as u32)
+                        }
+                    })
+                    .collect();
+                (far, pos)
+            })
+            .collect();
         let mut spill_start = Vec::with_capacity(range.len() + 1);
         spill_start.push(0);
+        let mut target = Vec::new();
+        let mut spill_pos = Vec::with_capacity(list.nbr.len());
         let mut reach = Vec::with_capacity(range.len());
-        for &(g0, g1) in &range {
-            let slots = list.start[g0] as usize..list.start[g1] as usize;
-            // Partners ascend within a grain's list; the block's farthest partner is the
-            // largest of its grains' last partners.
-            let jmax = (g0..g1)
-                .filter(|&i| list.start[i + 1] > list.start[i])
-                .map(|i| list.nbr[list.start[i + 1] as usize - 1] as usize)
-                .max();
-            let len = match jmax {
-                Some(j) if !slots.is_empty() && j >= g1 => j + 1 - g1,
-                _ => 0,
-            };
-            reach.push(g1 + len);
-            spill_start.push(spill_start.last().copied().unwrap_or(0) + len);
+        for (far, pos) in per_block {
+            reach.push(far.last().map_or(0, |&j| j as usize + 1));
+            target.extend_from_slice(&far);
+            spill_start.push(target.len());
+            spill_pos.extend_from_slice(&pos);
         }
         let sources = range
             .iter()
@@ -144,12 +169,14 @@ impl Blocks {
         Self {
             range,
             spill_start,
+            target,
+            spill_pos,
             sources,
         }
     }
 
     pub fn spill_len(&self) -> usize {
-        self.spill_start.last().copied().unwrap_or(0)
+        self.target.len()
     }
 }
 
@@ -199,6 +226,8 @@ pub(crate) struct BlockOut<'a> {
     pub coll: &'a mut [u32],
     pub began: &'a mut [bool],
     pub spill: &'a mut [Spill],
+    /// Per slot of the block with a partner beyond it, that partner's spill entry.
+    pub spill_pos: &'a [u32],
 }
 
 /// Which contact each lane of a batch is.
@@ -429,7 +458,7 @@ fn evaluate_and_apply(
                 o.began[lj] = true;
             }
         } else {
-            let sp = &mut o.spill[j - g1];
+            let sp = &mut o.spill[o.spill_pos[lanes.slot[k] as usize] as usize];
             sp.f = sub(sp.f, f);
             sp.t = add(sp.t, tq);
             sp.nbegan += began as u32;
@@ -478,16 +507,17 @@ pub(crate) fn add_spills(
 ) -> Vec<u32> {
     let mut nbegan = Vec::new();
     let g0 = blocks.range[bi].0;
+    let g1 = g0 + f.len();
     for &b in &blocks.sources[bi] {
         let b = b as usize;
-        // Block b's spill covers grains lo.. lo + s.len().
-        let lo = blocks.range[b].1;
-        let s = &spill[blocks.spill_start[b]..blocks.spill_start[b + 1]];
-        let from = lo.max(g0);
-        let to = (lo + s.len()).min(g0 + f.len());
-        for k in from..to {
-            let sp = &s[k - lo];
-            let l = k - g0;
+        let (e0, e1) = (blocks.spill_start[b], blocks.spill_start[b + 1]);
+        let tg = &blocks.target[e0..e1];
+        let s = &spill[e0..e1];
+        // The entries of block b for this block's grains (targets ascend).
+        let from = tg.partition_point(|&k| (k as usize) < g0);
+        let to = tg.partition_point(|&k| (k as usize) < g1);
+        for (&k, sp) in tg[from..to].iter().zip(&s[from..to]) {
+            let l = k as usize - g0;
             f[l] = add(f[l], sp.f);
             t[l] = add(t[l], sp.t);
             if sp.nbegan > 0 {

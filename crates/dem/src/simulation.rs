@@ -860,6 +860,8 @@ impl Simulation {
                 let (coll, cr) = std::mem::take(&mut c_rest).split_at_mut(g1 - g0);
                 let (began, br) = std::mem::take(&mut b_rest).split_at_mut(g1 - g0);
                 let (spill, sr) = std::mem::take(&mut s_rest).split_at_mut(slen);
+                let spill_pos =
+                    &self.blocks.spill_pos[list.start[g0] as usize..list.start[g1] as usize];
                 (
                     h_rest, st_rest, p_rest, f_rest, t_rest, c_rest, b_rest, s_rest,
                 ) = (hr, str_, ptr, fr, tr, cr, br, sr);
@@ -874,6 +876,7 @@ impl Simulation {
                     coll,
                     began,
                     spill,
+                    spill_pos,
                 });
             }
         }
