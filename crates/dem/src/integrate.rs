@@ -27,18 +27,25 @@ struct Drift {
     dtfrot: f64,
     z0: f64,
     trigger: f64,
+    /// Apply the previous step's closing half kick first (see [`initial_integrate_step`]).
+    owed: bool,
 }
 
 /// First half: v += dt/2 F/m, w += dt/2 T/I, x += dt v, in one pass that also tests the
 /// displacement since the last neighbor build (`x_ref`, squared distance `trigger`) and,
 /// with `plane = Some(z0)`, counts grains whose drift takes them from z >= z0 to z < z0
 /// (incrementing their `Particles::passes`).
+///
+/// With `owed`, the previous step's closing half kick ([`final_integrate`]) is applied first
+/// in the same pass: the forces have not changed since, so the result is bitwise that of
+/// the two passes, with one read of the grains instead of two.
 pub fn initial_integrate_step(
     p: &mut Particles,
     dt: f64,
     x_ref: &[V3],
     trigger: f64,
     plane: Option<f64>,
+    owed: bool,
 ) -> DriftReport {
     let dtf = 0.5 * dt;
     let k = Drift {
@@ -52,6 +59,7 @@ pub fn initial_integrate_step(
         } else {
             f64::NEG_INFINITY
         },
+        owed,
     };
     let have_ref = x_ref.len() == p.x.len();
     let n = p.x.len();
@@ -174,6 +182,12 @@ fn drift_chunk(
         let dtfm = k.dtf / m;
         let dtirot = k.dtfrot / (r * r * m);
         let z_old = x[2];
+        if k.owed {
+            for a in 0..3 {
+                v[a] += dtfm * f[a];
+                w[a] += dtirot * t[a];
+            }
+        }
         for a in 0..3 {
             v[a] += dtfm * f[a];
             x[a] += k.dt * v[a];

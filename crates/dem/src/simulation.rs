@@ -571,7 +571,10 @@ impl Simulation {
                 self.setup()?;
             }
             for k in 0..nsteps {
-                self.step_once(k + 1 == nsteps)?;
+                let last = k + 1 == nsteps;
+                // A failed step returns before its closing kick either way: the state on
+                // error is the same as with unfused kicks (mid-step, as documented).
+                self.step_once(last, k > 0, !last)?;
             }
             Ok(())
         })
@@ -587,7 +590,10 @@ impl Simulation {
 
     /// One step; `keep` keeps each contact's force for the diagnostics (the last step of a
     /// `run`).
-    fn step_once(&mut self, keep: bool) -> Result<()> {
+    /// `owed`: the previous step's closing half kick is still to be applied (it is fused
+    /// into this step's drift); `defer`: leave this step's closing half kick to the next
+    /// step (every step of a `run` but its last, so that between runs the state is whole).
+    fn step_once(&mut self, keep: bool, owed: bool, defer: bool) -> Result<()> {
         let dt = self.set.dt;
         let t0 = std::time::Instant::now();
         let trigger = 0.25 * self.set.skin * self.set.skin;
@@ -597,6 +603,7 @@ impl Simulation {
             &self.x_ref,
             trigger,
             self.flow_plane,
+            owed,
         );
         self.n_passed += drift.crossings;
         let rebuild = self.force_rebuild || drift.moved;
@@ -608,7 +615,9 @@ impl Simulation {
         let t2 = std::time::Instant::now();
         self.compute_forces(true, keep)?;
         let t3 = std::time::Instant::now();
-        integrate::final_integrate(&mut self.p, dt);
+        if !defer {
+            integrate::final_integrate(&mut self.p, dt);
+        }
         self.step += 1;
         self.time += dt;
         let t4 = std::time::Instant::now();
