@@ -156,6 +156,9 @@ pub fn build_half_list(b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> HalfL
         items[fill[c] as usize] = i as u32;
         fill[c] += 1;
     }
+    if cells.windows(2).all(|w| w[0] <= w[1]) {
+        return half_list_sorted(b, x, radius, skin, &grid, &cstart);
+    }
     let lists: Vec<Vec<u32>> = (0..n)
         .into_par_iter()
         .map_init(Vec::new, |stencil, i| {
@@ -189,6 +192,76 @@ pub fn build_half_list(b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> HalfL
     let mut nbr = Vec::with_capacity(total as usize);
     for l in lists {
         nbr.extend_from_slice(&l);
+    }
+    HalfList { start, nbr }
+}
+
+/// The half list when the grains are already in cell order (as the engine keeps them): a
+/// cell's grains are then one index range, every partner j > i of a grain lies in its own
+/// cell after it or in a neighbor cell of larger flat index, and visiting those cells in
+/// ascending order yields the partners already sorted. Half the distance tests of the
+/// general path, one stencil per cell instead of per grain, no per-grain allocation; the
+/// same list.
+fn half_list_sorted(
+    b: &SimBox,
+    x: &[V3],
+    radius: &[f64],
+    skin: f64,
+    grid: &Grid,
+    cstart: &[u32],
+) -> HalfList {
+    let nc = grid.n_cells();
+    let chunks: Vec<(Vec<u32>, Vec<u32>)> = (0..nc)
+        .into_par_iter()
+        .with_min_len(64)
+        .fold(
+            || (Vec::new(), Vec::new(), Vec::new()),
+            |(mut counts, mut nbr, mut stencil), c| {
+                let (c0, c1) = (cstart[c] as usize, cstart[c + 1] as usize);
+                if c0 == c1 {
+                    return (counts, nbr, stencil);
+                }
+                let cc = [
+                    c % grid.dims[0],
+                    (c / grid.dims[0]) % grid.dims[1],
+                    c / (grid.dims[0] * grid.dims[1]),
+                ];
+                grid.stencil(cc, &mut stencil);
+                for i in c0..c1 {
+                    let xi = x[i];
+                    let ri = radius[i];
+                    let before = nbr.len();
+                    let test = |j: usize, nbr: &mut Vec<u32>| {
+                        let d = b.delta(xi, x[j]);
+                        let cut = ri + radius[j] + skin;
+                        if dot(d, d) < cut * cut {
+                            nbr.push(j as u32);
+                        }
+                    };
+                    for j in i + 1..c1 {
+                        test(j, &mut nbr);
+                    }
+                    for &c2 in stencil.iter().filter(|&&c2| c2 > c) {
+                        for j in cstart[c2] as usize..cstart[c2 + 1] as usize {
+                            test(j, &mut nbr);
+                        }
+                    }
+                    counts.push((nbr.len() - before) as u32);
+                }
+                (counts, nbr, stencil)
+            },
+        )
+        .map(|(counts, nbr, _)| (counts, nbr))
+        .collect();
+    let total: usize = chunks.iter().map(|c| c.1.len()).sum();
+    let mut start = Vec::with_capacity(x.len() + 1);
+    start.push(0u32);
+    let mut nbr = Vec::with_capacity(total);
+    for (counts, part) in chunks {
+        for k in counts {
+            start.push(start.last().copied().unwrap_or(0) + k);
+        }
+        nbr.extend_from_slice(&part);
     }
     HalfList { start, nbr }
 }

@@ -749,16 +749,8 @@ impl Simulation {
             _ => None,
         };
         self.spill = vec![Spill::default(); self.blocks.spill_len()];
+        self.pair_mem = attach_pairs(&self.list, &self.p.id, pairs);
         let id = &self.p.id;
-        let list = &self.list;
-        self.pair_mem = (0..n)
-            .into_par_iter()
-            .flat_map_iter(|i| {
-                (list.start[i] as usize..list.start[i + 1] as usize)
-                    .map(move |slot| (i, list.nbr[slot] as usize))
-            })
-            .map(|(i, j)| pairs.get(id[i], id[j]))
-            .collect();
 
         // Wall candidates: grains within R + skin of a facet, sorted by grain then wall.
         let walls_ref = &self.walls;
@@ -1371,4 +1363,90 @@ impl Simulation {
         self.p.force = saved_f;
         self.p.torque = saved_t;
     }
+}
+
+/// The grain index of each id: a dense table when ids are compact (the usual 1..N), else a
+/// sorted table searched by halves.
+enum IdIndex {
+    Dense(Vec<u32>),
+    Sorted(Vec<(u64, u32)>),
+}
+
+impl IdIndex {
+    fn new(id: &[u64]) -> Self {
+        let max = id.iter().copied().max().unwrap_or(0);
+        if max < 4 * id.len() as u64 + 1024 {
+            let mut t = vec![u32::MAX; max as usize + 1];
+            for (k, &i) in id.iter().enumerate() {
+                t[i as usize] = k as u32;
+            }
+            IdIndex::Dense(t)
+        } else {
+            let mut t: Vec<(u64, u32)> =
+                id.iter().enumerate().map(|(k, &i)| (i, k as u32)).collect();
+            t.sort_unstable();
+            IdIndex::Sorted(t)
+        }
+    }
+
+    fn get(&self, i: u64) -> Option<usize> {
+        match self {
+            IdIndex::Dense(t) => t
+                .get(i as usize)
+                .copied()
+                .filter(|&k| k != u32::MAX)
+                .map(|k| k as usize),
+            IdIndex::Sorted(t) => t
+                .binary_search_by_key(&i, |e| e.0)
+                .ok()
+                .map(|p| t[p].1 as usize),
+        }
+    }
+}
+
+/// Carry contact records (keyed by ids) into the slots of a new list: each record finds its
+/// two grains by id and its slot among the first grain's partners (few, sorted), instead of
+/// every slot searching the records. A record whose pair is not in the list is dropped (it
+/// cannot touch); every other slot starts fresh. The history is oriented for the slot's
+/// first grain, as `PairStore::get` gives it.
+fn attach_pairs(list: &HalfList, id: &[u64], pairs: PairStore) -> PairMem {
+    let m = list.nbr.len();
+    let mut mem = PairMem {
+        hot: vec![Hot::default(); m],
+        start: vec![0; m],
+        touch: vec![false; m],
+    };
+    let records = pairs.into_inner();
+    if records.is_empty() {
+        return mem;
+    }
+    let index = IdIndex::new(id);
+    for r in records {
+        let (Some(ia), Some(ib)) = (index.get(r.id_a), index.get(r.id_b)) else {
+            continue;
+        };
+        let (i, j, h) = if ia < ib {
+            (ia, ib, r.hist)
+        } else {
+            (
+                ib,
+                ia,
+                ContactHist {
+                    s: crate::vec3::neg(r.hist.s),
+                    ..r.hist
+                },
+            )
+        };
+        let (s0, s1) = (list.start[i] as usize, list.start[i + 1] as usize);
+        if let Ok(p) = list.nbr[s0..s1].binary_search(&(j as u32)) {
+            let slot = s0 + p;
+            mem.hot[slot] = Hot {
+                s: h.s,
+                impulse: h.impulse,
+            };
+            mem.start[slot] = h.start_step;
+            mem.touch[slot] = h.touching;
+        }
+    }
+    mem
 }

@@ -7,7 +7,7 @@
 
 mod common;
 use common::{norm, SplitMix, V3};
-use dem::neighbor::{brute_force_pairs, build_half_list};
+use dem::neighbor::{brute_force_pairs, build_half_list, cell_order};
 use dem::SimBox;
 use proptest::prelude::*;
 
@@ -74,7 +74,17 @@ fn config(
     (b, x, radius, skin)
 }
 
+/// The list must equal the brute force both for the grains as given and in cell order (the
+/// engine's order at every build, which takes the builder's sorted path).
 fn check(b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> Result<(), TestCaseError> {
+    check_order(b, x, radius, skin)?;
+    let perm = cell_order(b, x, radius, skin);
+    let xs: Vec<V3> = perm.iter().map(|&k| x[k]).collect();
+    let rs: Vec<f64> = perm.iter().map(|&k| radius[k]).collect();
+    check_order(b, &xs, &rs, skin)
+}
+
+fn check_order(b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> Result<(), TestCaseError> {
     let list = build_half_list(b, x, radius, skin);
     prop_assert_eq!(list.start.len(), x.len() + 1);
     let got = list.pairs();
