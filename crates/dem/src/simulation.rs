@@ -1044,14 +1044,28 @@ impl Simulation {
                 rep
             })
             .reduce(PhaseReport::default, PhaseReport::merge);
-        for (c, o) in self.wall_cand.iter().zip(&self.wall_out) {
-            let k = c.grain as usize;
-            let r = self.p.radius[k];
-            let f = &mut self.p.force[k];
-            *f = add(*f, o.f);
-            let t = &mut self.p.torque[k];
-            *t = [t[0] - r * o.tq[0], t[1] - r * o.tq[1], t[2] - r * o.tq[2]];
-        }
+        // Applied by blocks of grains in parallel; within a grain, in candidate order.
+        let cand = &self.wall_cand;
+        let wall_out = &self.wall_out;
+        let radius = &self.p.radius;
+        self.p
+            .force
+            .par_chunks_mut(BLOCK)
+            .zip(self.p.torque.par_chunks_mut(BLOCK))
+            .enumerate()
+            .for_each(|(b, (fc, tc))| {
+                let k0 = b * BLOCK;
+                let c0 = cand.partition_point(|c| (c.grain as usize) < k0);
+                let c1 = cand.partition_point(|c| (c.grain as usize) < k0 + fc.len());
+                for (c, o) in cand[c0..c1].iter().zip(&wall_out[c0..c1]) {
+                    let k = c.grain as usize;
+                    let r = radius[k];
+                    let f = &mut fc[k - k0];
+                    *f = add(*f, o.f);
+                    let t = &mut tc[k - k0];
+                    *t = [t[0] - r * o.tq[0], t[1] - r * o.tq[1], t[2] - r * o.tq[2]];
+                }
+            });
 
         let t_walls = std::time::Instant::now();
         self.timings.pairs += (t_pairs - t_start).as_secs_f64();
