@@ -5,9 +5,11 @@ physics of ../shared/reference/lammps_hopper_flow.in: plate removed, r_f = 3 d, 
 (LAMMPS K_n = 4e5), dt = 1e-4, gravity, periodic z, flowing.
 
 Each measurement runs in its own subprocess (so that peak memory is that process's own), the
-two codes alternating, and times only the stepping loop (LAMMPS' "Loop time", hopperflow's
-``Simulation.run``). Prints grain-steps per second of each, their ratio, and the peak
-resident memory per grain of each process, and ends with the line scripts read:
+codes alternating, and times only the stepping loop (LAMMPS' "Loop time", hopperflow's
+``Simulation.run``). On 2 threads LAMMPS runs both ways, 2 OpenMP threads and 2 MPI ranks
+(``mpiexec -n 2 lmp``, each rank's peak memory measured by /usr/bin/time and summed), and
+the faster is the one compared. Prints grain-steps per second of each, their ratio, and the
+peak resident memory per grain of each, and ends with the line scripts read:
 
     ratio hopperflow/lammps grain-steps/s: 1 thread X.XX, 2 threads Y.YY
 
@@ -19,10 +21,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("HOPPERFLOW_SHARED", ROOT.parent / "shared"))
@@ -80,6 +84,26 @@ def _run_child(code: str, args: list[str], env: dict[str, str]) -> tuple[dict[st
     return json.loads(out.strip().splitlines()[-1]), float(usage.ru_maxrss) * 1024.0
 
 
+def _run_lammps_mpi(folder: str, steps: int, rf: str, log: str, env: dict[str, str]) -> tuple[dict[str, float], float]:
+    """LAMMPS' own executable on 2 MPI ranks; return its loop time and the summed peak RSS."""
+    venv_bin = Path(sys.executable).parent
+    mpiexec, lmp = venv_bin / "mpiexec", venv_bin / "lmp"
+    if not (mpiexec.exists() and lmp.exists() and Path("/usr/bin/time").exists()):
+        raise FileNotFoundError("mpiexec, lmp or /usr/bin/time missing")
+    cmd = [str(mpiexec), "-n", "2", "/usr/bin/time", "-f", "maxrss_kb %M", str(lmp), "-in",
+           "lammps_hopper_flow.in", "-var", "rf", rf, "-var", "steps", str(steps), "-log", log,
+           "-screen", "none", "-nocite"]
+    proc = subprocess.run(cmd, cwd=folder, env=dict(env, OMP_NUM_THREADS="1"), capture_output=True,
+                          text=True, check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"LAMMPS on 2 MPI ranks failed:\n{proc.stderr[-3000:]}")
+    rss = sum(float(k) * 1024.0 for k in re.findall(r"maxrss_kb (\d+)", proc.stderr))
+    text = Path(log).read_text()
+    loop = float(re.findall(r"Loop time of ([0-9.eE+-]+) on", text)[-1])
+    n = int(re.findall(r"with (\d+) atoms", text)[-1])
+    return {"loop": loop, "n": n}, rss
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=5000, help="steps per run (at least 5000 for the report)")
@@ -91,33 +115,50 @@ def main() -> None:
         raise SystemExit(f"reference packing not found: {DATA} (set HOPPERFLOW_SHARED)")
     env = dict(os.environ)
     env.setdefault("OMP_NUM_THREADS", "1")
-    results: dict[str, dict[str, float]] = {}
+    results: dict[str, dict[str, Any]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name in (DATA.name, INPUT.name):
             os.symlink(SHARED / "reference" / name, Path(tmp) / name)
         for threads in (1, 2):
             best: dict[str, tuple[float, float]] = {}
+            codes = ["lammps", "hopperflow"] + (["lammps_mpi"] if threads == 2 else [])
             for rep in range(a.repeats):
-                for code in ("lammps", "hopperflow"):
+                for code in codes:
                     e = dict(env, OMP_NUM_THREADS=str(threads))
                     if code == "lammps":
                         res, rss = _run_child(LAMMPS_CHILD, [tmp, str(a.steps), str(threads), str(a.rf),
                                                             str(Path(tmp) / f"log.{threads}.{rep}")], e)
+                    elif code == "lammps_mpi":
+                        try:
+                            res, rss = _run_lammps_mpi(tmp, a.steps, str(a.rf), str(Path(tmp) / f"log.mpi.{rep}"), e)
+                        except FileNotFoundError as exc:
+                            print(f"  (LAMMPS on 2 MPI ranks skipped: {exc})")
+                            continue
                     else:
                         res, rss = _run_child(HOPPERFLOW_CHILD, [str(DATA), str(a.steps), str(threads), str(a.rf)], e)
                     rate = res["n"] * a.steps / res["loop"]
                     n_grains = float(res["n"])
-                    print(f"  {code:<10s} threads {threads} repeat {rep}: {rate:.4e} grain-steps/s "
+                    label = {"lammps": "lammps" if threads == 1 else "lammps-omp", "lammps_mpi": "lammps-mpi"}.get(code, code)
+                    print(f"  {label:<10s} threads {threads} repeat {rep}: {rate:.4e} grain-steps/s "
                           f"(loop {res['loop']:.2f} s), peak RSS {rss / res['n']:.0f} B/grain", flush=True)
                     prev = best.get(code)
                     best[code] = (max(rate, prev[0]) if prev else rate, min(rss, prev[1]) if prev else rss)
             for code, (rate, rss) in best.items():
                 results[f"{code}_{threads}"] = {"grain_steps_per_s": rate, "peak_rss_per_grain": rss / n_grains}
+        # LAMMPS' best on 2: OpenMP threads or MPI ranks, whichever was faster.
+        if "lammps_mpi_2" in results and (
+            results["lammps_mpi_2"]["grain_steps_per_s"] > results["lammps_2"]["grain_steps_per_s"]
+        ):
+            results["lammps_omp_2"] = results["lammps_2"]
+            results["lammps_2"] = dict(results["lammps_mpi_2"], how="2 MPI ranks")
+        else:
+            results["lammps_2"] = dict(results["lammps_2"], how="2 OpenMP threads")
     r1 = results["hopperflow_1"]["grain_steps_per_s"] / results["lammps_1"]["grain_steps_per_s"]
     best_l2 = max(results["lammps_2"]["grain_steps_per_s"], results["lammps_1"]["grain_steps_per_s"])
     r2 = results["hopperflow_2"]["grain_steps_per_s"] / best_l2
     scale = results["hopperflow_2"]["grain_steps_per_s"] / results["hopperflow_1"]["grain_steps_per_s"]
     print(f"hopperflow 2 threads / 1 thread: {scale:.2f}")
+    print(f"lammps' best on 2: {results['lammps_2']['how']}")
     for t in (1, 2):
         print(f"peak memory per grain, {t} thread(s): hopperflow {results[f'hopperflow_{t}']['peak_rss_per_grain']:.0f} B, "
               f"lammps {results[f'lammps_{t}']['peak_rss_per_grain']:.0f} B")

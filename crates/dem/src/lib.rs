@@ -15,6 +15,8 @@
 //! - [`history`]: carrying contact memory across rebuilds by stable ids;
 //! - [`walls`]: wall geometry and curvature convention;
 //! - [`integrate`]: velocity Verlet;
+//! - `pair_phase`: the grain-grain force pass by blocks (spills, deterministic sums), with
+//!   `detect_simd` (its AVX-512 overlap test and gathers);
 //! - [`simulation`]: one timestep, diagnostics, snapshots.
 
 pub mod contact;

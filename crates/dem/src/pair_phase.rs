@@ -5,15 +5,17 @@
 //! [`Batch`], which evaluates the law in vector lanes. The batch's results are then applied
 //! in contact order: the force on i is added to i, its reaction to j. A block owns the force,
 //! torque and collision counters of its own grains; a reaction on a grain beyond the block
-//! (j >= the block's end) goes to the block's *spill* buffer instead. [`combine`] then adds
-//! to each grain the spills that reach it, in ascending block order, and gravity.
+//! (j >= the block's end) goes to j's entry in the block's *spill* (one entry per distinct
+//! grain beyond the block that the block's list reaches, fixed at each build). The combine
+//! pass ([`add_spills`]) then adds to each grain the spill entries of earlier blocks, in
+//! ascending block order, before gravity.
 //!
 //! Every sum therefore runs in an order fixed by the list alone: within a block, contact
 //! order; across blocks, block order. Blocks are a fixed number of grains, so results are
 //! bitwise identical whatever the number of threads, without atomics and without a per-pair
 //! output buffer (a reaction is written once, into a cache-resident block window, instead of
 //! being stored per pair and gathered per grain). Because grains are sorted by cell at each
-//! build, a grain's partners lie close above it in memory and spills are short.
+//! build, a grain's partners lie close above it in memory and reach few blocks.
 
 use crate::contact::{ContactHist, LawParams};
 #[cfg(target_arch = "x86_64")]

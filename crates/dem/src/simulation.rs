@@ -4,7 +4,7 @@
 //! 1. half kick and drift ([`integrate::initial_integrate_step`], which also tests the skin and counts the flow plane);
 //! 2. if a grain moved more than skin/2 since the last build (or walls changed): wrap into the
 //!    periodic box, rebuild the half list and the wall candidates, carry histories over by id;
-//! 3. forces ([`crate::pair_phase`]): blocks of consecutive grains in parallel, each testing
+//! 3. forces (`pair_phase`): blocks of consecutive grains in parallel, each testing
 //!    its grains' pairs, evaluating the touching ones in vector batches, and adding each force
 //!    to its grains and each reaction to its partner (or to the block's spill buffer when the
 //!    partner lies beyond the block); then every grain adds the spills that reach it (in block

@@ -130,7 +130,7 @@ impl Particles {
         self.radius.iter().cloned().fold(0.0, f64::max)
     }
 
-    /// Apply a permutation: new[k] = old[perm[k]].
+    /// Apply a permutation: `new[k] = old[perm[k]]`.
     pub fn permute(&mut self, perm: &[usize]) {
         fn p<T: Copy>(a: &mut Vec<T>, perm: &[usize]) {
             let b: Vec<T> = perm.iter().map(|&k| a[k]).collect();
