@@ -7,10 +7,12 @@
 //! 3. forces (`pair_phase`): blocks of consecutive grains in parallel, each testing
 //!    its grains' pairs, evaluating the touching ones in vector batches, and adding each force
 //!    to its grains and each reaction to its partner (or to the block's spill buffer when the
-//!    partner lies beyond the block); then every grain adds the spills that reach it (in block
-//!    order), gravity, then its wall contacts (deterministic: no atomics, no thread-dependent
+//!    partner lies beyond the block), while the wall contacts are evaluated alongside into
+//!    their own buffer; then every grain adds the spills that reach it (in block order),
+//!    gravity, then its wall contacts (deterministic: no atomics, no thread-dependent
 //!    summation order);
-//! 4. half kick ([`integrate::final_integrate`]).
+//! 4. half kick ([`integrate::final_integrate`]); inside a `run`, every step but the last
+//!    leaves it to the next step's pass 1, which applies it first (bitwise the same).
 //!
 //! Before the first step, forces are computed once without advancing the tangential history
 //! (LAMMPS' setup), so that both codes start alike from a data file.
@@ -152,8 +154,11 @@ pub struct CollisionInterval {
 pub struct Timings {
     pub integrate: f64,
     pub neighbor: f64,
+    /// The pair blocks (the force phase less the walls' own time: the two run concurrently).
     pub pairs: f64,
+    /// The combine: spills, gravity, wall contacts added to the grains, collision counters.
     pub gather: f64,
+    /// Evaluating the wall contacts (their own time, concurrent with the pairs).
     pub walls: f64,
     pub steps: u64,
     pub builds: u64,
@@ -881,96 +886,26 @@ impl Simulation {
                 });
             }
         }
-        let results: Vec<(PhaseReport, Vec<V3>)> = jobs
-            .into_par_iter()
-            .map_init(pair_phase::Scratch::default, |sc, mut o| {
-                pair_phase::run_block(&ctx, &mut o, sc)
-            })
-            .collect();
-        let mut report = PhaseReport::default();
-        if keep {
-            self.contact_f.clear();
-        }
-        for (rep, kept) in results {
-            report = report.merge(rep);
-            if keep {
-                self.contact_f.extend_from_slice(&kept);
-            }
-        }
-
-        let t_pairs = std::time::Instant::now();
-        // Combine: each grain adds the spills of earlier blocks that reach it (ascending
-        // block order), then gravity; its torque is -R times the summed n x F_t. A contact
-        // that began at this step is a collision of both grains.
-        let blocks = &self.blocks;
-        let spill = &self.spill;
-        let began_any = &self.began;
-        let g = self.set.gravity;
-        let want_intervals = self.record_intervals && update;
-        let intervals: Vec<(Vec<CollisionInterval>, Option<usize>)> = force
-            .par_chunks_mut(BLOCK)
-            .zip(torque.par_chunks_mut(BLOCK))
-            .zip(collisions.par_chunks_mut(BLOCK))
-            .zip(last_collision.par_chunks_mut(BLOCK))
-            .enumerate()
-            .map(|(b, (((fc, tc), cc), lc))| {
-                let mut found = Vec::new();
-                let mut bad = None;
-                let nbegan = pair_phase::add_spills(blocks, spill, b, fc, tc);
-                for (o_k, (((f, t), coll), last)) in fc
-                    .iter_mut()
-                    .zip(tc.iter_mut())
-                    .zip(cc.iter_mut())
-                    .zip(lc.iter_mut())
-                    .enumerate()
-                {
-                    let k = b * BLOCK + o_k;
-                    let nb = nbegan.get(o_k).copied().unwrap_or(0);
-                    *coll += nb;
-                    if nb > 0 || began_any[k] {
-                        if want_intervals && *last != crate::state::NO_STEP {
-                            found.push(CollisionInterval {
-                                id: id[k],
-                                steps: step - *last,
-                                step,
-                            });
-                        }
-                        *last = step;
-                    }
-                    let m = mass[k];
-                    let rk = radius[k];
-                    *f = [f[0] + m * g[0], f[1] + m * g[1], f[2] + m * g[2]];
-                    *t = scale(*t, -rk);
-                    if bad.is_none() && !(is_finite(*f) && is_finite(*t)) {
-                        bad = Some(k);
-                    }
-                }
-                (found, bad)
-            })
-            .collect();
-        let nonfinite = intervals.iter().find_map(|b| b.1);
-        if want_intervals {
-            self.intervals
-                .extend(intervals.into_iter().flat_map(|b| b.0));
-        }
-
-        let t_gather = std::time::Instant::now();
-        // Walls: candidates in parallel into their buffer, then applied in candidate order.
-        let p = &self.p;
+        // Walls: candidates in parallel into their buffer (added to the grains in the
+        // combine), concurrently with the pair blocks: they read the same grains and write
+        // only their own buffers.
         let walls = &self.walls;
-        let max_overlap = self.set.max_overlap;
-        let wall_report = self
-            .wall_cand
+        let wall_cand = &self.wall_cand;
+        let wall_hist = &mut self.wall_hist;
+        let wall_out = &mut self.wall_out;
+        let wall_job = || {
+            let t0 = std::time::Instant::now();
+            let rep = wall_cand
             .par_iter()
-            .zip(self.wall_hist.par_iter_mut())
-            .zip(self.wall_out.par_iter_mut())
+            .zip(wall_hist.par_iter_mut())
+            .zip(wall_out.par_iter_mut())
             // One report per run of candidates, not per candidate; fold then reduce keep the
             // candidates' order, so the first of equally bad contacts is the one reported.
             .fold(PhaseReport::default, |mut rep, ((c, h), o)| {
                 let k = c.grain as usize;
                 let (wid, wall) = &walls[c.slot as usize];
-                let ri = p.radius[k];
-                match wall.hit(c.facet, p.x[k], ri, ri) {
+                let ri = radius[k];
+                match wall.hit(c.facet, x[k], ri, ri) {
                     Some(hit) => {
                         let began = !h.touching;
                         if began {
@@ -989,9 +924,9 @@ impl Simulation {
                             r,
                             delta,
                             reff: hit.reff,
-                            vr: p.v[k],
-                            wsum: scale(p.omega[k], ri),
-                            meff: p.mass[k],
+                            vr: v[k],
+                            wsum: scale(omega[k], ri),
+                            meff: mass[k],
                             mu: wall.mu,
                         };
                         *o = hertz_history(law, &cin, &mut h.s, dt, update);
@@ -1028,13 +963,13 @@ impl Simulation {
                     None => {
                         if h.touching && record {
                             rep.ended.push(EndedContact {
-                                id: p.id[k],
+                                id: id[k],
                                 partner: *wid,
                                 is_wall: true,
                                 impulse: h.impulse,
                                 start_step: h.start_step,
                                 end_step: step,
-                                position: p.x[k],
+                                position: x[k],
                             });
                         }
                         *h = ContactHist::default();
@@ -1044,33 +979,106 @@ impl Simulation {
                 rep
             })
             .reduce(PhaseReport::default, PhaseReport::merge);
-        // Applied by blocks of grains in parallel; within a grain, in candidate order.
+            (rep, t0.elapsed().as_secs_f64())
+        };
+        let (results, (wall_report, wall_secs)) = rayon::join(
+            || {
+                jobs.into_par_iter()
+                    .map_init(pair_phase::Scratch::default, |sc, mut o| {
+                        pair_phase::run_block(&ctx, &mut o, sc)
+                    })
+                    .collect::<Vec<(PhaseReport, Vec<V3>)>>()
+            },
+            wall_job,
+        );
+        let mut report = PhaseReport::default();
+        if keep {
+            self.contact_f.clear();
+        }
+        for (rep, kept) in results {
+            report = report.merge(rep);
+            if keep {
+                self.contact_f.extend_from_slice(&kept);
+            }
+        }
+
+        let t_pairs = std::time::Instant::now();
+        // Combine: each grain adds the spills of earlier blocks that reach it (ascending
+        // block order), then gravity, then its wall contacts (candidate order); its torque is
+        // -R times the summed n x F_t, then its wall torques. A contact that began at this
+        // step is a collision of both grains.
         let cand = &self.wall_cand;
         let wall_out = &self.wall_out;
-        let radius = &self.p.radius;
-        self.p
-            .force
+        let blocks = &self.blocks;
+        let spill = &self.spill;
+        let began_any = &self.began;
+        let g = self.set.gravity;
+        let want_intervals = self.record_intervals && update;
+        let intervals: Vec<(Vec<CollisionInterval>, Option<usize>)> = force
             .par_chunks_mut(BLOCK)
-            .zip(self.p.torque.par_chunks_mut(BLOCK))
+            .zip(torque.par_chunks_mut(BLOCK))
+            .zip(collisions.par_chunks_mut(BLOCK))
+            .zip(last_collision.par_chunks_mut(BLOCK))
             .enumerate()
-            .for_each(|(b, (fc, tc))| {
+            .map(|(b, (((fc, tc), cc), lc))| {
+                let mut found = Vec::new();
+                let mut bad = None;
+                let nbegan = pair_phase::add_spills(blocks, spill, b, fc, tc);
+                // This block's wall candidates (sorted by grain).
                 let k0 = b * BLOCK;
-                let c0 = cand.partition_point(|c| (c.grain as usize) < k0);
-                let c1 = cand.partition_point(|c| (c.grain as usize) < k0 + fc.len());
-                for (c, o) in cand[c0..c1].iter().zip(&wall_out[c0..c1]) {
-                    let k = c.grain as usize;
-                    let r = radius[k];
-                    let f = &mut fc[k - k0];
-                    *f = add(*f, o.f);
-                    let t = &mut tc[k - k0];
-                    *t = [t[0] - r * o.tq[0], t[1] - r * o.tq[1], t[2] - r * o.tq[2]];
+                let mut ci = cand.partition_point(|c| (c.grain as usize) < k0);
+                for (o_k, (((f, t), coll), last)) in fc
+                    .iter_mut()
+                    .zip(tc.iter_mut())
+                    .zip(cc.iter_mut())
+                    .zip(lc.iter_mut())
+                    .enumerate()
+                {
+                    let k = b * BLOCK + o_k;
+                    let nb = nbegan.get(o_k).copied().unwrap_or(0);
+                    *coll += nb;
+                    if nb > 0 || began_any[k] {
+                        if want_intervals && *last != crate::state::NO_STEP {
+                            found.push(CollisionInterval {
+                                id: id[k],
+                                steps: step - *last,
+                                step,
+                            });
+                        }
+                        *last = step;
+                    }
+                    let m = mass[k];
+                    let rk = radius[k];
+                    *f = [f[0] + m * g[0], f[1] + m * g[1], f[2] + m * g[2]];
+                    *t = scale(*t, -rk);
+                    while ci < cand.len() && cand[ci].grain as usize == k {
+                        let o = &wall_out[ci];
+                        *f = add(*f, o.f);
+                        *t = [
+                            t[0] - rk * o.tq[0],
+                            t[1] - rk * o.tq[1],
+                            t[2] - rk * o.tq[2],
+                        ];
+                        ci += 1;
+                    }
+                    if bad.is_none() && !(is_finite(*f) && is_finite(*t)) {
+                        bad = Some(k);
+                    }
                 }
-            });
-
-        let t_walls = std::time::Instant::now();
-        self.timings.pairs += (t_pairs - t_start).as_secs_f64();
-        self.timings.gather += (t_gather - t_pairs).as_secs_f64();
-        self.timings.walls += (t_walls - t_gather).as_secs_f64();
+                (found, bad)
+            })
+            .collect();
+        let nonfinite = intervals.iter().find_map(|b| b.1);
+        if want_intervals {
+            self.intervals
+                .extend(intervals.into_iter().flat_map(|b| b.0));
+        }
+        let t_combine = std::time::Instant::now();
+        // Walls ran concurrently with the pairs: their own time is reported, and the pairs'
+        // figure is the whole concurrent phase less it.
+        self.timings.pairs += ((t_pairs - t_start).as_secs_f64() - wall_secs).max(0.0);
+        self.timings.walls += wall_secs;
+        self.timings.gather += (t_combine - t_pairs).as_secs_f64();
         let report = report.merge(wall_report);
         if record {
             self.ended.extend(report.ended);
@@ -1078,13 +1086,7 @@ impl Simulation {
         if let Some((_, k, what)) = report.worst {
             return Err(self.unstable(k, what));
         }
-        // Wall forces are added after the gather: check those grains too.
-        let wall_bad = self
-            .wall_cand
-            .iter()
-            .map(|c| c.grain as usize)
-            .find(|&k| !(is_finite(self.p.force[k]) && is_finite(self.p.torque[k])));
-        if let Some(k) = nonfinite.or(wall_bad) {
+        if let Some(k) = nonfinite {
             return Err(self.unstable(k, "its force or torque is not finite".into()));
         }
         Ok(())
