@@ -1,5 +1,6 @@
 //! Moving per-contact memory between neighbor lists. At each rebuild the live contacts of the
-//! old lists are written out as records keyed by stable ids, and the new lists look theirs up.
+//! old lists are written out as records keyed by stable ids, and the new lists take theirs
+//! back (`Simulation`'s `attach_pairs`, through an index of grains by id).
 //! The same records are what a checkpoint stores, so history survives rebuilds, re-ordering
 //! of grains in memory, periodic wraps and restarts by one mechanism.
 
@@ -44,41 +45,17 @@ impl PairRecord {
             }
         }
     }
-}
 
-/// Sorted pair records, searchable by id pair.
-#[derive(Debug, Default)]
-pub struct PairStore(Vec<PairRecord>);
-
-impl PairStore {
-    pub fn new(mut records: Vec<PairRecord>) -> Self {
-        records.sort_unstable_by_key(|r| (r.id_a, r.id_b));
-        Self(records)
-    }
-
-    /// History of the pair with first body `id_i`, oriented for i; fresh if none.
-    #[inline]
-    pub fn get(&self, id_i: u64, id_j: u64) -> ContactHist {
-        let key = if id_i < id_j {
-            (id_i, id_j)
+    /// The history as seen from the body `id_first` of the pair (the inverse of `new`).
+    pub fn hist_for(&self, id_first: u64) -> ContactHist {
+        if id_first == self.id_a {
+            self.hist
         } else {
-            (id_j, id_i)
-        };
-        match self.0.binary_search_by_key(&key, |r| (r.id_a, r.id_b)) {
-            Ok(k) => {
-                let h = self.0[k].hist;
-                if id_i < id_j {
-                    h
-                } else {
-                    ContactHist { s: neg(h.s), ..h }
-                }
+            ContactHist {
+                s: neg(self.hist.s),
+                ..self.hist
             }
-            Err(_) => ContactHist::default(),
         }
-    }
-
-    pub fn into_inner(self) -> Vec<PairRecord> {
-        self.0
     }
 }
 
@@ -116,10 +93,10 @@ mod tests {
             start_step: 7,
             touching: true,
         };
-        let store = PairStore::new(vec![PairRecord::new(9, 4, h)]);
-        assert_eq!(store.get(9, 4).s, [1.0, 2.0, 3.0]);
-        assert_eq!(store.get(4, 9).s, [-1.0, -2.0, -3.0]);
-        assert_eq!(store.get(4, 9).impulse, 0.5);
-        assert!(!store.get(4, 5).touching);
+        let r = PairRecord::new(9, 4, h);
+        assert_eq!((r.id_a, r.id_b), (4, 9));
+        assert_eq!(r.hist_for(9).s, [1.0, 2.0, 3.0]);
+        assert_eq!(r.hist_for(4).s, [-1.0, -2.0, -3.0]);
+        assert_eq!(r.hist_for(4).impulse, 0.5);
     }
 }

@@ -19,7 +19,7 @@
 
 use crate::contact::{hertz_history, ContactHist, ContactIn, ContactOut, LawParams};
 use crate::error::{out_of_range, DemError, Result};
-use crate::history::{PairRecord, PairStore, WallRecord, WallStore};
+use crate::history::{PairRecord, WallRecord, WallStore};
 use crate::integrate;
 use crate::neighbor::{build_half_list, cell_order, HalfList};
 use crate::pair_phase::{self, Blocks, Hot, PairMem, Spill};
@@ -723,12 +723,12 @@ impl Simulation {
         }
         self.x_ref.clear();
         self.x_ref.extend_from_slice(&self.p.x);
-        self.build_from_ref(PairStore::new(pairs), WallStore::new(walls));
+        self.build_from_ref(pairs, WallStore::new(walls));
         Ok(())
     }
 
     /// Build the lists from `x_ref` and attach the given memory.
-    fn build_from_ref(&mut self, pairs: PairStore, walls: WallStore) {
+    fn build_from_ref(&mut self, pairs: Vec<PairRecord>, walls: WallStore) {
         let n = self.p.len();
         self.list = build_half_list(&self.sbox, &self.x_ref, &self.p.radius, self.set.skin);
         self.blocks = Blocks::build(&self.list, n, BLOCK);
@@ -1359,7 +1359,7 @@ impl Simulation {
         }
         self.x_ref = s.x_ref;
         let pool = std::sync::Arc::clone(&self.pool);
-        pool.install(|| self.build_from_ref(PairStore::new(s.pairs), WallStore::new(s.walls)));
+        pool.install(|| self.build_from_ref(s.pairs, WallStore::new(s.walls)));
         self.force_rebuild = s.force_rebuild;
         // Outputs of the last evaluation, so that diagnostics read the same after a restore.
         self.refresh_outputs();
@@ -1424,15 +1424,14 @@ impl IdIndex {
 /// two grains by id and its slot among the first grain's partners (few, sorted), instead of
 /// every slot searching the records. A record whose pair is not in the list is dropped (it
 /// cannot touch); every other slot starts fresh. The history is oriented for the slot's
-/// first grain, as `PairStore::get` gives it.
-fn attach_pairs(list: &HalfList, id: &[u64], pairs: PairStore) -> PairMem {
+/// first grain.
+fn attach_pairs(list: &HalfList, id: &[u64], records: Vec<PairRecord>) -> PairMem {
     let m = list.nbr.len();
     let mut mem = PairMem {
         hot: vec![Hot::default(); m],
         start: vec![0; m],
         touch: vec![false; m],
     };
-    let records = pairs.into_inner();
     if records.is_empty() {
         return mem;
     }
@@ -1441,18 +1440,8 @@ fn attach_pairs(list: &HalfList, id: &[u64], pairs: PairStore) -> PairMem {
         let (Some(ia), Some(ib)) = (index.get(r.id_a), index.get(r.id_b)) else {
             continue;
         };
-        let (i, j, h) = if ia < ib {
-            (ia, ib, r.hist)
-        } else {
-            (
-                ib,
-                ia,
-                ContactHist {
-                    s: crate::vec3::neg(r.hist.s),
-                    ..r.hist
-                },
-            )
-        };
+        let (i, j) = (ia.min(ib), ia.max(ib));
+        let h = r.hist_for(id[i]);
         let (s0, s1) = (list.start[i] as usize, list.start[i + 1] as usize);
         if let Ok(p) = list.nbr[s0..s1].binary_search(&(j as u32)) {
             let slot = s0 + p;
@@ -1465,4 +1454,34 @@ fn attach_pairs(list: &HalfList, id: &[u64], pairs: PairStore) -> PairMem {
         }
     }
     mem
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn attached_history_is_oriented_for_the_first_grain() {
+        let h = ContactHist {
+            s: [1.0, 2.0, 3.0],
+            impulse: 0.5,
+            start_step: 7,
+            touching: true,
+        };
+        // Grains 0, 1, 2; listed pairs (0, 1) and (0, 2); one record, for ids 9 and 4.
+        let list = HalfList {
+            start: vec![0, 2, 2, 2],
+            nbr: vec![1, 2],
+        };
+        let record = vec![PairRecord::new(9, 4, h)];
+        let m = attach_pairs(&list, &[9, 4, 5], record.clone());
+        assert_eq!(m.hot[0].s, [1.0, 2.0, 3.0]);
+        assert_eq!((m.start[0], m.touch[0]), (7, true));
+        let m = attach_pairs(&list, &[4, 9, 5], record);
+        assert_eq!(m.hot[0].s, [-1.0, -2.0, -3.0]);
+        assert_eq!(m.hot[0].impulse, 0.5);
+        // The pair with no record starts fresh.
+        assert!(!m.touch[1]);
+        assert_eq!(m.hot[1], Hot::default());
+    }
 }
