@@ -11,6 +11,16 @@ use crate::simulation::PhaseReport;
 use crate::vec3::V3;
 use std::arch::x86_64::*;
 
+/// The mask of the first `rem` of 8 lanes (all 8 if `rem >= 8`).
+#[inline(always)]
+fn lanes_below(rem: usize) -> __mmask8 {
+    if rem >= 8 {
+        0xFF
+    } else {
+        ((1u32 << rem) - 1) as u8
+    }
+}
+
 /// Whether this CPU can run [`run_block`] (checked once, then cached).
 pub(crate) fn available() -> bool {
     use std::sync::OnceLock;
@@ -60,12 +70,7 @@ pub(crate) unsafe fn run_block(
     let mut n = 0usize;
     let mut q = 0usize;
     while q < m {
-        let rem = m - q;
-        let valid: __mmask8 = if rem >= 8 {
-            0xFF
-        } else {
-            ((1u32 << rem) - 1) as u8
-        };
+        let valid = lanes_below(m - q);
         // Masked-off lanes load index 0 (grain 0 exists: the block has a slot).
         let jv = _mm256_maskz_loadu_epi32(valid, nbr.as_ptr().add(q) as *const i32);
         let iv = _mm256_maskz_loadu_epi32(valid, owner.as_ptr().add(q) as *const i32);
@@ -170,12 +175,7 @@ pub(crate) unsafe fn load_batch(c: &Ctx, hot: &[Hot], b: &mut Batch, lanes: &Lan
     let (rp, mp) = (c.radius.as_ptr(), c.mass.as_ptr());
     let mut k = 0;
     while k < n {
-        let rem = n - k;
-        let m: __mmask8 = if rem >= 8 {
-            0xFF
-        } else {
-            ((1u32 << rem) - 1) as u8
-        };
+        let m = lanes_below(n - k);
         let iv = _mm256_maskz_loadu_epi32(m, lanes.i.as_ptr().add(k) as *const i32);
         let jv = _mm256_maskz_loadu_epi32(m, lanes.j.as_ptr().add(k) as *const i32);
         let sv = _mm256_maskz_loadu_epi32(m, lanes.slot.as_ptr().add(k) as *const i32);

@@ -81,10 +81,6 @@ impl Default for Batch {
 }
 
 impl Batch {
-    pub fn is_full(&self) -> bool {
-        self.n == BATCH
-    }
-
     /// Evaluate the law on the first `n` lanes (see [`crate::contact::hertz_history`]; `mu`
     /// is the friction coefficient of every contact in the batch).
     ///

@@ -59,33 +59,6 @@ impl PairMem {
     }
 }
 
-impl rayon::iter::FromParallelIterator<ContactHist> for PairMem {
-    /// Straight into the three arrays (no intermediate array of whole records: this runs at
-    /// every neighbor build, and its peak memory is the run's).
-    fn from_par_iter<I>(it: I) -> Self
-    where
-        I: rayon::iter::IntoParallelIterator<Item = ContactHist>,
-    {
-        use rayon::iter::ParallelIterator;
-        let ((hot, start), touch): ((Vec<Hot>, Vec<u64>), Vec<bool>) = it
-            .into_par_iter()
-            .map(|h| {
-                (
-                    (
-                        Hot {
-                            s: h.s,
-                            impulse: h.impulse,
-                        },
-                        h.start_step,
-                    ),
-                    h.touching,
-                )
-            })
-            .unzip();
-        PairMem { hot, start, touch }
-    }
-}
-
 /// Reactions a block leaves for one grain beyond its own range.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub(crate) struct Spill {
@@ -262,7 +235,6 @@ impl Default for Scratch {
 
 /// Evaluate one block. Returns the block's report and, with `keep`, its contact forces in
 /// slot order.
-#[inline(never)]
 pub(crate) fn run_block(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseReport, Vec<V3>) {
     o.f.fill([0.0; 3]);
     o.t.fill([0.0; 3]);
@@ -371,7 +343,6 @@ pub(crate) fn transition(
 }
 
 /// Evaluate a filled batch and apply it in contact order.
-#[inline(never)]
 pub(crate) fn apply(
     c: &Ctx,
     o: &mut BlockOut,
