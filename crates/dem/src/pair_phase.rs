@@ -22,7 +22,7 @@ use crate::contact::{ContactHist, LawParams};
 use crate::detect_simd;
 use crate::law_batch::{Batch, Grains, BATCH};
 use crate::neighbor::HalfList;
-use crate::simulation::{steps_per_contact, EndedContact, PhaseReport, MIN_STEPS_PER_CONTACT};
+use crate::simulation::{EndedContact, PhaseReport};
 use crate::space::SimBox;
 use crate::vec3::{add, dot, scale, sub, V3};
 
@@ -450,22 +450,10 @@ fn check_contact_time(c: &Ctx, b: &Batch, k: usize, i: usize, j: usize, rep: &mu
     let vr = [b.vr[0][k], b.vr[1][k], b.vr[2][k]];
     // Approach speed along the normal (vnnr < 0 when closing).
     let v_in = -dot(vr, del) / b.r[k];
-    if v_in > 0.0 {
-        let steps = steps_per_contact(c.law, b.reff[k], b.meff[k], v_in, c.dt);
-        // (An overflowing law gives 0 or NaN here: its non-finite force is reported later.)
-        if steps > 0.0 && steps < MIN_STEPS_PER_CONTACT {
-            let idj = c.id[j];
-            let dt = c.dt;
-            rep.note(f64::INFINITY, i, || {
-                format!(
-                    "its collision with grain id {idj} at {v_in:.3} sqrt(g d) lasts only \
-                     {steps:.2} steps (at least {MIN_STEPS_PER_CONTACT} are needed; \
-                     dt <= {:.3e} would give 30)",
-                    steps * dt / 30.0
-                )
-            });
-        }
-    }
+    let idj = c.id[j];
+    rep.note_impact(c.law, b.reff[k], b.meff[k], v_in, c.dt, i, || {
+        format!("grain id {idj}")
+    });
 }
 
 /// After every block: add to the grains of block `bi` (forces `f`, torques `t`) the spills

@@ -59,7 +59,7 @@ pub const MIN_STEPS_PER_CONTACT: f64 = 10.0;
 
 /// Steps of `dt` that an undamped Hertz collision at normal approach speed `v` lasts.
 #[inline]
-pub(crate) fn steps_per_contact(law: &LawParams, reff: f64, meff: f64, v: f64, dt: f64) -> f64 {
+fn steps_per_contact(law: &LawParams, reff: f64, meff: f64, v: f64, dt: f64) -> f64 {
     let k = law.kn * reff.sqrt();
     let dmax = (5.0 * meff * v * v / (4.0 * k)).powf(0.4);
     2.9432 * dmax / v / dt
@@ -232,6 +232,36 @@ impl PhaseReport {
     pub(crate) fn note(&mut self, ratio: f64, grain: usize, what: impl FnOnce() -> String) {
         if self.worst.as_ref().is_none_or(|w| ratio > w.0) {
             self.worst = Some((ratio, grain, what()));
+        }
+    }
+
+    /// A contact that begins (or exists at setup) approaching at normal speed `v_in` must
+    /// last at least [`MIN_STEPS_PER_CONTACT`] steps; note it as fatal otherwise. `partner`
+    /// names what grain `grain` collides with. (An overflowing law gives 0 or NaN steps here:
+    /// its non-finite force is reported later instead.)
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn note_impact(
+        &mut self,
+        law: &LawParams,
+        reff: f64,
+        meff: f64,
+        v_in: f64,
+        dt: f64,
+        grain: usize,
+        partner: impl FnOnce() -> String,
+    ) {
+        if v_in > 0.0 {
+            let steps = steps_per_contact(law, reff, meff, v_in, dt);
+            if steps > 0.0 && steps < MIN_STEPS_PER_CONTACT {
+                self.note(f64::INFINITY, grain, || {
+                    format!(
+                        "its collision with {} at {v_in:.3} sqrt(g d) lasts only {steps:.2} steps \
+                         (at least {MIN_STEPS_PER_CONTACT} are needed; dt <= {:.3e} would give 30)",
+                        partner(),
+                        steps * dt / 30.0
+                    )
+                });
+            }
         }
     }
 
@@ -896,89 +926,79 @@ impl Simulation {
         let wall_job = || {
             let t0 = std::time::Instant::now();
             let rep = wall_cand
-            .par_iter()
-            .zip(wall_hist.par_iter_mut())
-            .zip(wall_out.par_iter_mut())
-            // One report per run of candidates, not per candidate; fold then reduce keep the
-            // candidates' order, so the first of equally bad contacts is the one reported.
-            .fold(PhaseReport::default, |mut rep, ((c, h), o)| {
-                let k = c.grain as usize;
-                let (wid, wall) = &walls[c.slot as usize];
-                let ri = radius[k];
-                match wall.hit(c.facet, x[k], ri, ri) {
-                    Some(hit) => {
-                        let began = !h.touching;
-                        if began {
-                            *h = ContactHist {
-                                start_step: step,
-                                touching: true,
-                                ..ContactHist::default()
+                .par_iter()
+                .zip(wall_hist.par_iter_mut())
+                .zip(wall_out.par_iter_mut())
+                // One report per run of candidates, not per candidate; fold then reduce keep the
+                // candidates' order, so the first of equally bad contacts is the one reported.
+                .fold(PhaseReport::default, |mut rep, ((c, h), o)| {
+                    let k = c.grain as usize;
+                    let (wid, wall) = &walls[c.slot as usize];
+                    let ri = radius[k];
+                    match wall.hit(c.facet, x[k], ri, ri) {
+                        Some(hit) => {
+                            let began = !h.touching;
+                            if began {
+                                *h = ContactHist {
+                                    start_step: step,
+                                    touching: true,
+                                    ..ContactHist::default()
+                                };
+                            }
+                            let rsq = dot(hit.del, hit.del);
+                            let r = rsq.sqrt();
+                            let delta = ri - r;
+                            let cin = ContactIn {
+                                del: hit.del,
+                                rsq,
+                                r,
+                                delta,
+                                reff: hit.reff,
+                                vr: v[k],
+                                wsum: scale(omega[k], ri),
+                                meff: mass[k],
+                                mu: wall.mu,
                             };
-                        }
-                        let rsq = dot(hit.del, hit.del);
-                        let r = rsq.sqrt();
-                        let delta = ri - r;
-                        let cin = ContactIn {
-                            del: hit.del,
-                            rsq,
-                            r,
-                            delta,
-                            reff: hit.reff,
-                            vr: v[k],
-                            wsum: scale(omega[k], ri),
-                            meff: mass[k],
-                            mu: wall.mu,
-                        };
-                        *o = hertz_history(law, &cin, &mut h.s, dt, update);
-                        if update {
-                            h.impulse += o.fnorm * dt;
-                        }
-                        if began || !update {
-                            let v_in = -dot(cin.vr, cin.del) / r;
-                            if v_in > 0.0 {
-                                let steps = steps_per_contact(law, cin.reff, cin.meff, v_in, dt);
-                                if steps > 0.0 && steps < MIN_STEPS_PER_CONTACT {
-                                    rep.note(f64::INFINITY, k, || {
-                                        format!(
-                                            "its collision with wall {wid} at {v_in:.3} sqrt(g d) lasts only \
-                                             {steps:.2} steps (at least {MIN_STEPS_PER_CONTACT} are needed; \
-                                             dt <= {:.3e} would give 30)",
-                                            steps * dt / 30.0
-                                        )
-                                    });
-                                }
+                            *o = hertz_history(law, &cin, &mut h.s, dt, update);
+                            if update {
+                                h.impulse += o.fnorm * dt;
+                            }
+                            if began || !update {
+                                let v_in = -dot(cin.vr, cin.del) / r;
+                                rep.note_impact(law, cin.reff, cin.meff, v_in, dt, k, || {
+                                    format!("wall {wid}")
+                                });
+                            }
+                            let ratio = delta / (2.0 * ri);
+                            if hit.dist <= 0.0 {
+                                rep.note(f64::INFINITY, k, || {
+                                    format!("its centre is beyond wall {wid} (facet {})", c.facet)
+                                });
+                            } else if ratio > max_overlap {
+                                rep.note(ratio, k, || {
+                                    format!("overlaps wall {wid} by {ratio:.3} of its diameter")
+                                });
                             }
                         }
-                        let ratio = delta / (2.0 * ri);
-                        if hit.dist <= 0.0 {
-                            rep.note(f64::INFINITY, k, || {
-                                format!("its centre is beyond wall {wid} (facet {})", c.facet)
-                            });
-                        } else if ratio > max_overlap {
-                            rep.note(ratio, k, || {
-                                format!("overlaps wall {wid} by {ratio:.3} of its diameter")
-                            });
+                        None => {
+                            if h.touching && record {
+                                rep.ended.push(EndedContact {
+                                    id: id[k],
+                                    partner: *wid,
+                                    is_wall: true,
+                                    impulse: h.impulse,
+                                    start_step: h.start_step,
+                                    end_step: step,
+                                    position: x[k],
+                                });
+                            }
+                            *h = ContactHist::default();
+                            *o = ContactOut::default();
                         }
                     }
-                    None => {
-                        if h.touching && record {
-                            rep.ended.push(EndedContact {
-                                id: id[k],
-                                partner: *wid,
-                                is_wall: true,
-                                impulse: h.impulse,
-                                start_step: h.start_step,
-                                end_step: step,
-                                position: x[k],
-                            });
-                        }
-                        *h = ContactHist::default();
-                        *o = ContactOut::default();
-                    }
-                }
-                rep
-            })
-            .reduce(PhaseReport::default, PhaseReport::merge);
+                    rep
+                })
+                .reduce(PhaseReport::default, PhaseReport::merge);
             (rep, t0.elapsed().as_secs_f64())
         };
         let (results, (wall_report, wall_secs)) = rayon::join(
