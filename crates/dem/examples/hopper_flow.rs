@@ -109,26 +109,60 @@ fn main() {
         .unwrap(),
     )
     .unwrap();
+    if let Some(m) = std::env::var("HOPPERFLOW_MARGIN_OF_SKIN")
+        .ok()
+        .and_then(|s| s.parse().ok())
+    {
+        sim.set_candidate_margin(m).unwrap();
+    }
     sim.run(1).unwrap();
+    // With HOPPERFLOW_CHUNK=k the run is made of runs of k steps, each timed (the median
+    // chunk is printed too: less moved by a noisy machine than the total).
+    let chunk: u64 = std::env::var("HOPPERFLOW_CHUNK")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(steps);
+    let mut chunks = Vec::new();
     let t0 = Instant::now();
-    sim.run(steps).unwrap();
+    let mut done = 0;
+    while done < steps {
+        let k = chunk.min(steps - done);
+        let tc = Instant::now();
+        sim.run(k).unwrap();
+        chunks.push(tc.elapsed().as_secs_f64() / k as f64);
+        done += k;
+    }
     let secs = t0.elapsed().as_secs_f64();
+    chunks.sort_by(f64::total_cmp);
+    println!(
+        "median chunk {:.4} ms/step, lower quartile {:.4}",
+        1e3 * chunks[chunks.len() / 2],
+        1e3 * chunks[chunks.len() / 4]
+    );
     println!(
         "grains {n} steps {steps} threads {threads} time {secs:.3} s grain-steps/s {:.4e} builds {} contacts {}",
         n as f64 * steps as f64 / secs,
         sim.n_builds(),
         sim.contacts().len()
     );
+    // A hash of the final state's bits: two builds that should agree bitwise print the same.
+    let mut hash: u64 = 0xcbf29ce484222325;
+    let pp = sim.particles();
+    for v in pp.x.iter().chain(&pp.v).chain(&pp.omega).flatten() {
+        hash = (hash ^ v.to_bits()).wrapping_mul(0x100000001b3);
+    }
+    println!("state hash {hash:016x}");
     let t = sim.timings();
     let total = t.integrate + t.neighbor + t.pairs + t.gather + t.walls;
     println!(
-        "per step (ms): integrate {:.3} neighbor {:.3} pairs {:.3} gather {:.3} walls {:.3} total {:.3}; builds {}",
+        "per step (ms): integrate {:.3} neighbor {:.3} pairs {:.3} gather {:.3} walls {:.3} total {:.3}; builds {} candidate builds {}",
         1e3 * t.integrate / t.steps as f64,
         1e3 * t.neighbor / t.steps as f64,
         1e3 * t.pairs / t.steps as f64,
         1e3 * t.gather / t.steps as f64,
         1e3 * t.walls / t.steps as f64,
         1e3 * total / t.steps as f64,
-        t.builds
+        t.builds,
+        t.candidate_builds
     );
 }

@@ -95,24 +95,34 @@ pub(crate) unsafe fn run_block(
             _mm512_add_pd(_mm512_mul_pd(d[0], d[0]), _mm512_mul_pd(d[1], d[1])),
             _mm512_mul_pd(d[2], d[2]),
         );
-        let ri = _mm512_i32gather_pd::<8>(iv, rp);
-        let rj = _mm512_i32gather_pd::<8>(jv, rp);
-        let radsum = _mm512_add_pd(ri, rj);
+        // Alike grains: R + R once, not two gathers per eight pairs (the same sum).
+        let radsum = match c.uniform {
+            Some((r, _)) => _mm512_set1_pd(r + r),
+            None => _mm512_add_pd(
+                _mm512_i32gather_pd::<8>(iv, rp),
+                _mm512_i32gather_pd::<8>(jv, rp),
+            ),
+        };
         let touching = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(rsq, _mm512_mul_pd(radsum, radsum)) & valid;
         let tb = _mm_maskz_loadu_epi8(valid as u16, o.touch.as_ptr().add(q) as *const i8);
         let was = _mm_test_epi8_mask(tb, tb) as u8;
         let changed = (touching ^ was) & valid;
 
+        // Compress in registers, then store all eight lanes: a masked compress straight to
+        // memory is several times slower on current Intel cores, and the lanes past the
+        // touching ones are overwritten by the next group or never read.
         let at = n;
-        _mm512_mask_compressstoreu_pd(b.del[0].as_mut_ptr().add(at), touching, d[0]);
-        _mm512_mask_compressstoreu_pd(b.del[1].as_mut_ptr().add(at), touching, d[1]);
-        _mm512_mask_compressstoreu_pd(b.del[2].as_mut_ptr().add(at), touching, d[2]);
-        _mm512_mask_compressstoreu_pd(b.rsq.as_mut_ptr().add(at), touching, rsq);
-        _mm512_mask_compressstoreu_pd(b.radsum.as_mut_ptr().add(at), touching, radsum);
-        _mm256_mask_compressstoreu_epi32(lanes.i.as_mut_ptr().add(at) as *mut i32, touching, iv);
-        _mm256_mask_compressstoreu_epi32(lanes.j.as_mut_ptr().add(at) as *mut i32, touching, jv);
+        let cp = |v: __m512d| _mm512_maskz_compress_pd(touching, v);
+        let ci = |v: __m256i| _mm256_maskz_compress_epi32(touching, v);
+        _mm512_storeu_pd(b.del[0].as_mut_ptr().add(at), cp(d[0]));
+        _mm512_storeu_pd(b.del[1].as_mut_ptr().add(at), cp(d[1]));
+        _mm512_storeu_pd(b.del[2].as_mut_ptr().add(at), cp(d[2]));
+        _mm512_storeu_pd(b.rsq.as_mut_ptr().add(at), cp(rsq));
+        _mm512_storeu_pd(b.radsum.as_mut_ptr().add(at), cp(radsum));
+        _mm256_storeu_si256(lanes.i.as_mut_ptr().add(at) as *mut __m256i, ci(iv));
+        _mm256_storeu_si256(lanes.j.as_mut_ptr().add(at) as *mut __m256i, ci(jv));
         let sv = _mm256_add_epi32(_mm256_set1_epi32(q as i32), step8);
-        _mm256_mask_compressstoreu_epi32(lanes.slot.as_mut_ptr().add(at) as *mut i32, touching, sv);
+        _mm256_storeu_si256(lanes.slot.as_mut_ptr().add(at) as *mut __m256i, ci(sv));
         lanes.began[at..at + 8].fill(false);
         if changed != 0 {
             let mut dd = [[0.0f64; 8]; 3];

@@ -7,13 +7,15 @@ use crate::vec3::V3;
 use rayon::prelude::*;
 
 /// What the drift saw, for the step to act on.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct DriftReport {
     /// Grains that crossed the flow plane downwards.
     pub crossings: u64,
     /// Whether some grain is now more than `trigger` (squared distance) away from its
     /// position at the last neighbor build.
     pub moved: bool,
+    /// Whether some grain drifted faster than the speed limit given (squared).
+    pub fast: bool,
 }
 
 /// Grains per parallel chunk of the integrator.
@@ -27,6 +29,7 @@ struct Drift {
     dtfrot: f64,
     z0: f64,
     trigger: f64,
+    vlim_sq: f64,
     /// Apply the previous step's closing half kick first (see [`initial_integrate_step`]).
     owed: bool,
 }
@@ -34,7 +37,8 @@ struct Drift {
 /// First half: v += dt/2 F/m, w += dt/2 T/I, x += dt v, in one pass that also tests the
 /// displacement since the last neighbor build (`x_ref`, squared distance `trigger`) and,
 /// with `plane = Some(z0)`, counts grains whose drift takes them from z >= z0 to z < z0
-/// (incrementing their `Particles::passes`).
+/// (incrementing their `Particles::passes`), and whether some grain drifted at a speed
+/// above the root of `vlim_sq`.
 ///
 /// With `owed`, the previous step's closing half kick ([`final_integrate`]) is applied first
 /// in the same pass: the forces have not changed since, so the result is bitwise that of
@@ -44,14 +48,16 @@ pub fn initial_integrate_step(
     dt: f64,
     x_ref: &[V3],
     trigger: f64,
+    vlim_sq: f64,
     plane: Option<f64>,
     owed: bool,
 ) -> DriftReport {
     let dtf = 0.5 * dt;
+    let dtfrot = dtf / INERTIA_SPHERE;
     let k = Drift {
         dt,
         dtf,
-        dtfrot: dtf / INERTIA_SPHERE,
+        dtfrot,
         z0: plane.unwrap_or(f64::NEG_INFINITY),
         // Without reference positions every grain counts as moved.
         trigger: if x_ref.len() == p.x.len() {
@@ -59,6 +65,7 @@ pub fn initial_integrate_step(
         } else {
             f64::NEG_INFINITY
         },
+        vlim_sq,
         owed,
     };
     let have_ref = x_ref.len() == p.x.len();
@@ -71,7 +78,7 @@ pub fn initial_integrate_step(
         &zeros
     };
     let mut passes = std::mem::take(&mut p.passes);
-    let (crossings, moved) =
+    let (crossings, moved, fast) =
         p.x.par_chunks_mut(CHUNK)
             .zip(p.v.par_chunks_mut(CHUNK))
             .zip(p.omega.par_chunks_mut(CHUNK))
@@ -86,9 +93,16 @@ pub fn initial_integrate_step(
             .map(|((((x, v), w), pass), (((f, t), (m, r)), xr))| {
                 drift_dispatch(k, x, v, w, pass, f, t, m, r, xr)
             })
-            .reduce(|| (0, false), |a, b| (a.0 + b.0, a.1 || b.1));
+            .reduce(
+                || (0, false, false),
+                |a, b| (a.0 + b.0, a.1 || b.1, a.2 || b.2),
+            );
     p.passes = passes;
-    DriftReport { crossings, moved }
+    DriftReport {
+        crossings,
+        moved,
+        fast,
+    }
 }
 
 /// Run the drift of one chunk compiled for the widest vector unit the CPU has.
@@ -109,7 +123,7 @@ fn drift_dispatch(
     m: &[f64],
     r: &[f64],
     xr: &[V3],
-) -> (u64, bool) {
+) -> (u64, bool, bool) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
@@ -138,7 +152,7 @@ fn drift_avx512(
     m: &[f64],
     r: &[f64],
     xr: &[V3],
-) -> (u64, bool) {
+) -> (u64, bool, bool) {
     drift_chunk(k, x, v, w, pass, f, t, m, r, xr)
 }
 
@@ -156,7 +170,7 @@ fn drift_avx2(
     m: &[f64],
     r: &[f64],
     xr: &[V3],
-) -> (u64, bool) {
+) -> (u64, bool, bool) {
     drift_chunk(k, x, v, w, pass, f, t, m, r, xr)
 }
 
@@ -174,9 +188,10 @@ fn drift_chunk(
     m: &[f64],
     r: &[f64],
     xr: &[V3],
-) -> (u64, bool) {
+) -> (u64, bool, bool) {
     let mut crossings = 0u64;
     let mut moved = false;
+    let mut fast = false;
     let it = x
         .iter_mut()
         .zip(v.iter_mut())
@@ -203,8 +218,11 @@ fn drift_chunk(
         crossings += crossed as u64;
         let d = [x[0] - xr[0], x[1] - xr[1], x[2] - xr[2]];
         moved |= d[0] * d[0] + d[1] * d[1] + d[2] * d[2] > k.trigger;
+        // (A flag, like `moved`, rather than the largest speed: a running maximum is a
+        // dependency chain through every grain, and measured slower.)
+        fast |= v[0] * v[0] + v[1] * v[1] + v[2] * v[2] > k.vlim_sq;
     }
-    (crossings, moved)
+    (crossings, moved, fast)
 }
 
 /// Second half: v += dt/2 F/m, w += dt/2 T/I.

@@ -51,6 +51,27 @@ pub struct Batch {
     pub fnorm: [f64; BATCH],
     /// Whether some lane overlaps by more than the limit given to [`Batch::evaluate`].
     pub overlapping: bool,
+    /// What the Coulomb limit needs of each lane, kept by the vector pass.
+    slip: Slip,
+}
+
+/// Per lane: the values the Coulomb limit is applied from, kept by the vector pass for the
+/// scalar pass that rescales the few sliding lanes. (The rescale costs a square root and a
+/// division; in the vector pass every lane would pay them, although most do not slide.)
+#[derive(Clone)]
+struct Slip {
+    /// The elastic-plus-damping tangential force before the limit, and its squared norm.
+    fs: [[f64; BATCH]; 3],
+    fssq: [f64; BATCH],
+    /// mu |F_n|.
+    fnmax: [f64; BATCH],
+    /// |s|^2 before the normal part was projected out (as in LAMMPS).
+    shrsq: [f64; BATCH],
+    /// Tangential relative velocity at the contact point.
+    vtr: [[f64; BATCH]; 3],
+    /// The normal force over r, and 1 / r.
+    ccel: [f64; BATCH],
+    rinv: [f64; BATCH],
 }
 
 impl Default for Batch {
@@ -76,6 +97,15 @@ impl Default for Batch {
             tq: [z; 3],
             fnorm: z,
             overlapping: false,
+            slip: Slip {
+                fs: [z; 3],
+                fssq: z,
+                fnmax: z,
+                shrsq: z,
+                vtr: [z; 3],
+                ccel: z,
+                rinv: z,
+            },
         }
     }
 }
@@ -251,9 +281,9 @@ fn evaluate_lanes<const UNIFORM: bool, const NO_GT: bool>(b: &mut Batch, c: &Con
     let n = n.min(BATCH);
     let (kn, kt, gn, gt, mu, dt, update) = (c.kn, c.kt, c.gn, c.gt, c.mu, c.dt, c.update);
     let (reff0, meff0) = c.eff.unwrap_or((0.0, 0.0));
-    let kt_pos = kt > 0.0;
     let real = b.n;
     let mut over = false;
+    let mut slides = false;
     for k in 0..n {
         let del = [b.del[0][k], b.del[1][k], b.del[2][k]];
         let vr = [b.vr[0][k], b.vr[1][k], b.vr[2][k]];
@@ -307,34 +337,26 @@ fn evaluate_lanes<const UNIFORM: bool, const NO_GT: bool>(b: &mut Batch, c: &Con
         ];
         let fssq = fs[0] * fs[0] + fs[1] * fs[1] + fs[2] * fs[2];
         let fnmax = mu * (ccel * r).abs();
-        // Coulomb limit, as selects: `slide` lanes take the rescaled values.
-        let slide = fssq > fnmax * fnmax;
-        let nonzero = shrsq != 0.0;
-        let ratio = fnmax / fssq.sqrt();
-        // With gamma_t = 0 and k_t > 0, mgt / kt is exactly +0.
-        let g = if NO_GT { 0.0 } else { mgt / kt };
-        let mut fs_out = fs;
-        for a in 0..3 {
-            let s_slid = ratio * (s[a] + g * vtr[a]) - g * vtr[a];
-            s[a] = if slide && nonzero && kt_pos {
-                s_slid
-            } else {
-                s[a]
-            };
-            let fs_slid = if nonzero { fs[a] * ratio } else { 0.0 };
-            fs_out[a] = if slide { fs_slid } else { fs[a] };
-        }
-        let fs = fs_out;
+        // Written as if no lane slides; the sliding ones are redone below.
+        slides |= (k < real) & (fssq > fnmax * fnmax);
         let tq = [
             del[1] * fs[2] - del[2] * fs[1],
             del[2] * fs[0] - del[0] * fs[2],
             del[0] * fs[1] - del[1] * fs[0],
         ];
+        let sl = &mut b.slip;
         for a in 0..3 {
             b.s[a][k] = s[a];
             b.f[a][k] = del[a] * ccel + fs[a];
             b.tq[a][k] = tq[a] * rinv;
+            sl.fs[a][k] = fs[a];
+            sl.vtr[a][k] = vtr[a];
         }
+        sl.fssq[k] = fssq;
+        sl.fnmax[k] = fnmax;
+        sl.shrsq[k] = shrsq;
+        sl.ccel[k] = ccel;
+        sl.rinv[k] = rinv;
         over |= (k < real) & (delta > c.olim * b.ri[k].min(b.rj[k]));
         b.reff[k] = reff;
         b.meff[k] = meff;
@@ -342,7 +364,54 @@ fn evaluate_lanes<const UNIFORM: bool, const NO_GT: bool>(b: &mut Batch, c: &Con
         b.delta[k] = delta;
         b.fnorm[k] = ccel * r;
     }
+    if slides {
+        slide_lanes::<NO_GT>(b, c);
+    }
     b.overlapping = over;
+}
+
+/// The Coulomb limit on the lanes where |F_t| > mu |F_n|: F_t rescaled onto the cone, and s
+/// set back to match (as `hertz_history`, operation for operation).
+#[inline(never)]
+fn slide_lanes<const NO_GT: bool>(b: &mut Batch, c: &Consts) {
+    let sl = &b.slip;
+    // The sliding lanes' indices first, without a branch per lane (about one lane in ten
+    // slides in a flowing hopper: a branch would mispredict), then each of them.
+    let mut idx = [0u8; BATCH];
+    let mut m = 0;
+    for k in 0..b.n.min(BATCH) {
+        idx[m & (BATCH - 1)] = k as u8;
+        m += (sl.fssq[k] > sl.fnmax[k] * sl.fnmax[k]) as usize;
+    }
+    for &k in &idx[..m.min(BATCH)] {
+        let k = k as usize;
+        let (fssq, fnmax) = (sl.fssq[k], sl.fnmax[k]);
+        let fs = [sl.fs[0][k], sl.fs[1][k], sl.fs[2][k]];
+        let del = [b.del[0][k], b.del[1][k], b.del[2][k]];
+        let fs = if sl.shrsq[k] != 0.0 {
+            let ratio = fnmax / fssq.sqrt();
+            if c.kt > 0.0 {
+                let g = if NO_GT { 0.0 } else { b.meff[k] * c.gt / c.kt };
+                for a in 0..3 {
+                    let vtr = sl.vtr[a][k];
+                    b.s[a][k] = ratio * (b.s[a][k] + g * vtr) - g * vtr;
+                }
+            }
+            [fs[0] * ratio, fs[1] * ratio, fs[2] * ratio]
+        } else {
+            [0.0; 3]
+        };
+        let tq = [
+            del[1] * fs[2] - del[2] * fs[1],
+            del[2] * fs[0] - del[0] * fs[2],
+            del[0] * fs[1] - del[1] * fs[0],
+        ];
+        let (ccel, rinv) = (sl.ccel[k], sl.rinv[k]);
+        for a in 0..3 {
+            b.f[a][k] = del[a] * ccel + fs[a];
+            b.tq[a][k] = tq[a] * rinv;
+        }
+    }
 }
 
 #[cfg(test)]

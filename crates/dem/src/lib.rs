@@ -12,6 +12,8 @@
 //! - [`neighbor`]: cell list and Verlet half list, brute-force oracle;
 //! - [`contact`]: the contact law and the per-contact memory;
 //! - [`law_batch`]: the same law over a batch of contacts in vector lanes;
+//! - [`contact_list`]: the Verlet pairs within a thin margin of touching, which the force
+//!   pass tests;
 //! - [`history`]: carrying contact memory across rebuilds by stable ids;
 //! - [`walls`]: wall geometry and curvature convention;
 //! - [`integrate`]: velocity Verlet;
@@ -20,6 +22,7 @@
 //! - [`simulation`]: one timestep, diagnostics, snapshots.
 
 pub mod contact;
+pub mod contact_list;
 #[cfg(target_arch = "x86_64")]
 mod detect_simd;
 pub mod error;

@@ -3,9 +3,11 @@
 //! Step (as LAMMPS' `run` with `fix nve/sphere`):
 //! 1. half kick and drift ([`integrate::initial_integrate_step`], which also tests the skin and counts the flow plane);
 //! 2. if a grain moved more than skin/2 since the last build (or walls changed): wrap into the
-//!    periodic box, rebuild the half list and the wall candidates, carry histories over by id;
+//!    periodic box, rebuild the Verlet half list and the wall candidates; then, and whenever
+//!    a grain may have moved half the candidates' margin since, rebuild the contact
+//!    candidates (`contact_list`), carrying histories over (by id at a neighbor build);
 //! 3. forces (`pair_phase`): blocks of consecutive grains in parallel, each testing
-//!    its grains' pairs, evaluating the touching ones in vector batches, and adding each force
+//!    its grains' candidate pairs, evaluating the touching ones in vector batches, and adding each force
 //!    to its grains and each reaction to its partner (or to the block's spill buffer when the
 //!    partner lies beyond the block), while the wall contacts are evaluated alongside into
 //!    their own buffer; then every grain adds the spills that reach it (in block order),
@@ -18,6 +20,7 @@
 //! (LAMMPS' setup), so that both codes start alike from a data file.
 
 use crate::contact::{hertz_history, ContactHist, ContactIn, ContactOut, LawParams};
+use crate::contact_list;
 use crate::error::{out_of_range, DemError, Result};
 use crate::history::{PairRecord, WallRecord, WallStore};
 use crate::integrate;
@@ -162,6 +165,8 @@ pub struct Timings {
     pub walls: f64,
     pub steps: u64,
     pub builds: u64,
+    /// Rebuilds of the contact candidates between neighbor builds (see `contact_list`).
+    pub candidate_builds: u64,
 }
 
 /// A live grain-grain contact, as applied in the last force evaluation.
@@ -284,7 +289,26 @@ pub struct Simulation {
     walls: Vec<(u64, Wall)>,
     next_wall_id: u64,
     x_ref: Vec<V3>,
+    /// The Verlet list (pairs within the skin at `x_ref`), rebuilt when a grain has moved
+    /// half the skin.
+    verlet: HalfList,
+    /// The contact candidates (see `contact_list`): the pairs of `verlet` within a thin
+    /// margin at their build. Everything per pair below is indexed by this list's slots.
     list: HalfList,
+    /// Each candidate slot's entry in its block's spill (see `pair_phase::Blocks`, built on
+    /// the Verlet list).
+    cand_spill_pos: Vec<u32>,
+    /// Each candidate slot's slot in the Verlet list.
+    cand_vslot: Vec<u32>,
+    /// Every partner index of the Verlet list is below the grain count and 3 n + 2 fits an
+    /// i32 (checked at its build).
+    verlet_ok: bool,
+    /// The candidates' margin as a fraction of the skin.
+    margin_of_skin: f64,
+    /// A bound on how far any grain has moved since the candidates were built, and the
+    /// speed limit it assumes (a grain faster than it rebuilds the candidates).
+    travel: f64,
+    vlim: f64,
     blocks: Blocks,
     /// Reactions of each block on grains beyond it (see `pair_phase`).
     spill: Vec<Spill>,
@@ -366,6 +390,13 @@ impl Simulation {
             walls: Vec::new(),
             next_wall_id: 0,
             x_ref: Vec::new(),
+            verlet: HalfList::default(),
+            travel: 0.0,
+            vlim: 0.0,
+            cand_spill_pos: Vec::new(),
+            cand_vslot: Vec::new(),
+            margin_of_skin: contact_list::MARGIN_OF_SKIN,
+            verlet_ok: false,
             list: HalfList {
                 start: vec![0; n + 1],
                 nbr: Vec::new(),
@@ -482,6 +513,23 @@ impl Simulation {
     /// the switch exists so that tests can check that.
     pub fn set_vector_overlap(&mut self, on: bool) {
         self.vector_overlap = on;
+    }
+
+    /// The margin of the contact candidates (the pairs the force pass tests, rebuilt from the
+    /// Verlet list as grains move) as a fraction of the skin, in (0, 1]; the default is
+    /// `contact_list::MARGIN_OF_SKIN`. Results do not depend on it, only the time taken: a
+    /// switch for tests and benchmarks. The next step rebuilds the candidates.
+    pub fn set_candidate_margin(&mut self, fraction: f64) -> Result<()> {
+        if !(fraction > 0.0 && fraction <= 1.0) {
+            return Err(out_of_range(
+                "candidate_margin",
+                fraction,
+                "a fraction of the skin in (0, 1]",
+            ));
+        }
+        self.margin_of_skin = fraction;
+        self.travel = f64::INFINITY;
+        Ok(())
     }
 
     pub fn set_sort_grains(&mut self, on: bool) {
@@ -637,15 +685,23 @@ impl Simulation {
             dt,
             &self.x_ref,
             trigger,
+            self.vlim * self.vlim,
             self.flow_plane,
             owed,
         );
         self.n_passed += drift.crossings;
+        // Unless a grain broke the speed limit, none has moved farther than the limit times
+        // the time since the candidates were built.
+        self.travel += self.vlim * dt;
         let rebuild = self.force_rebuild || drift.moved;
         let t1 = std::time::Instant::now();
         if rebuild {
             self.rebuild(true, false)?;
             self.timings.builds += 1;
+        } else if drift.fast || self.travel > 0.49 * self.margin() {
+            // (0.49, not 0.5, for the rounding of the sums above.)
+            self.rebuild_candidates();
+            self.timings.candidate_builds += 1;
         }
         let t2 = std::time::Instant::now();
         self.compute_forces(true, keep)?;
@@ -709,9 +765,12 @@ impl Simulation {
             start: vec![0; n + 1],
             nbr: Vec::new(),
         };
+        self.verlet = HalfList::default();
         self.pair_mem = PairMem::default();
         self.contact_f = Vec::new();
         self.owner = Vec::new();
+        self.cand_spill_pos = Vec::new();
+        self.cand_vslot = Vec::new();
         self.simd_ok = false;
         if wrap {
             let sbox = self.sbox;
@@ -757,23 +816,94 @@ impl Simulation {
         Ok(())
     }
 
-    /// Build the lists from `x_ref` and attach the given memory.
+    /// The margin of the contact candidates.
+    fn margin(&self) -> f64 {
+        self.margin_of_skin * self.set.skin
+    }
+
+    /// Rebuild the contact candidates from the Verlet list at the current positions,
+    /// carrying their memory.
+    fn rebuild_candidates(&mut self) {
+        // Of the old candidates only their memory and Verlet slots are read: the rest is
+        // freed first, for a lower peak of memory.
+        self.list = HalfList::default();
+        self.owner = Vec::new();
+        self.cand_spill_pos = Vec::new();
+        self.simd_ok = false;
+        let vslot = std::mem::take(&mut self.cand_vslot);
+        let c = contact_list::build(
+            &self.verlet,
+            &self.blocks.spill_pos,
+            &self.sbox,
+            &self.p.x,
+            &self.p.radius,
+            self.margin(),
+            Some((vslot, &self.pair_mem)),
+        );
+        self.pair_mem = c.mem;
+        self.cand_vslot = c.vslot;
+        self.take_candidates(c.list, c.owner, c.spill_pos);
+    }
+
+    /// Install a new candidate list (its memory is set by the caller).
+    fn take_candidates(&mut self, list: HalfList, owner: Vec<u32>, spill_pos: Vec<u32>) {
+        let n = self.p.len();
+        self.list = list;
+        self.owner = owner;
+        self.cand_spill_pos = spill_pos;
+        // The partners are the Verlet list's, checked at its build.
+        self.simd_ok = self.verlet_ok
+            && self.owner.len() == self.list.nbr.len()
+            && self.cand_spill_pos.len() == self.list.nbr.len()
+            && self.list.start.len() == n + 1;
+        self.reset_travel();
+    }
+
+    /// Start the travel bound afresh after a build of the candidates. The speed limit is a
+    /// little above the fastest grain now, so that grains speeding up (falling from the
+    /// orifice) rarely break it before the travel bound calls for a rebuild anyway.
+    fn reset_travel(&mut self) {
+        let vmax_sq = self
+            .p
+            .v
+            .par_iter()
+            .map(|v| dot(*v, *v))
+            .reduce(|| 0.0, f64::max);
+        self.travel = 0.0;
+        // Not finite (a runaway grain): every step rebuilds, until the force pass reports it.
+        self.vlim = if vmax_sq.is_finite() {
+            1.25 * vmax_sq.sqrt()
+        } else {
+            0.0
+        };
+    }
+
+    /// Build the lists (the Verlet list from `x_ref`, the candidates from the current
+    /// positions) and attach the given memory.
     fn build_from_ref(&mut self, pairs: Vec<PairRecord>, walls: WallStore) {
         let n = self.p.len();
-        self.list = build_half_list(&self.sbox, &self.x_ref, &self.p.radius, self.set.skin);
-        self.blocks = Blocks::build(&self.list, n, BLOCK);
-        self.owner = (0..n)
-            .into_par_iter()
-            .flat_map_iter(|i| {
-                let k = (self.list.start[i + 1] - self.list.start[i]) as usize;
-                std::iter::repeat_n(i as u32, k)
-            })
-            .collect();
-        self.simd_ok = n > 0
-            && self.owner.len() == self.list.nbr.len()
-            && self.list.start.len() == n + 1
+        self.verlet = build_half_list(&self.sbox, &self.x_ref, &self.p.radius, self.set.skin);
+        // Blocks and spills are the Verlet list's: a candidate's spill entry is its Verlet
+        // slot's, so they need no rebuild with the candidates.
+        self.blocks = Blocks::build(&self.verlet, n, BLOCK);
+        self.spill = vec![Spill::default(); self.blocks.spill_len()];
+        self.verlet_ok = n > 0
+            && self.verlet.start.len() == n + 1
+            && self.blocks.spill_pos.len() == self.verlet.nbr.len()
             && 3 * n + 2 <= i32::MAX as usize
-            && self.list.nbr.par_iter().all(|&j| (j as usize) < n);
+            && self.verlet.nbr.par_iter().all(|&j| (j as usize) < n);
+        let c = contact_list::build(
+            &self.verlet,
+            &self.blocks.spill_pos,
+            &self.sbox,
+            &self.p.x,
+            &self.p.radius,
+            self.margin(),
+            None,
+        );
+        self.cand_vslot = c.vslot;
+        let c_mem = c.mem;
+        self.take_candidates(c.list, c.owner, c.spill_pos);
         self.uniform = match (self.p.radius.first(), self.p.mass.first()) {
             (Some(&r), Some(&m))
                 if self.p.radius.iter().all(|&x| x.to_bits() == r.to_bits())
@@ -783,8 +913,7 @@ impl Simulation {
             }
             _ => None,
         };
-        self.spill = vec![Spill::default(); self.blocks.spill_len()];
-        self.pair_mem = attach_pairs(&self.list, &self.p.id, pairs);
+        self.pair_mem = attach_pairs(&self.list, &self.p.id, pairs, c_mem);
         let id = &self.p.id;
 
         // Wall candidates: grains within R + skin of a facet, sorted by grain then wall.
@@ -897,7 +1026,7 @@ impl Simulation {
                 let (began, br) = std::mem::take(&mut b_rest).split_at_mut(g1 - g0);
                 let (spill, sr) = std::mem::take(&mut s_rest).split_at_mut(slen);
                 let spill_pos =
-                    &self.blocks.spill_pos[list.start[g0] as usize..list.start[g1] as usize];
+                    &self.cand_spill_pos[list.start[g0] as usize..list.start[g1] as usize];
                 (
                     h_rest, st_rest, p_rest, f_rest, t_rest, c_rest, b_rest, s_rest,
                 ) = (hr, str_, ptr, fr, tr, cr, br, sr);
@@ -1365,6 +1494,7 @@ impl Simulation {
                 start: vec![0; n + 1],
                 nbr: Vec::new(),
             };
+            self.verlet = HalfList::default();
             self.pair_mem = PairMem::default();
             self.contact_f.clear();
             self.owner.clear();
@@ -1445,14 +1575,15 @@ impl IdIndex {
 /// every slot searching the records. A record whose pair is not in the list is dropped (it
 /// cannot touch); every other slot starts fresh. The history is oriented for the slot's
 /// first grain.
-fn attach_pairs(list: &HalfList, id: &[u64], records: Vec<PairRecord>) -> PairMem {
-    let m = list.nbr.len();
-    let mut mem = PairMem {
-        hot: vec![Hot::default(); m],
-        start: vec![0; m],
-        touch: vec![false; m],
-    };
-    if records.is_empty() {
+/// Attach the records to the slots of `list` in `mem` (which holds one zero entry per slot:
+/// written in place, not copied, for a lower peak of memory).
+fn attach_pairs(
+    list: &HalfList,
+    id: &[u64],
+    records: Vec<PairRecord>,
+    mut mem: PairMem,
+) -> PairMem {
+    if records.is_empty() || mem.len() != list.nbr.len() {
         return mem;
     }
     let index = IdIndex::new(id);
@@ -1494,10 +1625,15 @@ mod tests {
             nbr: vec![1, 2],
         };
         let record = vec![PairRecord::new(9, 4, h)];
-        let m = attach_pairs(&list, &[9, 4, 5], record.clone());
+        let zero = || PairMem {
+            hot: vec![Hot::default(); 2],
+            start: vec![0; 2],
+            touch: vec![false; 2],
+        };
+        let m = attach_pairs(&list, &[9, 4, 5], record.clone(), zero());
         assert_eq!(m.hot[0].s, [1.0, 2.0, 3.0]);
         assert_eq!((m.start[0], m.touch[0]), (7, true));
-        let m = attach_pairs(&list, &[4, 9, 5], record);
+        let m = attach_pairs(&list, &[4, 9, 5], record, zero());
         assert_eq!(m.hot[0].s, [-1.0, -2.0, -3.0]);
         assert_eq!(m.hot[0].impulse, 0.5);
         // The pair with no record starts fresh.

@@ -235,6 +235,43 @@ fn vector_and_scalar_overlap_tests_agree_bitwise() {
 }
 
 #[test]
+fn contact_candidate_margin_does_not_change_results() {
+    // The force pass tests only the pairs within a margin of touching, rebuilt from the
+    // Verlet list as grains move: with a margin of 0.02 of the skin the candidates are
+    // rebuilt every few steps, carrying their memory; with the whole skin, rarely.
+    let mut runs = Vec::new();
+    for fraction in [dem::contact_list::MARGIN_OF_SKIN, 0.02, 1.0] {
+        let mut s = poured(1);
+        s.set_candidate_margin(fraction).unwrap();
+        s.run(300).unwrap();
+        let t = s.timings();
+        runs.push((fraction, t.candidate_builds, fingerprint(&s)));
+    }
+    for (fraction, builds, f) in &runs {
+        eprintln!(
+            "margin {fraction} of the skin: {builds} candidate rebuilds, {} pair contacts",
+            f.1.len()
+        );
+    }
+    assert!(
+        runs[1].1 > 10,
+        "the thin margin must rebuild the candidates often"
+    );
+    for (fraction, _, f) in &runs[1..] {
+        assert_eq!(
+            bits(f),
+            bits(&runs[0].2),
+            "margin {fraction} changed the results"
+        );
+    }
+    let mut s = poured(1);
+    for bad in [0.0, -1.0, 1.5, f64::NAN] {
+        let e = s.set_candidate_margin(bad).unwrap_err().to_string();
+        assert!(e.contains("candidate_margin"), "{e}");
+    }
+}
+
+#[test]
 fn snapshot_restore_continues_bitwise() {
     let n = 150;
     let mut a = poured(1);

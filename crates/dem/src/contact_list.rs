@@ -1,0 +1,255 @@
+//! The contact candidates: the pairs of the Verlet list (skin `skin`) whose surfaces are
+//! within a much thinner margin, rebuilt from that list whenever some grain may have
+//! travelled half the margin since, and carrying the contact memory over.
+//!
+//! The force pass tests and keeps memory only for these pairs: in a dense packing they are
+//! about 1.3 times the touching ones, where the Verlet list holds about 1.8 times, so the
+//! pass tests a third fewer pairs and streams a third less contact memory. A pair outside
+//! the candidates was at least `margin` apart at their build, and each grain has moved less
+//! than `margin / 2` since: it cannot touch. The candidates keep the Verlet list's order
+//! (grain by grain, partners ascending) and every touching pair, so the forces, summed over
+//! touching pairs in that order, are bitwise those of a pass over the whole Verlet list:
+//! when the candidates are rebuilt changes nothing but the time taken.
+
+use crate::neighbor::HalfList;
+use crate::pair_phase::{Hot, PairMem};
+use crate::space::SimBox;
+use crate::vec3::{dot, V3};
+use rayon::prelude::*;
+
+/// The margin of the candidates as a fraction of the Verlet skin: thinner means fewer
+/// candidates but more frequent rebuilds (each a pass over the Verlet list). A quarter gave
+/// the fastest steps on the shared 40000-grain hopper (see `bench/`).
+pub const MARGIN_OF_SKIN: f64 = 0.25;
+
+/// Grains per parallel job of a rebuild.
+const CHUNK: usize = 2048;
+
+/// No old slot; and the flag, on an old slot, of a pair that touched.
+const NONE: u32 = u32::MAX >> 1;
+const TOUCHED: u32 = 1 << 31;
+
+/// One job's candidates: per grain their number, and per candidate its slot in the Verlet
+/// list and its slot among the old candidates (or `NONE`).
+struct Part {
+    count: Vec<u32>,
+    vslot: Vec<u32>,
+    had: Vec<u32>,
+}
+
+/// The candidates with what the force pass needs of them.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Candidates {
+    pub list: HalfList,
+    pub mem: PairMem,
+    /// The first grain of each slot.
+    pub owner: Vec<u32>,
+    /// Each slot's spill entry (that of its Verlet slot: the blocks are the Verlet list's).
+    pub spill_pos: Vec<u32>,
+    /// Each slot's slot in the Verlet list (ascending).
+    pub vslot: Vec<u32>,
+}
+
+/// The pairs of `verlet` within `margin` of touching at positions `x`, with their memory:
+/// taken from `old` (the Verlet slots of the previous candidates of the same list, and their
+/// memory) where a pair was already a candidate, zero otherwise. A pair that touched at the
+/// last evaluation stays a candidate whatever its distance now, so that its end is seen and
+/// recorded by the force pass. Without `old` every pair starts from zero. `spill_pos` is the
+/// Verlet list's, per slot.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn build(
+    verlet: &HalfList,
+    spill_pos: &[u32],
+    sbox: &SimBox,
+    x: &[V3],
+    radius: &[f64],
+    margin: f64,
+    old: Option<(Vec<u32>, &PairMem)>,
+) -> Candidates {
+    let n = verlet.start.len().saturating_sub(1);
+    // Per Verlet slot: its old candidate slot, flagged if it touched (or NONE).
+    let empty = PairMem::default();
+    let (map, old_mem) = match old {
+        Some((vslot, mem)) if vslot.len() == mem.len() => {
+            assert!(
+                vslot.len() < NONE as usize,
+                "more than 2^31 contact candidates"
+            );
+            let mut map = vec![NONE; verlet.nbr.len()];
+            for (k, (&vs, &t)) in vslot.iter().zip(&mem.touch).enumerate() {
+                if let Some(m) = map.get_mut(vs as usize) {
+                    *m = k as u32 | if t { TOUCHED } else { 0 };
+                }
+            }
+            (map, mem)
+        }
+        _ => (Vec::new(), &empty),
+    };
+    let carry = map.len() == verlet.nbr.len();
+    let sbox = *sbox;
+    let parts: Vec<Part> = (0..n)
+        .into_par_iter()
+        .step_by(CHUNK)
+        .map(|g0| {
+            let g1 = (g0 + CHUNK).min(n);
+            let (v0, v1) = (verlet.start[g0] as usize, verlet.start[g1] as usize);
+            // Every Verlet pair is written at the next place, and the place advances only if
+            // the pair is a candidate: no branch on the distance test, a coin flip in a dense
+            // packing. (One spare place for the last write.)
+            let mut p = Part {
+                count: Vec::with_capacity(g1 - g0),
+                vslot: vec![0; v1 - v0 + 1],
+                had: vec![NONE; v1 - v0 + 1],
+            };
+            let mut k = 0;
+            for i in g0..g1 {
+                let k_i = k;
+                let (s0, s1) = (verlet.start[i] as usize, verlet.start[i + 1] as usize);
+                let (xi, ri) = (x[i], radius[i]);
+                for (vs, &j) in (s0..s1).zip(&verlet.nbr[s0..s1]) {
+                    let m = if carry { map[vs] } else { NONE };
+                    let d = sbox.delta(xi, x[j as usize]);
+                    let reach = ri + radius[j as usize] + margin;
+                    let keep = dot(d, d) < reach * reach || m & TOUCHED != 0;
+                    p.vslot[k] = vs as u32;
+                    p.had[k] = m & !TOUCHED;
+                    k += keep as usize;
+                }
+                p.count.push((k - k_i) as u32);
+            }
+            p.vslot.truncate(k);
+            p.had.truncate(k);
+            p.vslot.shrink_to_fit();
+            p.had.shrink_to_fit();
+            p
+        })
+        .collect();
+    drop(map);
+    let mut start = Vec::with_capacity(n + 1);
+    start.push(0u32);
+    let mut at = 0u32;
+    for c in parts.iter().flat_map(|p| &p.count) {
+        at += c;
+        start.push(at);
+    }
+    let total = at as usize;
+    let mut out = Candidates {
+        list: HalfList {
+            start,
+            nbr: vec![0; total],
+        },
+        mem: PairMem {
+            hot: vec![Hot::default(); total],
+            start: vec![0; total],
+            touch: vec![false; total],
+        },
+        owner: vec![0; total],
+        spill_pos: vec![0; total],
+        vslot: Vec::with_capacity(total),
+    };
+    for p in &parts {
+        out.vslot.extend_from_slice(&p.vslot);
+    }
+    // Each job's candidates fill one run of slots.
+    let mut jobs = Vec::with_capacity(parts.len());
+    {
+        let Candidates {
+            list,
+            mem,
+            owner,
+            spill_pos: sp,
+            ..
+        } = &mut out;
+        let (mut nb, mut ho, mut st, mut to, mut ow, mut sp) = (
+            &mut list.nbr[..],
+            &mut mem.hot[..],
+            &mut mem.start[..],
+            &mut mem.touch[..],
+            &mut owner[..],
+            &mut sp[..],
+        );
+        for (c, p) in parts.iter().enumerate() {
+            let len = p.vslot.len();
+            let (a, nr) = std::mem::take(&mut nb).split_at_mut(len);
+            let (b, hr) = std::mem::take(&mut ho).split_at_mut(len);
+            let (cc, sr) = std::mem::take(&mut st).split_at_mut(len);
+            let (d, tr) = std::mem::take(&mut to).split_at_mut(len);
+            let (e, or) = std::mem::take(&mut ow).split_at_mut(len);
+            let (f, pr) = std::mem::take(&mut sp).split_at_mut(len);
+            (nb, ho, st, to, ow, sp) = (nr, hr, sr, tr, or, pr);
+            jobs.push((c * CHUNK, p, a, b, cc, d, e, f));
+        }
+    }
+    jobs.into_par_iter()
+        .for_each(|(g0, p, nb, ho, st, to, ow, sp)| {
+            let mut k = 0;
+            for (i, &c) in (g0..).zip(&p.count) {
+                ow[k..k + c as usize].fill(i as u32);
+                k += c as usize;
+            }
+            for (k, (&vs, &o)) in p.vslot.iter().zip(&p.had).enumerate() {
+                nb[k] = verlet.nbr[vs as usize];
+                sp[k] = spill_pos.get(vs as usize).copied().unwrap_or(0);
+                if o != NONE {
+                    let o = o as usize;
+                    ho[k] = old_mem.hot[o];
+                    st[k] = old_mem.start[o];
+                    to[k] = old_mem.touch[o];
+                }
+            }
+        });
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::neighbor::build_half_list;
+
+    #[test]
+    fn candidates_are_the_close_pairs_and_keep_memory() {
+        // A row of grains at growing gaps along x.
+        let sbox = SimBox::new([0.0; 3], [40.0, 5.0, 5.0], [false; 3]).unwrap();
+        let gaps = [0.0, -0.01, 0.02, 0.1, 0.3, 0.04];
+        let mut x = vec![[1.0, 2.5, 2.5]];
+        for g in gaps {
+            let last = x.last().unwrap()[0];
+            x.push([last + 1.0 + g, 2.5, 2.5]);
+        }
+        let radius = vec![0.5; x.len()];
+        let verlet = build_half_list(&sbox, &x, &radius, 0.2);
+        let sp = vec![0; verlet.nbr.len()];
+        let got = build(&verlet, &sp, &sbox, &x, &radius, 0.05, None);
+        let (c, mem, vslot) = (got.list, got.mem, got.vslot);
+        assert_eq!(got.owner, vec![0, 1, 2, 5]);
+        let want: Vec<(u32, u32)> = vec![(0, 1), (1, 2), (2, 3), (5, 6)];
+        assert_eq!(c.pairs(), want);
+        assert!(mem.touch.iter().all(|&t| !t));
+        // Memory follows its pair; a touching pair far apart now stays a candidate.
+        let mut mem2 = mem.clone();
+        mem2.hot[1].impulse = 7.0;
+        mem2.touch[1] = true;
+        mem2.start[3] = 9;
+        let mut x2 = x.clone();
+        for p in x2.iter_mut().skip(2) {
+            p[0] += 0.15;
+        }
+        for p in x2.iter_mut().skip(3) {
+            p[0] += 0.1;
+        }
+        let got = build(
+            &verlet,
+            &sp,
+            &sbox,
+            &x2,
+            &radius,
+            0.05,
+            Some((vslot, &mem2)),
+        );
+        let (c2, m2) = (got.list, got.mem);
+        assert_eq!(c2.pairs(), vec![(0, 1), (1, 2), (5, 6)]);
+        assert_eq!(m2.hot[1].impulse, 7.0);
+        assert!(m2.touch[1]);
+        assert_eq!(m2.start[2], 9);
+    }
+}
