@@ -90,14 +90,23 @@ def _run_lammps_mpi(folder: str, steps: int, rf: str, log: str, env: dict[str, s
     mpiexec, lmp = venv_bin / "mpiexec", venv_bin / "lmp"
     if not (mpiexec.exists() and lmp.exists() and Path("/usr/bin/time").exists()):
         raise FileNotFoundError("mpiexec, lmp or /usr/bin/time missing")
-    cmd = [str(mpiexec), "-n", "2", "/usr/bin/time", "-f", "maxrss_kb %M", str(lmp), "-in",
+    # Each rank's /usr/bin/time writes its own file (MPICH numbers the ranks in PMI_RANK):
+    # written to the shared stderr, the two reports can interleave mid-number.
+    rss_dir = Path(folder) / f"rss.{Path(log).name}"
+    rss_dir.mkdir(exist_ok=True)
+    timed = (f'exec /usr/bin/time -f "maxrss_kb %M" -o "{rss_dir}/rank.${{PMI_RANK:-$$}}" '
+             f'"{lmp}" "$@"')
+    cmd = [str(mpiexec), "-n", "2", "sh", "-c", timed, "lmp", "-in",
            "lammps_hopper_flow.in", "-var", "rf", rf, "-var", "steps", str(steps), "-log", log,
            "-screen", "none", "-nocite"]
     proc = subprocess.run(cmd, cwd=folder, env=dict(env, OMP_NUM_THREADS="1"), capture_output=True,
                           text=True, check=False)
     if proc.returncode != 0:
         raise SystemExit(f"LAMMPS on 2 MPI ranks failed:\n{proc.stderr[-3000:]}")
-    rss = sum(float(k) * 1024.0 for k in re.findall(r"maxrss_kb (\d+)", proc.stderr))
+    reports = [f.read_text() for f in sorted(rss_dir.iterdir())]
+    if len(reports) != 2:
+        raise SystemExit(f"expected the peak memory of 2 MPI ranks, found {len(reports)} in {rss_dir}")
+    rss = sum(float(k) * 1024.0 for r in reports for k in re.findall(r"maxrss_kb (\d+)", r))
     text = Path(log).read_text()
     loop = float(re.findall(r"Loop time of ([0-9.eE+-]+) on", text)[-1])
     n = int(re.findall(r"with (\d+) atoms", text)[-1])

@@ -149,10 +149,6 @@ impl Blocks {
             sources,
         }
     }
-
-    pub fn spill_len(&self) -> usize {
-        self.target.len()
-    }
 }
 
 /// What every block reads.
@@ -457,11 +453,12 @@ fn check_contact_time(c: &Ctx, b: &Batch, k: usize, i: usize, j: usize, rep: &mu
 }
 
 /// After every block: add to the grains of block `bi` (forces `f`, torques `t`) the spills
-/// of earlier blocks that reach them, in ascending block order. Returns, per grain of the
-/// block, how many of those spilled contacts began at this step (empty if none reach it).
-pub(crate) fn add_spills(
+/// of earlier blocks that reach them (block b's entries are `spill_of(b)`), in ascending
+/// block order. Returns, per grain of the block, how many of those spilled contacts began at
+/// this step (empty if none reach it).
+pub(crate) fn add_spills<'s>(
     blocks: &Blocks,
-    spill: &[Spill],
+    spill_of: impl Fn(usize) -> &'s [Spill],
     bi: usize,
     f: &mut [V3],
     t: &mut [V3],
@@ -473,11 +470,14 @@ pub(crate) fn add_spills(
         let b = b as usize;
         let (e0, e1) = (blocks.spill_start[b], blocks.spill_start[b + 1]);
         let tg = &blocks.target[e0..e1];
-        let s = &spill[e0..e1];
+        let s = spill_of(b);
         // The entries of block b for this block's grains (targets ascend).
         let from = tg.partition_point(|&k| (k as usize) < g0);
         let to = tg.partition_point(|&k| (k as usize) < g1);
-        for (&k, sp) in tg[from..to].iter().zip(&s[from..to]) {
+        for (&k, sp) in tg[from..to]
+            .iter()
+            .zip(&s[from.min(s.len())..to.min(s.len())])
+        {
             let l = k as usize - g0;
             f[l] = add(f[l], sp.f);
             t[l] = add(t[l], sp.t);

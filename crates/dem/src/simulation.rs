@@ -9,10 +9,10 @@
 //! 3. forces (`pair_phase`): blocks of consecutive grains in parallel, each testing
 //!    its grains' candidate pairs, evaluating the touching ones in vector batches, and adding each force
 //!    to its grains and each reaction to its partner (or to the block's spill buffer when the
-//!    partner lies beyond the block), while the wall contacts are evaluated alongside into
-//!    their own buffer; then every grain adds the spills that reach it (in block order),
-//!    gravity, then its wall contacts (deterministic: no atomics, no thread-dependent
-//!    summation order);
+//!    partner lies beyond the block), then its grains' wall contacts; then every grain adds
+//!    the spills that reach it (in block order), gravity, then its wall contacts, inside the
+//!    block's job when the earlier blocks it depends on are done, else in a pass after
+//!    (deterministic: no atomics in the sums, no thread-dependent summation order);
 //! 4. half kick ([`integrate::final_integrate`]); inside a `run`, every step but the last
 //!    leaves it to the next step's pass 1, which applies it first (bitwise the same).
 //!
@@ -31,6 +31,7 @@ use crate::state::Particles;
 use crate::vec3::{add, dot, is_finite, scale, sub, V3};
 use crate::walls::Wall;
 use rayon::prelude::*;
+use std::sync::OnceLock;
 
 /// The worker pool for a thread count, shared by every simulation that asks for that count:
 /// creating threads per simulation would make short-lived simulations (tests, sweeps) pay
@@ -305,13 +306,16 @@ pub struct Simulation {
     verlet_ok: bool,
     /// The candidates' margin as a fraction of the skin.
     margin_of_skin: f64,
+    /// Combine blocks inside their jobs where possible (a switch for tests: results are the
+    /// same either way).
+    fuse_combine: bool,
     /// A bound on how far any grain has moved since the candidates were built, and the
     /// speed limit it assumes (a grain faster than it rebuilds the candidates).
     travel: f64,
     vlim: f64,
     blocks: Blocks,
-    /// Reactions of each block on grains beyond it (see `pair_phase`).
-    spill: Vec<Spill>,
+    /// Reactions of each block on grains beyond it (see `pair_phase`), one buffer per block.
+    spill: Vec<Vec<Spill>>,
     /// Contact memory per slot of the half list.
     pair_mem: PairMem,
     /// `Some((R, m))` when every grain has radius R and mass m (set at each build: the
@@ -396,6 +400,7 @@ impl Simulation {
             cand_spill_pos: Vec::new(),
             cand_vslot: Vec::new(),
             margin_of_skin: contact_list::MARGIN_OF_SKIN,
+            fuse_combine: true,
             verlet_ok: false,
             list: HalfList {
                 start: vec![0; n + 1],
@@ -530,6 +535,13 @@ impl Simulation {
         self.margin_of_skin = fraction;
         self.travel = f64::INFINITY;
         Ok(())
+    }
+
+    /// Whether a block's combine (spills, gravity, walls) may run inside the block's job, as
+    /// soon as the earlier blocks it depends on are done (the default), or always in a pass
+    /// after every block. Results are the same either way: a switch for tests.
+    pub fn set_fused_combine(&mut self, on: bool) {
+        self.fuse_combine = on;
     }
 
     pub fn set_sort_grains(&mut self, on: bool) {
@@ -886,7 +898,12 @@ impl Simulation {
         // Blocks and spills are the Verlet list's: a candidate's spill entry is its Verlet
         // slot's, so they need no rebuild with the candidates.
         self.blocks = Blocks::build(&self.verlet, n, BLOCK);
-        self.spill = vec![Spill::default(); self.blocks.spill_len()];
+        self.spill = (0..self.blocks.range.len())
+            .map(|b| {
+                let (e0, e1) = (self.blocks.spill_start[b], self.blocks.spill_start[b + 1]);
+                vec![Spill::default(); e1 - e0]
+            })
+            .collect();
         self.verlet_ok = n > 0
             && self.verlet.start.len() == n + 1
             && self.blocks.spill_pos.len() == self.verlet.nbr.len()
@@ -979,7 +996,6 @@ impl Simulation {
         // own grains and its spill buffer.
         let n_grains = self.list.start.len().saturating_sub(1);
         self.began.resize(x.len(), false);
-        self.spill.resize(self.blocks.spill_len(), Spill::default());
         let ctx = pair_phase::Ctx {
             sbox,
             law,
@@ -1004,7 +1020,15 @@ impl Simulation {
                 && radius.len() == n_grains
                 && self.owner.len() == list.nbr.len(),
         };
-        let mut jobs = Vec::with_capacity(self.blocks.range.len());
+        // Each block's job: its pairs (see `pair_phase`), then its grains' wall contacts,
+        // then, if every earlier block whose spill reaches it is done, its combine (spills,
+        // gravity, walls), while its grains are still in cache. Blocks whose sources are not
+        // all done yet (on several threads, the first blocks of a thread's run) are combined
+        // after. The combine's arithmetic is the same wherever it runs, so results do not
+        // depend on which blocks are combined where, nor on the thread count.
+        let nb = self.blocks.range.len();
+        let cand = &self.wall_cand;
+        let mut jobs = Vec::with_capacity(nb);
         {
             let mut h_rest: &mut [Hot] = &mut self.pair_mem.hot;
             let mut st_rest: &mut [u64] = &mut self.pair_mem.start;
@@ -1013,10 +1037,14 @@ impl Simulation {
             let mut t_rest: &mut [V3] = torque;
             let mut c_rest: &mut [u32] = collisions;
             let mut b_rest: &mut [bool] = &mut self.began;
-            let mut s_rest: &mut [Spill] = &mut self.spill;
+            let mut l_rest: &mut [u64] = last_collision;
+            let mut wh_rest: &mut [ContactHist] = &mut self.wall_hist;
+            let mut wo_rest: &mut [ContactOut] = &mut self.wall_out;
+            let mut spills = std::mem::take(&mut self.spill).into_iter();
+            let mut c0 = 0;
             for (bi, &(g0, g1)) in self.blocks.range.iter().enumerate() {
                 let len = (list.start[g1] - list.start[g0]) as usize;
-                let slen = self.blocks.spill_start[bi + 1] - self.blocks.spill_start[bi];
+                let c1 = c0 + cand[c0..].partition_point(|c| (c.grain as usize) < g1);
                 let (hot, hr) = std::mem::take(&mut h_rest).split_at_mut(len);
                 let (start, str_) = std::mem::take(&mut st_rest).split_at_mut(len);
                 let (touch, ptr) = std::mem::take(&mut p_rest).split_at_mut(len);
@@ -1024,210 +1052,112 @@ impl Simulation {
                 let (t, tr) = std::mem::take(&mut t_rest).split_at_mut(g1 - g0);
                 let (coll, cr) = std::mem::take(&mut c_rest).split_at_mut(g1 - g0);
                 let (began, br) = std::mem::take(&mut b_rest).split_at_mut(g1 - g0);
-                let (spill, sr) = std::mem::take(&mut s_rest).split_at_mut(slen);
+                let (last, lr) = std::mem::take(&mut l_rest).split_at_mut(g1 - g0);
+                let (wh, whr) = std::mem::take(&mut wh_rest).split_at_mut(c1 - c0);
+                let (wo, wor) = std::mem::take(&mut wo_rest).split_at_mut(c1 - c0);
+                (
+                    h_rest, st_rest, p_rest, f_rest, t_rest, c_rest, b_rest, l_rest, wh_rest,
+                    wo_rest,
+                ) = (hr, str_, ptr, fr, tr, cr, br, lr, whr, wor);
+                let spill = spills.next().unwrap_or_default();
                 let spill_pos =
                     &self.cand_spill_pos[list.start[g0] as usize..list.start[g1] as usize];
-                (
-                    h_rest, st_rest, p_rest, f_rest, t_rest, c_rest, b_rest, s_rest,
-                ) = (hr, str_, ptr, fr, tr, cr, br, sr);
-                jobs.push(pair_phase::BlockOut {
-                    g0,
-                    g1,
-                    hot,
-                    start,
-                    touch,
+                jobs.push(BlockJob {
+                    bi,
                     f,
                     t,
                     coll,
                     began,
+                    last,
+                    hot,
+                    start,
+                    touch,
                     spill,
                     spill_pos,
+                    cand: &cand[c0..c1],
+                    wall_hist: wh,
+                    wall_out: wo,
                 });
+                c0 = c1;
             }
         }
-        // Walls: candidates in parallel into their buffer (added to the grains in the
-        // combine), concurrently with the pair blocks: they read the same grains and write
-        // only their own buffers.
-        let walls = &self.walls;
-        let wall_cand = &self.wall_cand;
-        let wall_hist = &mut self.wall_hist;
-        let wall_out = &mut self.wall_out;
-        let wall_job = || {
-            let t0 = std::time::Instant::now();
-            let rep = wall_cand
-                .par_iter()
-                .zip(wall_hist.par_iter_mut())
-                .zip(wall_out.par_iter_mut())
-                // One report per run of candidates, not per candidate; fold then reduce keep the
-                // candidates' order, so the first of equally bad contacts is the one reported.
-                .fold(PhaseReport::default, |mut rep, ((c, h), o)| {
-                    let k = c.grain as usize;
-                    let (wid, wall) = &walls[c.slot as usize];
-                    let ri = radius[k];
-                    match wall.hit(c.facet, x[k], ri, ri) {
-                        Some(hit) => {
-                            let began = !h.touching;
-                            if began {
-                                *h = ContactHist {
-                                    start_step: step,
-                                    touching: true,
-                                    ..ContactHist::default()
-                                };
-                            }
-                            let rsq = dot(hit.del, hit.del);
-                            let r = rsq.sqrt();
-                            let delta = ri - r;
-                            let cin = ContactIn {
-                                del: hit.del,
-                                rsq,
-                                r,
-                                delta,
-                                reff: hit.reff,
-                                vr: v[k],
-                                wsum: scale(omega[k], ri),
-                                meff: mass[k],
-                                mu: wall.mu,
-                            };
-                            *o = hertz_history(law, &cin, &mut h.s, dt, update);
-                            if update {
-                                h.impulse += o.fnorm * dt;
-                            }
-                            if began || !update {
-                                let v_in = -dot(cin.vr, cin.del) / r;
-                                rep.note_impact(law, cin.reff, cin.meff, v_in, dt, k, || {
-                                    format!("wall {wid}")
-                                });
-                            }
-                            let ratio = delta / (2.0 * ri);
-                            if hit.dist <= 0.0 {
-                                rep.note(f64::INFINITY, k, || {
-                                    format!("its centre is beyond wall {wid} (facet {})", c.facet)
-                                });
-                            } else if ratio > max_overlap {
-                                rep.note(ratio, k, || {
-                                    format!("overlaps wall {wid} by {ratio:.3} of its diameter")
-                                });
-                            }
-                        }
-                        None => {
-                            if h.touching && record {
-                                rep.ended.push(EndedContact {
-                                    id: id[k],
-                                    partner: *wid,
-                                    is_wall: true,
-                                    impulse: h.impulse,
-                                    start_step: h.start_step,
-                                    end_step: step,
-                                    position: x[k],
-                                });
-                            }
-                            *h = ContactHist::default();
-                            *o = ContactOut::default();
-                        }
-                    }
-                    rep
-                })
-                .reduce(PhaseReport::default, PhaseReport::merge);
-            (rep, t0.elapsed().as_secs_f64())
+        let published: Vec<OnceLock<Vec<Spill>>> = (0..nb).map(|_| OnceLock::new()).collect();
+        let comb = Combine {
+            blocks: &self.blocks,
+            id,
+            mass,
+            radius,
+            g: self.set.gravity,
+            step,
+            want_intervals: self.record_intervals && update,
+            fuse: self.fuse_combine,
         };
-        let (results, (wall_report, wall_secs)) = rayon::join(
-            || {
-                jobs.into_par_iter()
-                    .map_init(pair_phase::Scratch::default, |sc, mut o| {
-                        pair_phase::run_block(&ctx, &mut o, sc)
-                    })
-                    .collect::<Vec<(PhaseReport, Vec<V3>)>>()
-            },
-            wall_job,
-        );
+        let walls = &self.walls;
+        let results: Vec<BlockResult> = jobs
+            .into_par_iter()
+            .map_init(pair_phase::Scratch::default, |sc, j| {
+                run_block_job(&ctx, &comb, walls, &published, sc, j)
+            })
+            .collect();
+        let t_pairs = std::time::Instant::now();
+        // The blocks left to combine, now that every spill is published.
+        let spill_of = |b: usize| published[b].get().map_or(&[][..], Vec::as_slice);
+        let mut results = results;
+        results.par_iter_mut().for_each(|r| {
+            if let Some(p) = r.pending.take() {
+                let Pending {
+                    bi,
+                    f,
+                    t,
+                    coll,
+                    began,
+                    last,
+                    cand,
+                    wall_out,
+                } = p;
+                let out =
+                    combine_block(&comb, bi, spill_of, f, t, coll, began, last, cand, wall_out);
+                r.combined = Some(out);
+            }
+        });
+        let t_combine = std::time::Instant::now();
         let mut report = PhaseReport::default();
+        let mut wall_report = PhaseReport::default();
         if keep {
             self.contact_f.clear();
         }
-        for (rep, kept) in results {
-            report = report.merge(rep);
+        let (mut wall_secs, mut fused_secs) = (0.0, 0.0);
+        let mut nonfinite = None;
+        let mut found = Vec::new();
+        for r in results {
+            report = report.merge(r.pairs);
+            wall_report = wall_report.merge(r.walls);
             if keep {
-                self.contact_f.extend_from_slice(&kept);
+                self.contact_f.extend_from_slice(&r.kept);
+            }
+            wall_secs += r.wall_secs;
+            fused_secs += r.combine_secs;
+            // In block order, as the blocks' grains: the first bad grain is the one reported.
+            if let Some((f, bad)) = r.combined {
+                found.extend(f);
+                nonfinite = nonfinite.or(bad);
             }
         }
-
-        let t_pairs = std::time::Instant::now();
-        // Combine: each grain adds the spills of earlier blocks that reach it (ascending
-        // block order), then gravity, then its wall contacts (candidate order); its torque is
-        // -R times the summed n x F_t, then its wall torques. A contact that began at this
-        // step is a collision of both grains.
-        let cand = &self.wall_cand;
-        let wall_out = &self.wall_out;
-        let blocks = &self.blocks;
-        let spill = &self.spill;
-        let began_any = &self.began;
-        let g = self.set.gravity;
-        let want_intervals = self.record_intervals && update;
-        let intervals: Vec<(Vec<CollisionInterval>, Option<usize>)> = force
-            .par_chunks_mut(BLOCK)
-            .zip(torque.par_chunks_mut(BLOCK))
-            .zip(collisions.par_chunks_mut(BLOCK))
-            .zip(last_collision.par_chunks_mut(BLOCK))
-            .enumerate()
-            .map(|(b, (((fc, tc), cc), lc))| {
-                let mut found = Vec::new();
-                let mut bad = None;
-                let nbegan = pair_phase::add_spills(blocks, spill, b, fc, tc);
-                // This block's wall candidates (sorted by grain).
-                let k0 = b * BLOCK;
-                let mut ci = cand.partition_point(|c| (c.grain as usize) < k0);
-                for (o_k, (((f, t), coll), last)) in fc
-                    .iter_mut()
-                    .zip(tc.iter_mut())
-                    .zip(cc.iter_mut())
-                    .zip(lc.iter_mut())
-                    .enumerate()
-                {
-                    let k = b * BLOCK + o_k;
-                    let nb = nbegan.get(o_k).copied().unwrap_or(0);
-                    *coll += nb;
-                    if nb > 0 || began_any[k] {
-                        if want_intervals && *last != crate::state::NO_STEP {
-                            found.push(CollisionInterval {
-                                id: id[k],
-                                steps: step - *last,
-                                step,
-                            });
-                        }
-                        *last = step;
-                    }
-                    let m = mass[k];
-                    let rk = radius[k];
-                    *f = [f[0] + m * g[0], f[1] + m * g[1], f[2] + m * g[2]];
-                    *t = scale(*t, -rk);
-                    while ci < cand.len() && cand[ci].grain as usize == k {
-                        let o = &wall_out[ci];
-                        *f = add(*f, o.f);
-                        *t = [
-                            t[0] - rk * o.tq[0],
-                            t[1] - rk * o.tq[1],
-                            t[2] - rk * o.tq[2],
-                        ];
-                        ci += 1;
-                    }
-                    if bad.is_none() && !(is_finite(*f) && is_finite(*t)) {
-                        bad = Some(k);
-                    }
-                }
-                (found, bad)
-            })
+        self.spill = published
+            .into_iter()
+            .map(|p| p.into_inner().unwrap_or_default())
             .collect();
-        let nonfinite = intervals.iter().find_map(|b| b.1);
-        if want_intervals {
-            self.intervals
-                .extend(intervals.into_iter().flat_map(|b| b.0));
+        if self.record_intervals && update {
+            self.intervals.extend(found);
         }
-        let t_combine = std::time::Instant::now();
-        // Walls ran concurrently with the pairs: their own time is reported, and the pairs'
-        // figure is the whole concurrent phase less it.
-        self.timings.pairs += ((t_pairs - t_start).as_secs_f64() - wall_secs).max(0.0);
-        self.timings.walls += wall_secs;
-        self.timings.gather += (t_combine - t_pairs).as_secs_f64();
+        // The walls and the fused combines ran inside the blocks: their summed times, shared
+        // out over the threads, are reported as theirs, and the pairs get the rest.
+        let threads = rayon::current_num_threads().max(1) as f64;
+        let section = (t_pairs - t_start).as_secs_f64();
+        let shared = (wall_secs + fused_secs) / threads;
+        self.timings.pairs += (section - shared).max(0.0);
+        self.timings.walls += wall_secs / threads;
+        self.timings.gather += (t_combine - t_pairs).as_secs_f64() + fused_secs / threads;
         let report = report.merge(wall_report);
         if record {
             self.ended.extend(report.ended);
@@ -1575,6 +1505,294 @@ impl IdIndex {
 /// every slot searching the records. A record whose pair is not in the list is dropped (it
 /// cannot touch); every other slot starts fresh. The history is oriented for the slot's
 /// first grain.
+/// What the combine of a block reads besides the block's own outputs.
+struct Combine<'a> {
+    blocks: &'a Blocks,
+    id: &'a [u64],
+    mass: &'a [f64],
+    radius: &'a [f64],
+    g: V3,
+    step: u64,
+    want_intervals: bool,
+    /// Combine a block inside its job when its sources are done (else always after).
+    fuse: bool,
+}
+
+/// One block's share of the step: its grains' outputs, its pair slots' memory, its spill
+/// buffer and its wall candidates.
+struct BlockJob<'a> {
+    bi: usize,
+    f: &'a mut [V3],
+    t: &'a mut [V3],
+    coll: &'a mut [u32],
+    began: &'a mut [bool],
+    last: &'a mut [u64],
+    hot: &'a mut [Hot],
+    start: &'a mut [u64],
+    touch: &'a mut [bool],
+    spill: Vec<Spill>,
+    spill_pos: &'a [u32],
+    cand: &'a [WallCand],
+    wall_hist: &'a mut [ContactHist],
+    wall_out: &'a mut [ContactOut],
+}
+
+/// A block whose combine waits for the spills of earlier blocks.
+struct Pending<'a> {
+    bi: usize,
+    f: &'a mut [V3],
+    t: &'a mut [V3],
+    coll: &'a mut [u32],
+    began: &'a [bool],
+    last: &'a mut [u64],
+    cand: &'a [WallCand],
+    wall_out: &'a [ContactOut],
+}
+
+/// What a block's job returns.
+struct BlockResult<'a> {
+    pairs: PhaseReport,
+    walls: PhaseReport,
+    kept: Vec<V3>,
+    wall_secs: f64,
+    combine_secs: f64,
+    /// The combine's collision intervals and first non-finite grain, once combined.
+    combined: Option<(Vec<CollisionInterval>, Option<usize>)>,
+    pending: Option<Pending<'a>>,
+}
+
+/// A block's job (see `compute_forces`): pairs, wall contacts, and the combine if every
+/// spill that reaches the block is already published.
+fn run_block_job<'a>(
+    ctx: &pair_phase::Ctx,
+    comb: &Combine,
+    walls: &[(u64, Wall)],
+    published: &[OnceLock<Vec<Spill>>],
+    sc: &mut pair_phase::Scratch,
+    j: BlockJob<'a>,
+) -> BlockResult<'a> {
+    let BlockJob {
+        bi,
+        f,
+        t,
+        coll,
+        began,
+        last,
+        hot,
+        start,
+        touch,
+        mut spill,
+        spill_pos,
+        cand,
+        wall_hist,
+        wall_out,
+    } = j;
+    let (g0, g1) = comb.blocks.range[bi];
+    let (pairs, kept) = {
+        let mut o = pair_phase::BlockOut {
+            g0,
+            g1,
+            hot,
+            start,
+            touch,
+            f: &mut *f,
+            t: &mut *t,
+            coll: &mut *coll,
+            began: &mut *began,
+            spill: &mut spill,
+            spill_pos,
+        };
+        pair_phase::run_block(ctx, &mut o, sc)
+    };
+    let tw = std::time::Instant::now();
+    let walls_rep = wall_contacts(ctx, walls, cand, wall_hist, wall_out);
+    let wall_secs = tw.elapsed().as_secs_f64();
+    // Each block publishes once; a second `set` cannot happen (one job per block).
+    let _ = published[bi].set(spill);
+    let ready = comb.fuse
+        && comb.blocks.sources[bi]
+            .iter()
+            .all(|&b| published[b as usize].get().is_some());
+    let mut out = BlockResult {
+        pairs,
+        walls: walls_rep,
+        kept,
+        wall_secs,
+        combine_secs: 0.0,
+        combined: None,
+        pending: None,
+    };
+    if ready {
+        let tc = std::time::Instant::now();
+        let spill_of = |b: usize| published[b].get().map_or(&[][..], Vec::as_slice);
+        out.combined = Some(combine_block(
+            comb, bi, spill_of, f, t, coll, began, last, cand, wall_out,
+        ));
+        out.combine_secs = tc.elapsed().as_secs_f64();
+    } else {
+        out.pending = Some(Pending {
+            bi,
+            f,
+            t,
+            coll,
+            began,
+            last,
+            cand,
+            wall_out,
+        });
+    }
+    out
+}
+
+/// The wall contacts of one block's candidates, in candidate order.
+fn wall_contacts(
+    c: &pair_phase::Ctx,
+    walls: &[(u64, Wall)],
+    cand: &[WallCand],
+    hist: &mut [ContactHist],
+    out: &mut [ContactOut],
+) -> PhaseReport {
+    let mut rep = PhaseReport::default();
+    let (law, dt, step, update) = (c.law, c.dt, c.step, c.update);
+    for ((cd, h), o) in cand.iter().zip(hist.iter_mut()).zip(out.iter_mut()) {
+        let k = cd.grain as usize;
+        let (wid, wall) = &walls[cd.slot as usize];
+        let ri = c.radius[k];
+        match wall.hit(cd.facet, c.x[k], ri, ri) {
+            Some(hit) => {
+                let began = !h.touching;
+                if began {
+                    *h = ContactHist {
+                        start_step: step,
+                        touching: true,
+                        ..ContactHist::default()
+                    };
+                }
+                let rsq = dot(hit.del, hit.del);
+                let r = rsq.sqrt();
+                let delta = ri - r;
+                let cin = ContactIn {
+                    del: hit.del,
+                    rsq,
+                    r,
+                    delta,
+                    reff: hit.reff,
+                    vr: c.v[k],
+                    wsum: scale(c.omega[k], ri),
+                    meff: c.mass[k],
+                    mu: wall.mu,
+                };
+                *o = hertz_history(law, &cin, &mut h.s, dt, update);
+                if update {
+                    h.impulse += o.fnorm * dt;
+                }
+                if began || !update {
+                    let v_in = -dot(cin.vr, cin.del) / r;
+                    rep.note_impact(law, cin.reff, cin.meff, v_in, dt, k, || {
+                        format!("wall {wid}")
+                    });
+                }
+                let ratio = delta / (2.0 * ri);
+                if hit.dist <= 0.0 {
+                    rep.note(f64::INFINITY, k, || {
+                        format!("its centre is beyond wall {wid} (facet {})", cd.facet)
+                    });
+                } else if ratio > c.max_overlap {
+                    rep.note(ratio, k, || {
+                        format!("overlaps wall {wid} by {ratio:.3} of its diameter")
+                    });
+                }
+            }
+            None => {
+                if h.touching && c.record {
+                    rep.ended.push(EndedContact {
+                        id: c.id[k],
+                        partner: *wid,
+                        is_wall: true,
+                        impulse: h.impulse,
+                        start_step: h.start_step,
+                        end_step: step,
+                        position: c.x[k],
+                    });
+                }
+                *h = ContactHist::default();
+                *o = ContactOut::default();
+            }
+        }
+    }
+    rep
+}
+
+/// The combine of one block: each grain adds the spills of earlier blocks that reach it
+/// (ascending block order), then gravity, then its wall contacts (candidate order); its
+/// torque is -R times the summed n x F_t, then its wall torques. A contact that began at
+/// this step is a collision of both grains. Returns the collision intervals found and the
+/// first grain whose force or torque is not finite.
+#[allow(clippy::too_many_arguments)]
+fn combine_block<'s>(
+    c: &Combine,
+    bi: usize,
+    spill_of: impl Fn(usize) -> &'s [Spill],
+    fc: &mut [V3],
+    tc: &mut [V3],
+    cc: &mut [u32],
+    began: &[bool],
+    lc: &mut [u64],
+    cand: &[WallCand],
+    wall_out: &[ContactOut],
+) -> (Vec<CollisionInterval>, Option<usize>) {
+    let mut found = Vec::new();
+    let nbegan = pair_phase::add_spills(c.blocks, spill_of, bi, fc, tc);
+    let k0 = c.blocks.range[bi].0;
+    let len = fc.len();
+    let (mass, radius) = (&c.mass[k0..k0 + len], &c.radius[k0..k0 + len]);
+    // In passes over the block (in cache by now), each grain's additions in the same order
+    // as one loop would make them: gravity for all, which vectorises; then the few wall
+    // contacts; then the checks and collision counters.
+    let g = c.g;
+    for (((f, t), &m), &rk) in fc.iter_mut().zip(tc.iter_mut()).zip(mass).zip(radius) {
+        *f = [f[0] + m * g[0], f[1] + m * g[1], f[2] + m * g[2]];
+        *t = scale(*t, -rk);
+    }
+    for (cd, o) in cand.iter().zip(wall_out) {
+        let l = cd.grain as usize - k0;
+        let rk = radius[l];
+        fc[l] = add(fc[l], o.f);
+        let t = tc[l];
+        tc[l] = [
+            t[0] - rk * o.tq[0],
+            t[1] - rk * o.tq[1],
+            t[2] - rk * o.tq[2],
+        ];
+    }
+    let finite = fc
+        .iter()
+        .zip(tc.iter())
+        .fold(true, |ok, (f, t)| ok & is_finite(*f) & is_finite(*t));
+    let bad = if finite {
+        None
+    } else {
+        (0..len)
+            .find(|&l| !(is_finite(fc[l]) && is_finite(tc[l])))
+            .map(|l| k0 + l)
+    };
+    for (o_k, (coll, last)) in cc.iter_mut().zip(lc.iter_mut()).enumerate() {
+        let nb = nbegan.get(o_k).copied().unwrap_or(0);
+        if nb > 0 || began[o_k] {
+            *coll += nb;
+            if c.want_intervals && *last != crate::state::NO_STEP {
+                found.push(CollisionInterval {
+                    id: c.id[k0 + o_k],
+                    steps: c.step - *last,
+                    step: c.step,
+                });
+            }
+            *last = c.step;
+        }
+    }
+    (found, bad)
+}
+
 /// Attach the records to the slots of `list` in `mem` (which holds one zero entry per slot:
 /// written in place, not copied, for a lower peak of memory).
 fn attach_pairs(

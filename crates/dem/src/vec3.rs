@@ -44,5 +44,6 @@ pub fn neg(a: V3) -> V3 {
 
 #[inline(always)]
 pub fn is_finite(a: V3) -> bool {
-    a[0].is_finite() && a[1].is_finite() && a[2].is_finite()
+    // `&`, not `&&`: three tests and no branches (it runs per grain per step).
+    a[0].is_finite() & a[1].is_finite() & a[2].is_finite()
 }

@@ -235,6 +235,42 @@ fn vector_and_scalar_overlap_tests_agree_bitwise() {
 }
 
 #[test]
+fn combining_blocks_inside_or_after_their_jobs_agrees_bitwise() {
+    // A block's combine runs inside its job when the blocks it depends on are done, else in
+    // a pass after: every block one way, then the other, on the periodic system (several
+    // blocks, spills across them) and the poured one (walls), collision intervals recorded.
+    for (name, make) in [
+        ("poured, polydisperse", (|| poured(1)) as fn() -> Simulation),
+        ("periodic, alike", periodic_alike),
+    ] {
+        let mut runs = Vec::new();
+        for fused in [true, false] {
+            let mut s = make();
+            s.set_fused_combine(fused);
+            s.set_record_intervals(true);
+            s.run(200).unwrap();
+            let iv: Vec<(u64, u64, u64)> = s
+                .take_intervals()
+                .iter()
+                .map(|c| (c.id, c.steps, c.step))
+                .collect();
+            let coll: Vec<u32> = s.particles().collisions.clone();
+            runs.push((bits(&fingerprint(&s)), iv, coll));
+        }
+        eprintln!(
+            "{name}: {} collision intervals, bitwise equal: {}",
+            runs[0].1.len(),
+            runs[0] == runs[1]
+        );
+        assert!(!runs[0].1.is_empty(), "{name}: collisions must be recorded");
+        assert_eq!(
+            runs[0], runs[1],
+            "{name}: fused and deferred combines differ"
+        );
+    }
+}
+
+#[test]
 fn contact_candidate_margin_does_not_change_results() {
     // The force pass tests only the pairs within a margin of touching, rebuilt from the
     // Verlet list as grains move: with a margin of 0.02 of the skin the candidates are
