@@ -207,3 +207,29 @@ def test_reference_packing() -> None:
     # The README: "the kinetic energy left is 2.6e-4 mg d per grain" (translational).
     ke = 0.5 * (d.mass * (d.v**2).sum(axis=1)).sum()
     assert ke / d.n == pytest.approx(2.6e-4, rel=0.02)
+
+
+def test_reading_keeps_no_copy_of_the_text(tmp_path: Path) -> None:
+    # Rows are parsed as they are read: the peak memory of reading a file is the arrays, not
+    # a string per line. Measured through tracemalloc's peak for a 20000-grain file.
+    import tracemalloc
+
+    n = 20000
+    rng = np.random.default_rng(1)
+    x = rng.uniform(0.0, 10.0, (n, 3))
+    p = tmp_path / "big.data"
+    write_lammps_data(
+        p, ids=np.arange(1, n + 1), x=x, radius=np.full(n, 0.5), density=np.ones(n),
+        box_lo=(0, 0, 0), box_hi=(10, 10, 10),
+    )
+    size = p.stat().st_size
+    tracemalloc.start()
+    d = read_lammps_data(p)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert d.n == n
+    # The arrays and an index of ids come to about 500 bytes per grain; keeping each line's
+    # text as well (as this reader once did) came to 850.
+    assert peak < 650 * n, (peak / n, size / n)
+    print(f"peak {peak / n:.0f} B per grain")
+

@@ -9,7 +9,12 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from ._core import (
+from ._malloc import limit_arenas
+
+# Before the engine starts its threads (see _malloc).
+limit_arenas()
+
+from ._core import (  # noqa: E402
     SNAPSHOT_VERSION,
     ConfigError,
     HopperflowError,
@@ -19,7 +24,7 @@ from ._core import (
     __version__,
     law_from_silbert,
 )
-from .errors import DataFileError
+from .errors import DataFileError  # noqa: E402
 
 if TYPE_CHECKING:
     from ._core import LawParams

@@ -224,10 +224,15 @@ def read_lammps_data(path: str | os.PathLike[str]) -> LammpsData:
     n_atoms: int | None = None
     lo = [math.nan] * 3
     hi = [math.nan] * 3
-    # Section name -> (header line number, style hint, [(line number, line body)]); lines are
-    # split into tokens only when parsed, which keeps the peak memory to a few copies of the
-    # file's text rather than one Python string per token.
-    sections: dict[str, tuple[int, str, list[tuple[int, str]]]] = {}
+    # Section rows are parsed as they are read, into arrays sized from the header, so that the
+    # peak memory is the arrays and one line, not the file's text (a Python string per line
+    # of the 40000-grain reference file came to more than the simulation itself). A row that
+    # fails is kept as the section's first error and raised after the checks that, reading
+    # the whole file first, would have come before it: the header's, then the row counts.
+    sections: dict[str, tuple[int, str]] = {}
+    counts: dict[str, int] = {}
+    atoms: _AtomRows | None = None
+    vels: _VelocityRows | None = None
     current: str | None = None
     for lineno, raw in lines:
         body, _, comment = raw.partition("#")
@@ -251,11 +256,23 @@ def read_lammps_data(path: str | os.PathLike[str]) -> LammpsData:
                     f"Atoms section is atom_style {_short(hint.split()[0])!r}, expected 'sphere'",
                     lineno,
                 )
-            sections[name] = (lineno, hint, [])
+            sections[name] = (lineno, hint)
+            counts[name] = 0
             current = name
+            # Rows are parsed only under a complete header (else its error comes first).
+            header_ok = n_atoms is not None and not any(math.isnan(v) for v in lo + hi)
+            if name == "Atoms" and header_ok and n_atoms is not None:
+                atoms = _AtomRows(parser, n_atoms, lo, hi)
+            elif name == "Velocities" and header_ok and n_atoms is not None:
+                vels = _VelocityRows(parser, n_atoms)
             continue
         if current is not None:
-            sections[current][2].append((lineno, body))
+            k = counts[current]
+            counts[current] = k + 1
+            if current == "Atoms" and atoms is not None:
+                atoms.add(k, lineno, body)
+            elif current == "Velocities" and vels is not None:
+                vels.add(k, lineno, body)
             continue
         # Header.
         low = " ".join(body.split())
@@ -281,22 +298,99 @@ def read_lammps_data(path: str | os.PathLike[str]) -> LammpsData:
     for axis, name in enumerate("xyz"):
         if math.isnan(lo[axis]):
             raise parser.fail(f"the header has no '{name}lo {name}hi' line")
-    if "Atoms" not in sections:
+    if "Atoms" not in sections or atoms is None:
         raise parser.fail("the file has no Atoms section")
 
-    head, _, rows = sections["Atoms"]
-    if len(rows) != n_atoms:
+    head = sections["Atoms"][0]
+    if counts["Atoms"] != n_atoms:
         raise parser.fail(
-            f"the header says {n_atoms} atoms but the Atoms section has {len(rows)} lines", head
+            f"the header says {n_atoms} atoms but the Atoms section has {counts['Atoms']} lines", head
         )
-    ids = np.empty(n_atoms, dtype=np.int64)
-    types = np.empty(n_atoms, dtype=np.int64)
-    diam = np.empty(n_atoms)
-    dens = np.empty(n_atoms)
-    x = np.empty((n_atoms, 3))
-    image = np.zeros((n_atoms, 3), dtype=np.int32)
-    row_of_id: dict[int, int] = {}
-    for k, (lineno, body) in enumerate(rows):
+    if atoms.error is not None:
+        raise atoms.error
+    ids, types, diam, dens, x, image = atoms.ids, atoms.types, atoms.diam, atoms.dens, atoms.x, atoms.image
+    row_of_id = atoms.row_of_id
+
+    v = np.zeros((n_atoms, 3))
+    omega = np.zeros((n_atoms, 3))
+    if "Velocities" in sections and vels is not None:
+        vhead = sections["Velocities"][0]
+        if counts["Velocities"] != n_atoms:
+            raise parser.fail(
+                f"the header says {n_atoms} atoms but the Velocities section has {counts['Velocities']} lines",
+                vhead,
+            )
+        seen = np.zeros(n_atoms, dtype=bool)
+        for k in range(vels.n_ok):
+            i, lineno = vels.id(k), int(vels.lines[k])
+            row = row_of_id.get(i)
+            if row is None:
+                raise parser.fail(f"velocity for atom id {i}, which is not in the Atoms section", lineno)
+            if seen[row]:
+                raise parser.fail(f"velocity for atom id {i} given twice", lineno)
+            seen[row] = True
+            v[row] = vels.vals[k, :3]
+            omega[row] = vels.vals[k, 3:]
+        if vels.error is not None:
+            raise vels.error
+
+    order = np.argsort(ids, kind="stable")
+    return LammpsData(
+        ids=ids[order],
+        types=types[order],
+        x=x[order],
+        v=v[order],
+        omega=omega[order],
+        radius=0.5 * diam[order],
+        mass=dens[order] * _SPHERE_VOLUME * diam[order] ** 3,
+        density=dens[order],
+        image=image[order],
+        box_lo=np.array(lo),
+        box_hi=np.array(hi),
+        title=title,
+        path=p,
+    )
+
+
+def _grown(a: NDArray[Any], m: int) -> NDArray[Any]:
+    """``a`` with room for ``m`` rows (the new rows zero)."""
+    out = np.zeros((m, *a.shape[1:]), dtype=a.dtype)
+    out[: len(a)] = a
+    return out
+
+
+class _AtomRows:
+    """The Atoms section parsed row by row into arrays (see ``read_lammps_data``): the first
+    row that fails is kept in ``error`` and the rows after it are not parsed."""
+
+    def __init__(self, parser: _Parser, n: int, lo: list[float], hi: list[float]) -> None:
+        self.parser, self.n, self.lo, self.hi = parser, n, list(lo), list(hi)
+        # Sized as rows come, up to the header's count (which may be wrong, or absurd).
+        m = min(n, 1024)
+        self.ids = np.empty(m, dtype=np.int64)
+        self.types = np.empty(m, dtype=np.int64)
+        self.diam = np.empty(m)
+        self.dens = np.empty(m)
+        self.x = np.empty((m, 3))
+        self.image = np.zeros((m, 3), dtype=np.int32)
+        self.lines = np.empty(m, dtype=np.int64)
+        self.row_of_id: dict[int, int] = {}
+        self.error: DataFileError | None = None
+
+    def add(self, k: int, lineno: int, body: str) -> None:
+        if self.error is not None or k >= self.n:
+            return
+        if k >= len(self.ids):
+            m = min(self.n, 2 * len(self.ids))
+            for name in ("ids", "types", "diam", "dens", "x", "image", "lines"):
+                setattr(self, name, _grown(getattr(self, name), m))
+        try:
+            self._parse(k, lineno, body)
+        except DataFileError as e:
+            self.error = e
+
+    def _parse(self, k: int, lineno: int, body: str) -> None:
+        parser, lo, hi = self.parser, self.lo, self.hi
         tok = body.split()
         if len(tok) not in (7, 10):
             raise parser.fail(
@@ -311,8 +405,9 @@ def read_lammps_data(path: str | os.PathLike[str]) -> LammpsData:
             raise parser.fail(f"atom id must be in [1, 2^63 - 1], got {i}", lineno)
         if not 0 < t <= _TYPE_MAX:
             raise parser.fail(f"atom type must be in [1, 2^31 - 1], got {t}", lineno)
-        if i in row_of_id:
-            raise parser.fail(f"atom id {i} appears twice (first on line {rows[row_of_id[i]][0]})", lineno)
+        if i in self.row_of_id:
+            first = int(self.lines[self.row_of_id[i]])
+            raise parser.fail(f"atom id {i} appears twice (first on line {first})", lineno)
         if not d > 0:
             raise parser.fail(f"diameter must be > 0 (point particles are not supported), got {d}", lineno)
         if not rho > 0:
@@ -332,23 +427,40 @@ def read_lammps_data(path: str | os.PathLike[str]) -> LammpsData:
                     f" [{lo[a]}, {hi[a]}] ({name}lo {name}hi)",
                     lineno,
                 )
-        row_of_id[i] = k
-        ids[k], types[k], diam[k], dens[k] = i, t, d, rho
-        x[k] = xyz
+        self.row_of_id[i] = k
+        self.lines[k] = lineno
+        self.ids[k], self.types[k], self.diam[k], self.dens[k] = i, t, d, rho
+        self.x[k] = xyz
         if len(tok) == 10:
-            image[k] = parser.ints(tok[7:10], lineno, "image flags", -_IMAGE_MAX, _IMAGE_MAX)
+            self.image[k] = parser.ints(tok[7:10], lineno, "image flags", -_IMAGE_MAX, _IMAGE_MAX)
 
-    v = np.zeros((n_atoms, 3))
-    omega = np.zeros((n_atoms, 3))
-    if "Velocities" in sections:
-        vhead, _, vrows = sections["Velocities"]
-        if len(vrows) != n_atoms:
-            raise parser.fail(
-                f"the header says {n_atoms} atoms but the Velocities section has {len(vrows)} lines",
-                vhead,
-            )
-        seen: set[int] = set()
-        for lineno, body in vrows:
+
+class _VelocityRows:
+    """The Velocities section parsed row by row (format only: ids are matched to atoms once
+    the whole file is read). ``n_ok`` rows parsed; the first that fails is kept in ``error``."""
+
+    def __init__(self, parser: _Parser, n: int) -> None:
+        self.parser, self.n = parser, n
+        m = min(n, 1024)
+        self.ids = np.empty(m, dtype=np.int64)
+        self.vals = np.empty((m, 6))
+        self.lines = np.empty(m, dtype=np.int64)
+        self.n_ok = 0
+        self.error: DataFileError | None = None
+        # Ids that do not fit an int64 (no atom has one: said at the end), by row.
+        self.big: dict[int, int] = {}
+
+    def id(self, k: int) -> int:
+        return self.big.get(k, int(self.ids[k]))
+
+    def add(self, k: int, lineno: int, body: str) -> None:
+        if self.error is not None or k >= self.n:
+            return
+        if k >= len(self.ids):
+            m = min(self.n, 2 * len(self.ids))
+            self.ids, self.vals, self.lines = (_grown(a, m) for a in (self.ids, self.vals, self.lines))
+        parser = self.parser
+        try:
             tok = body.split()
             if len(tok) != 7:
                 raise parser.fail(
@@ -358,31 +470,15 @@ def read_lammps_data(path: str | os.PathLike[str]) -> LammpsData:
                 )
             (i,) = parser.ints(tok[:1], lineno, "atom id")
             vals = parser.floats(tok[1:], lineno, "vx vy vz wx wy wz")
-            row = row_of_id.get(i)
-            if row is None:
-                raise parser.fail(f"velocity for atom id {i}, which is not in the Atoms section", lineno)
-            if i in seen:
-                raise parser.fail(f"velocity for atom id {i} given twice", lineno)
-            seen.add(i)
-            v[row] = vals[:3]
-            omega[row] = vals[3:]
-
-    order = np.argsort(ids, kind="stable")
-    return LammpsData(
-        ids=ids[order],
-        types=types[order],
-        x=x[order],
-        v=v[order],
-        omega=omega[order],
-        radius=0.5 * diam[order],
-        mass=dens[order] * _SPHERE_VOLUME * diam[order] ** 3,
-        density=dens[order],
-        image=image[order],
-        box_lo=np.array(lo),
-        box_hi=np.array(hi),
-        title=title,
-        path=p,
-    )
+        except DataFileError as e:
+            self.error = e
+            return
+        if not -(2**63) <= i < 2**63:
+            self.big[k] = i
+            i = 0
+        self.ids[k], self.lines[k] = i, lineno
+        self.vals[k] = vals
+        self.n_ok = k + 1
 
 
 def _col(a: ArrayLike | None, n: int, cols: int, name: str, dtype: type = np.float64) -> NDArray[Any]:

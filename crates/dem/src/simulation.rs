@@ -1095,8 +1095,13 @@ impl Simulation {
         let walls = &self.walls;
         let results: Vec<BlockResult> = jobs
             .into_par_iter()
-            .map_init(pair_phase::Scratch::default, |sc, j| {
-                run_block_job(&ctx, &comb, walls, &published, sc, j)
+            .map(|j| {
+                // One scratch per worker thread for the life of the thread: made per job
+                // batch, its allocation and zeroing were measurable, and on 2 threads they
+                // contended in the allocator.
+                SCRATCH.with(|sc| {
+                    run_block_job(&ctx, &comb, walls, &published, &mut sc.borrow_mut(), j)
+                })
             })
             .collect();
         let t_pairs = std::time::Instant::now();
@@ -1500,11 +1505,12 @@ impl IdIndex {
     }
 }
 
-/// Carry contact records (keyed by ids) into the slots of a new list: each record finds its
-/// two grains by id and its slot among the first grain's partners (few, sorted), instead of
-/// every slot searching the records. A record whose pair is not in the list is dropped (it
-/// cannot touch); every other slot starts fresh. The history is oriented for the slot's
-/// first grain.
+thread_local! {
+    /// The pair phase's per-thread scratch (a block's job never re-enters another's).
+    static SCRATCH: std::cell::RefCell<pair_phase::Scratch> =
+        std::cell::RefCell::new(pair_phase::Scratch::default());
+}
+
 /// What the combine of a block reads besides the block's own outputs.
 struct Combine<'a> {
     blocks: &'a Blocks,
@@ -1793,8 +1799,13 @@ fn combine_block<'s>(
     (found, bad)
 }
 
-/// Attach the records to the slots of `list` in `mem` (which holds one zero entry per slot:
-/// written in place, not copied, for a lower peak of memory).
+/// Carry contact records (keyed by ids) into the slots of a new list: each record finds its
+/// two grains by id and its slot among the first grain's partners (few, sorted), instead of
+/// every slot searching the records. A record whose pair is not in the list is dropped (it
+/// cannot touch); every other slot starts fresh. The history is oriented for the slot's
+/// first grain.
+/// `mem` holds one zero entry per slot of `list` and is filled in place (not copied, for a
+/// lower peak of memory).
 fn attach_pairs(
     list: &HalfList,
     id: &[u64],
