@@ -72,8 +72,11 @@ fn steps_per_contact(law: &LawParams, reff: f64, meff: f64, v: f64, dt: f64) -> 
 /// Default of [`Simulation::set_min_grains_per_thread`].
 const MIN_GRAINS_PER_THREAD: usize = 4000;
 
-/// Grains per work block of the pair phase.
-const BLOCK: usize = 2048;
+/// Grains per work block of the pair phase. Larger blocks spill fewer reactions across
+/// blocks, smaller ones keep a block's sums in a faster cache and balance threads better:
+/// on the shared 40000-grain hopper 3072 measured about 3 % faster on 1 thread than 2048 and
+/// 4096, and no slower on 2.
+const BLOCK: usize = 3072;
 
 /// Numerical settings of a run.
 #[derive(Debug, Clone, Copy, PartialEq)]
