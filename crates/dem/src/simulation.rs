@@ -846,18 +846,26 @@ impl Simulation {
         self.cand_spill_pos = Vec::new();
         self.simd_ok = false;
         let vslot = std::mem::take(&mut self.cand_vslot);
-        let c = contact_list::build(
+        let mem = std::mem::take(&mut self.pair_mem);
+        let c = self.build_candidates(Some((vslot, &mem)));
+        drop(mem);
+        self.pair_mem = c.mem;
+        self.cand_vslot = c.vslot;
+        self.take_candidates(c.list, c.owner, c.spill_pos);
+    }
+
+    /// The contact candidates of the Verlet list at the current positions, carrying the
+    /// memory of `old` (the previous candidates' Verlet slots and memory) if given.
+    fn build_candidates(&self, old: Option<(Vec<u32>, &PairMem)>) -> contact_list::Candidates {
+        contact_list::build(
             &self.verlet,
             &self.blocks.spill_pos,
             &self.sbox,
             &self.p.x,
             &self.p.radius,
             self.margin(),
-            Some((vslot, &self.pair_mem)),
-        );
-        self.pair_mem = c.mem;
-        self.cand_vslot = c.vslot;
-        self.take_candidates(c.list, c.owner, c.spill_pos);
+            old,
+        )
     }
 
     /// Install a new candidate list (its memory is set by the caller).
@@ -912,15 +920,7 @@ impl Simulation {
             && self.blocks.spill_pos.len() == self.verlet.nbr.len()
             && 3 * n + 2 <= i32::MAX as usize
             && self.verlet.nbr.par_iter().all(|&j| (j as usize) < n);
-        let c = contact_list::build(
-            &self.verlet,
-            &self.blocks.spill_pos,
-            &self.sbox,
-            &self.p.x,
-            &self.p.radius,
-            self.margin(),
-            None,
-        );
+        let c = self.build_candidates(None);
         self.cand_vslot = c.vslot;
         let c_mem = c.mem;
         self.take_candidates(c.list, c.owner, c.spill_pos);
@@ -1112,20 +1112,8 @@ impl Simulation {
         let spill_of = |b: usize| published[b].get().map_or(&[][..], Vec::as_slice);
         let mut results = results;
         results.par_iter_mut().for_each(|r| {
-            if let Some(p) = r.pending.take() {
-                let Pending {
-                    bi,
-                    f,
-                    t,
-                    coll,
-                    began,
-                    last,
-                    cand,
-                    wall_out,
-                } = p;
-                let out =
-                    combine_block(&comb, bi, spill_of, f, t, coll, began, last, cand, wall_out);
-                r.combined = Some(out);
+            if let Some(mut p) = r.pending.take() {
+                r.combined = Some(combine_block(&comb, &mut p, spill_of));
             }
         });
         let t_combine = std::time::Instant::now();
@@ -1546,7 +1534,8 @@ struct BlockJob<'a> {
     wall_out: &'a mut [ContactOut],
 }
 
-/// A block whose combine waits for the spills of earlier blocks.
+/// What a block's combine writes and reads of the block: combined in its job, or after if
+/// it waits for the spills of earlier blocks.
 struct Pending<'a> {
     bi: usize,
     f: &'a mut [V3],
@@ -1578,50 +1567,45 @@ fn run_block_job<'a>(
     walls: &[(u64, Wall)],
     published: &[OnceLock<Vec<Spill>>],
     sc: &mut pair_phase::Scratch,
-    j: BlockJob<'a>,
+    mut j: BlockJob<'a>,
 ) -> BlockResult<'a> {
-    let BlockJob {
-        bi,
-        f,
-        t,
-        coll,
-        began,
-        last,
-        hot,
-        start,
-        touch,
-        mut spill,
-        spill_pos,
-        cand,
-        wall_hist,
-        wall_out,
-    } = j;
+    let bi = j.bi;
     let (g0, g1) = comb.blocks.range[bi];
     let (pairs, kept) = {
         let mut o = pair_phase::BlockOut {
             g0,
             g1,
-            hot,
-            start,
-            touch,
-            f: &mut *f,
-            t: &mut *t,
-            coll: &mut *coll,
-            began: &mut *began,
-            spill: &mut spill,
-            spill_pos,
+            hot: j.hot,
+            start: j.start,
+            touch: j.touch,
+            f: &mut *j.f,
+            t: &mut *j.t,
+            coll: &mut *j.coll,
+            began: &mut *j.began,
+            spill: &mut j.spill,
+            spill_pos: j.spill_pos,
         };
         pair_phase::run_block(ctx, &mut o, sc)
     };
     let tw = std::time::Instant::now();
-    let walls_rep = wall_contacts(ctx, walls, cand, wall_hist, wall_out);
+    let walls_rep = wall_contacts(ctx, walls, j.cand, j.wall_hist, j.wall_out);
     let wall_secs = tw.elapsed().as_secs_f64();
     // Each block publishes once; a second `set` cannot happen (one job per block).
-    let _ = published[bi].set(spill);
+    let _ = published[bi].set(j.spill);
     let ready = comb.fuse
         && comb.blocks.sources[bi]
             .iter()
             .all(|&b| published[b as usize].get().is_some());
+    let mut p = Pending {
+        bi,
+        f: j.f,
+        t: j.t,
+        coll: j.coll,
+        began: j.began,
+        last: j.last,
+        cand: j.cand,
+        wall_out: j.wall_out,
+    };
     let mut out = BlockResult {
         pairs,
         walls: walls_rep,
@@ -1634,21 +1618,10 @@ fn run_block_job<'a>(
     if ready {
         let tc = std::time::Instant::now();
         let spill_of = |b: usize| published[b].get().map_or(&[][..], Vec::as_slice);
-        out.combined = Some(combine_block(
-            comb, bi, spill_of, f, t, coll, began, last, cand, wall_out,
-        ));
+        out.combined = Some(combine_block(comb, &mut p, spill_of));
         out.combine_secs = tc.elapsed().as_secs_f64();
     } else {
-        out.pending = Some(Pending {
-            bi,
-            f,
-            t,
-            coll,
-            began,
-            last,
-            cand,
-            wall_out,
-        });
+        out.pending = Some(p);
     }
     out
 }
@@ -1737,19 +1710,13 @@ fn wall_contacts(
 /// torque is -R times the summed n x F_t, then its wall torques. A contact that began at
 /// this step is a collision of both grains. Returns the collision intervals found and the
 /// first grain whose force or torque is not finite.
-#[allow(clippy::too_many_arguments)]
 fn combine_block<'s>(
     c: &Combine,
-    bi: usize,
+    p: &mut Pending,
     spill_of: impl Fn(usize) -> &'s [Spill],
-    fc: &mut [V3],
-    tc: &mut [V3],
-    cc: &mut [u32],
-    began: &[bool],
-    lc: &mut [u64],
-    cand: &[WallCand],
-    wall_out: &[ContactOut],
 ) -> (Vec<CollisionInterval>, Option<usize>) {
+    let (bi, cand, wall_out, began) = (p.bi, p.cand, p.wall_out, p.began);
+    let (fc, tc, cc, lc) = (&mut *p.f, &mut *p.t, &mut *p.coll, &mut *p.last);
     let mut found = Vec::new();
     let nbegan = pair_phase::add_spills(c.blocks, spill_of, bi, fc, tc);
     let k0 = c.blocks.range[bi].0;
