@@ -1,6 +1,11 @@
 //! Run the shared settled packing as a flowing hopper (plate removed, r_f = 3 d) and print
 //! grain-steps per second. Usage:
 //! `cargo run --release -p hopperflow-dem --example hopper_flow -- DATA_FILE [STEPS] [THREADS] [RF] [SKIN]`
+//!
+//! Also prints the time per phase and a hash of the final state's bits (two builds that must
+//! agree bitwise print the same). Environment: `HOPPERFLOW_CHUNK=k` times runs of k steps and
+//! prints the median one; `HOPPERFLOW_MARGIN_OF_SKIN=f` sets the contact candidates' margin
+//! (`Simulation::set_candidate_margin`); `HOPPERFLOW_NO_SIMD` turns the AVX-512 paths off.
 
 use dem::{Curvature, LawParams, Particles, Settings, SimBox, Simulation, Wall};
 use std::time::Instant;
