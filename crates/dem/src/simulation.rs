@@ -894,8 +894,11 @@ impl Simulation {
             .reduce(|| 0.0, f64::max);
         self.travel = 0.0;
         // Not finite (a runaway grain): every step rebuilds, until the force pass reports it.
+        // At least the speed that travels half the margin in 1000 steps: in a nearly still
+        // packing, each new fastest grain would otherwise break a tiny limit and rebuild.
+        let floor = self.margin() / (2000.0 * self.set.dt);
         self.vlim = if vmax_sq.is_finite() {
-            1.25 * vmax_sq.sqrt()
+            (1.25 * vmax_sq.sqrt()).max(floor)
         } else {
             0.0
         };
