@@ -10,7 +10,7 @@
 
 use crate::contact::LawParams;
 use crate::pair_phase::Hot;
-use crate::vec3::V3;
+use crate::vec3::{cross, V3};
 
 /// Contacts per batch: enough to amortise the set-up of a batch, few enough that a batch
 /// (about 14 KiB) stays in the L1 cache between being filled and being applied.
@@ -339,11 +339,7 @@ fn evaluate_lanes<const UNIFORM: bool, const NO_GT: bool>(b: &mut Batch, c: &Con
         let fnmax = mu * (ccel * r).abs();
         // Written as if no lane slides; the sliding ones are redone below.
         slides |= (k < real) & (fssq > fnmax * fnmax);
-        let tq = [
-            del[1] * fs[2] - del[2] * fs[1],
-            del[2] * fs[0] - del[0] * fs[2],
-            del[0] * fs[1] - del[1] * fs[0],
-        ];
+        let tq = cross(del, fs);
         let sl = &mut b.slip;
         for a in 0..3 {
             b.s[a][k] = s[a];
@@ -401,11 +397,7 @@ fn slide_lanes<const NO_GT: bool>(b: &mut Batch, c: &Consts) {
         } else {
             [0.0; 3]
         };
-        let tq = [
-            del[1] * fs[2] - del[2] * fs[1],
-            del[2] * fs[0] - del[0] * fs[2],
-            del[0] * fs[1] - del[1] * fs[0],
-        ];
+        let tq = cross(del, fs);
         let (ccel, rinv) = (sl.ccel[k], sl.rinv[k]);
         for a in 0..3 {
             b.f[a][k] = del[a] * ccel + fs[a];

@@ -474,10 +474,7 @@ pub(crate) fn add_spills<'s>(
         // The entries of block b for this block's grains (targets ascend).
         let from = tg.partition_point(|&k| (k as usize) < g0);
         let to = tg.partition_point(|&k| (k as usize) < g1);
-        for (&k, sp) in tg[from..to]
-            .iter()
-            .zip(&s[from.min(s.len())..to.min(s.len())])
-        {
+        for (&k, sp) in tg[from..to].iter().zip(&s[from..to]) {
             let l = k as usize - g0;
             f[l] = add(f[l], sp.f);
             t[l] = add(t[l], sp.t);

@@ -1112,11 +1112,10 @@ impl Simulation {
             .collect();
         let t_pairs = std::time::Instant::now();
         // The blocks left to combine, now that every spill is published.
-        let spill_of = |b: usize| published[b].get().map_or(&[][..], Vec::as_slice);
         let mut results = results;
         results.par_iter_mut().for_each(|r| {
             if let Some(mut p) = r.pending.take() {
-                r.combined = Some(combine_block(&comb, &mut p, spill_of));
+                r.combined = Some(combine_block(&comb, &mut p, &published));
             }
         });
         let t_combine = std::time::Instant::now();
@@ -1620,8 +1619,7 @@ fn run_block_job<'a>(
     };
     if ready {
         let tc = std::time::Instant::now();
-        let spill_of = |b: usize| published[b].get().map_or(&[][..], Vec::as_slice);
-        out.combined = Some(combine_block(comb, &mut p, spill_of));
+        out.combined = Some(combine_block(comb, &mut p, published));
         out.combine_secs = tc.elapsed().as_secs_f64();
     } else {
         out.pending = Some(p);
@@ -1713,11 +1711,18 @@ fn wall_contacts(
 /// torque is -R times the summed n x F_t, then its wall torques. A contact that began at
 /// this step is a collision of both grains. Returns the collision intervals found and the
 /// first grain whose force or torque is not finite.
-fn combine_block<'s>(
+fn combine_block(
     c: &Combine,
     p: &mut Pending,
-    spill_of: impl Fn(usize) -> &'s [Spill],
+    published: &[OnceLock<Vec<Spill>>],
 ) -> (Vec<CollisionInterval>, Option<usize>) {
+    // Called only once every block whose spill reaches this one has published it.
+    let spill_of = |b: usize| {
+        published[b]
+            .get()
+            .map(Vec::as_slice)
+            .expect("a block is combined only after the blocks that spill into it")
+    };
     let (bi, cand, wall_out, began) = (p.bi, p.cand, p.wall_out, p.began);
     let (fc, tc, cc, lc) = (&mut *p.f, &mut *p.t, &mut *p.coll, &mut *p.last);
     let mut found = Vec::new();
