@@ -1099,7 +1099,7 @@ impl Simulation {
             fuse: self.fuse_combine,
         };
         let walls = &self.walls;
-        let results: Vec<BlockResult> = jobs
+        let mut results: Vec<BlockResult> = jobs
             .into_par_iter()
             .map(|j| {
                 // One scratch per worker thread for the life of the thread: made per job
@@ -1112,7 +1112,6 @@ impl Simulation {
             .collect();
         let t_pairs = std::time::Instant::now();
         // The blocks left to combine, now that every spill is published.
-        let mut results = results;
         results.par_iter_mut().for_each(|r| {
             if let Some(mut p) = r.pending.take() {
                 r.combined = Some(combine_block(&comb, &mut p, &published));
@@ -1145,7 +1144,7 @@ impl Simulation {
             .into_iter()
             .map(|p| p.into_inner().unwrap_or_default())
             .collect();
-        if self.record_intervals && update {
+        if comb.want_intervals {
             self.intervals.extend(found);
         }
         // The walls and the fused combines ran inside the blocks: their summed times, shared
