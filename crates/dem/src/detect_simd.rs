@@ -54,7 +54,9 @@ pub(crate) unsafe fn run_block(
     let base = list.start[g0] as usize;
     let end = list.start[g1] as usize;
     let m = end - base;
-    let Scratch { batch: b, lanes } = sc;
+    let Scratch {
+        batch: b, lanes, ..
+    } = sc;
     let nbr = &list.nbr[base..end];
     let owner = &c.owner[base..end];
     let xp = c.x.as_ptr() as *const f64;
@@ -222,5 +224,120 @@ pub(crate) unsafe fn load_batch(c: &Ctx, hot: &[Hot], b: &mut Batch, lanes: &Lan
         _mm512_storeu_pd(b.mi.as_mut_ptr().add(k), mi);
         _mm512_storeu_pd(b.mj.as_mut_ptr().add(k), mj);
         k += 8;
+    }
+}
+
+/// [`crate::pair_phase`]'s `add_rows` eight lanes at a time: the lanes' forces and n x F_t
+/// (six vectors of eight) transposed into eight rows of the [`Acc`] layout, each added to
+/// its first grain's row with one vector addition, and its reaction to its second grain's
+/// row with one addition and one masked subtraction (the force lanes: a - f, as the scalar
+/// path). Same operations per component, in the same lane order.
+///
+/// # Safety
+/// The CPU must have AVX-512 F. Rows are indexed with bounds checks; the lane arrays are
+/// read at offsets below `BATCH` (the batch's lanes, a multiple of 8).
+#[target_feature(enable = "avx512f")]
+pub(crate) unsafe fn add_rows(o: &mut BlockOut, b: &Batch, lanes: &Lanes) {
+    let n = b.n.min(BATCH);
+    let (g0, g1) = (o.g0, o.g1);
+    let len = g1 - g0;
+    let z = _mm512_setzero_pd();
+    let mut k = 0;
+    while k < n {
+        // (k + 8 <= BATCH: k is a multiple of 8 below n <= BATCH.)
+        let ld = |a: &[f64; BATCH]| _mm512_loadu_pd(a.as_ptr().add(k));
+        let r = [
+            ld(&b.f[0]),
+            ld(&b.f[1]),
+            ld(&b.f[2]),
+            z,
+            ld(&b.tq[0]),
+            ld(&b.tq[1]),
+            ld(&b.tq[2]),
+            z,
+        ];
+        let rows = transpose8(r);
+        for (l, &row) in rows.iter().enumerate().take(n - k) {
+            let q = k + l;
+            let (i, j) = (lanes.i[q] as usize, lanes.j[q] as usize);
+            let ai = o.acc[i - g0].0.as_mut_ptr();
+            // `Acc` is 64-byte aligned: aligned loads and stores.
+            _mm512_store_pd(ai, _mm512_add_pd(_mm512_load_pd(ai), row));
+            let rj = if j < g1 {
+                j - g0
+            } else {
+                len + o.spill_pos[lanes.slot[q] as usize] as usize
+            };
+            let aj = o.acc[rj].0.as_mut_ptr();
+            let old = _mm512_load_pd(aj);
+            let sum = _mm512_add_pd(old, row);
+            _mm512_store_pd(aj, _mm512_mask_sub_pd(sum, 0x0F, old, row));
+        }
+        k += 8;
+    }
+}
+
+/// The 8 x 8 transpose of eight vectors of f64: row l of the result holds lane l of each.
+#[inline(always)]
+unsafe fn transpose8(r: [__m512d; 8]) -> [__m512d; 8] {
+    // Pairs of lanes, then quads of 128 bits (`shuffle_f64x2`: two quads of each source).
+    let t0 = _mm512_unpacklo_pd(r[0], r[1]);
+    let t1 = _mm512_unpackhi_pd(r[0], r[1]);
+    let t2 = _mm512_unpacklo_pd(r[2], r[3]);
+    let t3 = _mm512_unpackhi_pd(r[2], r[3]);
+    let t4 = _mm512_unpacklo_pd(r[4], r[5]);
+    let t5 = _mm512_unpackhi_pd(r[4], r[5]);
+    let t6 = _mm512_unpacklo_pd(r[6], r[7]);
+    let t7 = _mm512_unpackhi_pd(r[6], r[7]);
+    let u0 = _mm512_shuffle_f64x2::<0x44>(t0, t2);
+    let u1 = _mm512_shuffle_f64x2::<0xEE>(t0, t2);
+    let u2 = _mm512_shuffle_f64x2::<0x44>(t1, t3);
+    let u3 = _mm512_shuffle_f64x2::<0xEE>(t1, t3);
+    let v0 = _mm512_shuffle_f64x2::<0x44>(t4, t6);
+    let v1 = _mm512_shuffle_f64x2::<0xEE>(t4, t6);
+    let v2 = _mm512_shuffle_f64x2::<0x44>(t5, t7);
+    let v3 = _mm512_shuffle_f64x2::<0xEE>(t5, t7);
+    [
+        _mm512_shuffle_f64x2::<0x88>(u0, v0),
+        _mm512_shuffle_f64x2::<0x88>(u2, v2),
+        _mm512_shuffle_f64x2::<0xDD>(u0, v0),
+        _mm512_shuffle_f64x2::<0xDD>(u2, v2),
+        _mm512_shuffle_f64x2::<0x88>(u1, v1),
+        _mm512_shuffle_f64x2::<0x88>(u3, v3),
+        _mm512_shuffle_f64x2::<0xDD>(u1, v1),
+        _mm512_shuffle_f64x2::<0xDD>(u3, v3),
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn transpose8_is_a_transpose() {
+        if !is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        let mut m = [[0.0f64; 8]; 8];
+        for (a, row) in m.iter_mut().enumerate() {
+            for (l, v) in row.iter_mut().enumerate() {
+                *v = (10 * a + l) as f64;
+            }
+        }
+        // SAFETY: the CPU has AVX-512 F (checked above); the loads and stores are of
+        // 8-element arrays.
+        let out = unsafe {
+            let r = m.map(|row| _mm512_loadu_pd(row.as_ptr()));
+            transpose8(r).map(|v| {
+                let mut o = [0.0; 8];
+                _mm512_storeu_pd(o.as_mut_ptr(), v);
+                o
+            })
+        };
+        for (l, row) in out.iter().enumerate() {
+            for (a, &v) in row.iter().enumerate() {
+                assert_eq!(v, m[a][l], "row {l} lane {a}");
+            }
+        }
     }
 }

@@ -125,32 +125,37 @@ impl Batch {
         uniform: Option<(f64, f64)>,
         overlap_limit: f64,
     ) {
-        let c = Consts {
-            kn: p.kn,
-            kt: p.kt,
-            gn: p.gamma_n,
-            gt: p.gamma_t,
-            mu,
-            dt,
-            update,
-            eff: uniform.map(|(r, m)| (r * r / (r + r), m * m / (m + m))),
-            olim: overlap_limit,
+        let eff = match uniform {
+            Some((r, m)) => Eff::Uniform(r * r / (r + r), m * m / (m + m)),
+            None => Eff::Lanes,
         };
+        self.run(&Consts::new(p, mu, dt, update, eff, overlap_limit));
+    }
+
+    /// Evaluate the law on the first `n` lanes with each lane's R_eff and m_eff given in
+    /// `reff` and `meff` (a wall contact: R_eff from the wall's curvature, m_eff the grain's
+    /// mass). `radsum` is then the grain's radius (delta = R_i - r), and the overlap flag is
+    /// not computed.
+    pub fn evaluate_given(&mut self, p: &LawParams, mu: f64, dt: f64, update: bool) {
+        self.run(&Consts::new(p, mu, dt, update, Eff::Given, f64::INFINITY));
+    }
+
+    fn run(&mut self, c: &Consts) {
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx512f") {
                 // SAFETY: `evaluate_avx512` only differs from `evaluate_lanes` in being
                 // compiled for AVX-512F, which the CPU has (checked on the line above).
-                unsafe { evaluate_avx512(self, &c) };
+                unsafe { evaluate_avx512(self, c) };
                 return;
             }
             if std::arch::is_x86_feature_detected!("avx2") {
                 // SAFETY: as above, for AVX2 (checked on the line above).
-                unsafe { evaluate_avx2(self, &c) };
+                unsafe { evaluate_avx2(self, c) };
                 return;
             }
         }
-        evaluate_any(self, &c);
+        evaluate_any(self, c);
     }
 }
 
@@ -231,6 +236,33 @@ fn load_lanes(
     }
 }
 
+/// Where a lane's R_eff and m_eff come from.
+#[derive(Clone, Copy)]
+enum Eff {
+    /// From the lane's radii and masses.
+    Lanes,
+    /// The same (R_eff, m_eff) for every lane (all grains alike).
+    Uniform(f64, f64),
+    /// Given in `reff` and `meff` by the caller (the wall contacts).
+    Given,
+}
+
+impl Consts {
+    fn new(p: &LawParams, mu: f64, dt: f64, update: bool, eff: Eff, olim: f64) -> Self {
+        Self {
+            kn: p.kn,
+            kt: p.kt,
+            gn: p.gamma_n,
+            gt: p.gamma_t,
+            mu,
+            dt,
+            update,
+            eff,
+            olim,
+        }
+    }
+}
+
 /// What every lane of a batch shares.
 struct Consts {
     kn: f64,
@@ -240,8 +272,8 @@ struct Consts {
     mu: f64,
     dt: f64,
     update: bool,
-    /// (R_eff, m_eff) of every lane, when all grains are alike.
-    eff: Option<(f64, f64)>,
+    /// How each lane's R_eff and m_eff are had.
+    eff: Eff,
     /// A lane overlaps too much if delta > olim min(R_i, R_j).
     olim: f64,
 }
@@ -263,24 +295,34 @@ fn evaluate_avx2(b: &mut Batch, c: &Consts) {
 #[inline(always)]
 fn evaluate_any(b: &mut Batch, c: &Consts) {
     let no_gt = c.gt == 0.0 && c.kt > 0.0;
-    match (c.eff.is_some(), no_gt) {
-        (true, true) => evaluate_lanes::<true, true>(b, c),
-        (true, false) => evaluate_lanes::<true, false>(b, c),
-        (false, true) => evaluate_lanes::<false, true>(b, c),
-        (false, false) => evaluate_lanes::<false, false>(b, c),
+    match (c.eff, no_gt) {
+        (Eff::Uniform(..), true) => evaluate_lanes::<UNIFORM, true>(b, c),
+        (Eff::Uniform(..), false) => evaluate_lanes::<UNIFORM, false>(b, c),
+        (Eff::Lanes, true) => evaluate_lanes::<LANES, true>(b, c),
+        (Eff::Lanes, false) => evaluate_lanes::<LANES, false>(b, c),
+        (Eff::Given, true) => evaluate_lanes::<GIVEN, true>(b, c),
+        (Eff::Given, false) => evaluate_lanes::<GIVEN, false>(b, c),
     }
 }
+
+/// The `EFF` of [`evaluate_lanes`]: R_eff and m_eff per lane, alike, or given.
+const LANES: u8 = 0;
+const UNIFORM: u8 = 1;
+const GIVEN: u8 = 2;
 
 /// The law, lane by lane; `inline(always)` so that each caller compiles it for its own
 /// target features.
 #[inline(always)]
-fn evaluate_lanes<const UNIFORM: bool, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
+fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
     // Round the lane count up to a whole vector: the extra lanes compute on stale or zero
     // inputs and are never read.
     let n = b.n.div_ceil(8) * 8;
     let n = n.min(BATCH);
     let (kn, kt, gn, gt, mu, dt, update) = (c.kn, c.kt, c.gn, c.gt, c.mu, c.dt, c.update);
-    let (reff0, meff0) = c.eff.unwrap_or((0.0, 0.0));
+    let (reff0, meff0) = match c.eff {
+        Eff::Uniform(r, m) => (r, m),
+        _ => (0.0, 0.0),
+    };
     let real = b.n;
     let mut over = false;
     let mut slides = false;
@@ -290,11 +332,13 @@ fn evaluate_lanes<const UNIFORM: bool, const NO_GT: bool>(b: &mut Batch, c: &Con
         let wsum = [b.wsum[0][k], b.wsum[1][k], b.wsum[2][k]];
         let mut s = [b.s[0][k], b.s[1][k], b.s[2][k]];
         let rsq = b.rsq[k];
-        let (reff, meff) = if UNIFORM {
-            (reff0, meff0)
-        } else {
-            let (ri, rj, mi, mj) = (b.ri[k], b.rj[k], b.mi[k], b.mj[k]);
-            (ri * rj / b.radsum[k], mi * mj / (mi + mj))
+        let (reff, meff) = match EFF {
+            UNIFORM => (reff0, meff0),
+            GIVEN => (b.reff[k], b.meff[k]),
+            _ => {
+                let (ri, rj, mi, mj) = (b.ri[k], b.rj[k], b.mi[k], b.mj[k]);
+                (ri * rj / b.radsum[k], mi * mj / (mi + mj))
+            }
         };
         let r = rsq.sqrt();
         let delta = b.radsum[k] - r;
@@ -353,7 +397,9 @@ fn evaluate_lanes<const UNIFORM: bool, const NO_GT: bool>(b: &mut Batch, c: &Con
         sl.shrsq[k] = shrsq;
         sl.ccel[k] = ccel;
         sl.rinv[k] = rinv;
-        over |= (k < real) & (delta > c.olim * b.ri[k].min(b.rj[k]));
+        if EFF != GIVEN {
+            over |= (k < real) & (delta > c.olim * b.ri[k].min(b.rj[k]));
+        }
         b.reff[k] = reff;
         b.meff[k] = meff;
         b.r[k] = r;
@@ -411,17 +457,7 @@ mod tests {
     use super::*;
     use crate::contact::{hertz_history, ContactIn};
 
-    /// A small deterministic generator (the tests must not depend on a crate's stream).
-    struct Lcg(u64);
-    impl Lcg {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        }
-    }
+    use crate::test_rng::Lcg;
 
     #[test]
     #[allow(clippy::needless_range_loop)] // lanes are indexed by contact
@@ -449,15 +485,15 @@ mod tests {
             let mut want = Vec::new();
             let mut slid = 0;
             for k in 0..BATCH - 3 {
-                let dir = [g.next(), g.next(), g.next()];
+                let dir = [g.centred(), g.centred(), g.centred()];
                 let nd = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
-                let r = 1.0 - 0.01 * (g.next() + 0.5);
+                let r = 1.0 - 0.01 * (g.centred() + 0.5);
                 let del = [dir[0] / nd * r, dir[1] / nd * r, dir[2] / nd * r];
-                let vr = [g.next(), g.next(), g.next()];
-                let wsum = [g.next(), g.next(), g.next()];
+                let vr = [g.centred(), g.centred(), g.centred()];
+                let wsum = [g.centred(), g.centred(), g.centred()];
                 // Every fourth contact has no history; others large (sliding) or small.
                 let amp = [0.0, 1e-1, 1e-4, 1e-6][k % 4];
-                let s = [amp * g.next(), amp * g.next(), amp * g.next()];
+                let s = [amp * g.centred(), amp * g.centred(), amp * g.centred()];
                 let rsq = del[0] * del[0] + del[1] * del[1] + del[2] * del[2];
                 for a in 0..3 {
                     b.del[a][k] = del[a];

@@ -16,6 +16,8 @@
 //!   pass tests;
 //! - [`history`]: carrying contact memory across rebuilds by stable ids;
 //! - [`walls`]: wall geometry and curvature convention;
+//! - `wall_phase`: a block's grain-wall contacts (geometry in vector lanes, the law in a
+//!   batch, corners and planes by `Wall::hit`);
 //! - [`integrate`]: velocity Verlet;
 //! - `pair_phase`: the grain-grain force pass by blocks (spills, deterministic sums), with
 //!   `detect_simd` (its AVX-512 overlap test and gathers);
@@ -34,7 +36,10 @@ mod pair_phase;
 pub mod simulation;
 pub mod space;
 pub mod state;
+#[cfg(test)]
+mod test_rng;
 pub mod vec3;
+mod wall_phase;
 pub mod walls;
 
 pub use contact::{ContactHist, LawParams};

@@ -24,7 +24,7 @@ use crate::law_batch::{Batch, Grains, BATCH};
 use crate::neighbor::HalfList;
 use crate::simulation::{EndedContact, PhaseReport};
 use crate::space::SimBox;
-use crate::vec3::{add, dot, scale, sub, V3};
+use crate::vec3::{dot, is_finite, scale, sub, V3};
 
 /// The per-contact state read and written at every step: 32 bytes, two to a cache line.
 /// (The start step is read only when a contact begins or ends, and lives apart, so that the
@@ -59,15 +59,53 @@ impl PairMem {
     }
 }
 
-/// Reactions a block leaves for one grain beyond its own range.
+/// One grain's sums in a block, in one cache line: the force (lanes 0-2) and the sum of
+/// n x F_t (lanes 4-6; the torque is -R times it); lanes 3 and 7 stay zero. A contact adds to
+/// both with one vector operation per grain, and the grain's two sums share a line.
+#[repr(C, align(64))]
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub(crate) struct Spill {
-    /// Sum of the reactions (forces on the grain).
-    pub f: V3,
-    /// Sum of n x F_t (the torque is -R times the total).
-    pub t: V3,
-    /// Contacts with the grain that began at this step.
-    pub nbegan: u32,
+pub(crate) struct Acc(pub [f64; 8]);
+
+/// The combine's pass over a block's grains: each grain's force is its row's force plus
+/// m g, its torque -R times its row's sum of n x F_t. Returns whether every result is finite
+/// (a non-finite value stays so through the additions after, so the caller then need test
+/// only the grains it adds to). Compiled for the widest vector unit the CPU has (the pass
+/// runs per grain per step; built for the baseline it uses two-lane vectors).
+pub(crate) fn add_gravity(rows: &[Acc], f: &mut [V3], t: &mut [V3], grains: BlockGrains) -> bool {
+    #[inline(always)]
+    fn pass(rows: &[Acc], f: &mut [V3], t: &mut [V3], (mass, radius, g): BlockGrains) -> bool {
+        let mut ok = true;
+        for ((((a, f), t), &m), &rk) in rows.iter().zip(f).zip(t).zip(mass).zip(radius) {
+            let a = &a.0;
+            *f = [a[0] + m * g[0], a[1] + m * g[1], a[2] + m * g[2]];
+            *t = scale([a[4], a[5], a[6]], -rk);
+            // (`&`, not `&&`: no branch per grain.)
+            ok &= is_finite(*f) & is_finite(*t);
+        }
+        ok
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn pass_avx512(rows: &[Acc], f: &mut [V3], t: &mut [V3], grains: BlockGrains) -> bool {
+        pass(rows, f, t, grains)
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the same code compiled for AVX-512F, which the CPU has (checked above).
+        return unsafe { pass_avx512(rows, f, t, grains) };
+    }
+    pass(rows, f, t, grains)
+}
+
+/// What [`add_gravity`] reads of a block's grains: their masses and radii, and gravity.
+pub(crate) type BlockGrains<'a> = (&'a [f64], &'a [f64], V3);
+
+/// A block's spill as its later blocks read it: a row per grain beyond the block that the
+/// block's list reaches (see [`Blocks`]), and how many of those contacts began at this step.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Spill<'a> {
+    pub rows: &'a [Acc],
+    pub began: &'a [u32],
 }
 
 /// The work blocks of the pair phase, fixed at each neighbor build.
@@ -89,6 +127,8 @@ pub(crate) struct Blocks {
     pub spill_pos: Vec<u32>,
     /// For each block, the earlier blocks whose spill reaches into it, ascending.
     pub sources: Vec<Vec<u32>>,
+    /// For each block, the later blocks its spill reaches into (the converse of `sources`).
+    pub dependents: Vec<Vec<u32>>,
 }
 
 impl Blocks {
@@ -140,13 +180,20 @@ impl Blocks {
                     .map(|b| b as u32)
                     .collect()
             })
-            .collect();
+            .collect::<Vec<Vec<u32>>>();
+        let mut dependents = vec![Vec::new(); range.len()];
+        for (c, src) in sources.iter().enumerate() {
+            for &b in src {
+                dependents[b as usize].push(c as u32);
+            }
+        }
         Self {
             range,
             spill_start,
             target,
             spill_pos,
             sources,
+            dependents,
         }
     }
 }
@@ -190,13 +237,15 @@ pub(crate) struct BlockOut<'a> {
     pub hot: &'a mut [Hot],
     pub start: &'a mut [u64],
     pub touch: &'a mut [bool],
-    /// The block's grains: force (sum of contact forces), torque (sum of n x F_t),
-    /// collision counter, and whether a contact of theirs began at this step.
-    pub f: &'a mut [V3],
-    pub t: &'a mut [V3],
+    /// The block's sums: a row per grain of the block (g1 - g0 rows), then a row per entry
+    /// of its spill (see [`Acc`]).
+    pub acc: &'a mut [Acc],
+    /// Per spill entry, the spilled contacts that began at this step.
+    pub spill_began: &'a mut [u32],
+    /// The block's grains' collision counters, and whether a contact of theirs began at
+    /// this step.
     pub coll: &'a mut [u32],
     pub began: &'a mut [bool],
-    pub spill: &'a mut [Spill],
     /// Per slot of the block with a partner beyond it, that partner's spill entry.
     pub spill_pos: &'a [u32],
 }
@@ -209,10 +258,11 @@ pub(crate) struct Lanes {
     pub began: [bool; BATCH],
 }
 
-/// Per-thread scratch: the batch and its lane map.
+/// Per-thread scratch: the batch and its lane map, and the wall phase's lanes.
 pub(crate) struct Scratch {
     pub batch: Box<Batch>,
     pub lanes: Box<Lanes>,
+    pub walls: Box<crate::wall_phase::WallLanes>,
 }
 
 impl Default for Scratch {
@@ -225,6 +275,7 @@ impl Default for Scratch {
                 slot: [0; BATCH],
                 began: [false; BATCH],
             }),
+            walls: Box::default(),
         }
     }
 }
@@ -232,10 +283,9 @@ impl Default for Scratch {
 /// Evaluate one block. Returns the block's report and, with `keep`, its contact forces in
 /// slot order.
 pub(crate) fn run_block(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseReport, Vec<V3>) {
-    o.f.fill([0.0; 3]);
-    o.t.fill([0.0; 3]);
+    o.acc.fill(Acc::default());
+    o.spill_began.fill(0);
     o.began.fill(false);
-    o.spill.fill(Spill::default());
     #[cfg(target_arch = "x86_64")]
     if c.simd_ok && detect_simd::available() {
         // SAFETY: `simd_ok` says that every partner index of the list is below the grain
@@ -253,7 +303,9 @@ fn run_block_scalar(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseReport
     let list = c.list;
     let (g0, g1) = (o.g0, o.g1);
     let base = list.start[g0] as usize;
-    let Scratch { batch: b, lanes } = sc;
+    let Scratch {
+        batch: b, lanes, ..
+    } = sc;
     // The lane count lives in a register while pairs are tested (in the batch it would be
     // a store and a reload per pair).
     let mut n = 0usize;
@@ -392,51 +444,79 @@ fn evaluate_and_apply(
         }
     }
     let (g0, g1) = (o.g0, o.g1);
+    let n = b.n.min(BATCH);
+    // The rare per-contact work first: checks of a contact's start, of overlaps, collision
+    // counts, kept forces (skipped as a whole when no lane needs any).
+    if !c.update || c.keep || b.overlapping || lanes.began[..n].contains(&true) {
+        for k in 0..n {
+            let (i, j) = (lanes.i[k] as usize, lanes.j[k] as usize);
+            let began = lanes.began[k];
+            if began || !c.update {
+                check_contact_time(c, b, k, i, j, rep);
+            }
+            let (ri, rj) = (b.ri[k], b.rj[k]);
+            let delta = b.delta[k];
+            // (`overlapping` says whether any lane of the batch passes this test.)
+            if b.overlapping && delta > c.max_overlap * 2.0 * ri.min(rj) {
+                let ratio = delta / (2.0 * ri.min(rj));
+                let idj = c.id[j];
+                rep.note(ratio, i, || {
+                    format!("overlaps grain id {idj} by {ratio:.3} of the smaller diameter")
+                });
+            }
+            if began && c.update {
+                let li = i - g0;
+                o.coll[li] += 1;
+                o.began[li] = true;
+                if j < g1 {
+                    o.coll[j - g0] += 1;
+                    o.began[j - g0] = true;
+                } else {
+                    o.spill_began[o.spill_pos[lanes.slot[k] as usize] as usize] += 1;
+                }
+            }
+            if c.keep {
+                kept.push([b.f[0][k], b.f[1][k], b.f[2][k]]);
+            }
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    if c.simd_ok && detect_simd::available() {
+        // SAFETY: the CPU has the features (checked on this line); the function indexes
+        // the block's rows with bounds checks.
+        unsafe { detect_simd::add_rows(o, b, lanes) };
+        b.n = 0;
+        return;
+    }
+    add_rows(o, b, lanes);
+    b.n = 0;
+}
+
+/// Add each lane's force and n x F_t to its first grain's row, and its reaction to its
+/// second grain's row (in the block, or its spill entry), in lane order.
+fn add_rows(o: &mut BlockOut, b: &Batch, lanes: &Lanes) {
+    let (g0, g1) = (o.g0, o.g1);
+    let len = g1 - g0;
     for k in 0..b.n.min(BATCH) {
         let (i, j) = (lanes.i[k] as usize, lanes.j[k] as usize);
         let f = [b.f[0][k], b.f[1][k], b.f[2][k]];
         let tq = [b.tq[0][k], b.tq[1][k], b.tq[2][k]];
-        let began = lanes.began[k];
-        if began || !c.update {
-            check_contact_time(c, b, k, i, j, rep);
+        let a = &mut o.acc[i - g0].0;
+        for q in 0..3 {
+            a[q] += f[q];
+            a[4 + q] += tq[q];
         }
-        let (ri, rj) = (b.ri[k], b.rj[k]);
-        let delta = b.delta[k];
-        // (`overlapping` says whether any lane of the batch passes this test.)
-        if b.overlapping && delta > c.max_overlap * 2.0 * ri.min(rj) {
-            let ratio = delta / (2.0 * ri.min(rj));
-            let idj = c.id[j];
-            rep.note(ratio, i, || {
-                format!("overlaps grain id {idj} by {ratio:.3} of the smaller diameter")
-            });
-        }
-        let li = i - g0;
-        o.f[li] = add(o.f[li], f);
-        o.t[li] = add(o.t[li], tq);
-        let began = began && c.update;
-        if began {
-            o.coll[li] += 1;
-            o.began[li] = true;
-        }
-        if j < g1 {
-            let lj = j - g0;
-            o.f[lj] = sub(o.f[lj], f);
-            o.t[lj] = add(o.t[lj], tq);
-            if began {
-                o.coll[lj] += 1;
-                o.began[lj] = true;
-            }
+        let r = if j < g1 {
+            j - g0
         } else {
-            let sp = &mut o.spill[o.spill_pos[lanes.slot[k] as usize] as usize];
-            sp.f = sub(sp.f, f);
-            sp.t = add(sp.t, tq);
-            sp.nbegan += began as u32;
-        }
-        if c.keep {
-            kept.push(f);
+            len + o.spill_pos[lanes.slot[k] as usize] as usize
+        };
+        let a = &mut o.acc[r].0;
+        for q in 0..3 {
+            a[q] -= f[q];
+            a[4 + q] += tq[q];
         }
     }
-    b.n = 0;
 }
 
 /// A contact that begins while approaching must last at least `MIN_STEPS_PER_CONTACT` steps.
@@ -452,20 +532,19 @@ fn check_contact_time(c: &Ctx, b: &Batch, k: usize, i: usize, j: usize, rep: &mu
     });
 }
 
-/// After every block: add to the grains of block `bi` (forces `f`, torques `t`) the spills
-/// of earlier blocks that reach them (block b's entries are `spill_of(b)`), in ascending
-/// block order. Returns, per grain of the block, how many of those spilled contacts began at
-/// this step (empty if none reach it).
+/// After every block: add to the rows of block `bi`'s grains (`own`) the spills of earlier
+/// blocks that reach them (block b's is `spill_of(b)`), in ascending block order. Returns,
+/// per grain of the block, how many of those spilled contacts began at this step (empty if
+/// none reach it).
 pub(crate) fn add_spills<'s>(
     blocks: &Blocks,
-    spill_of: impl Fn(usize) -> &'s [Spill],
+    spill_of: impl Fn(usize) -> Spill<'s>,
     bi: usize,
-    f: &mut [V3],
-    t: &mut [V3],
+    own: &mut [Acc],
 ) -> Vec<u32> {
     let mut nbegan = Vec::new();
     let g0 = blocks.range[bi].0;
-    let g1 = g0 + f.len();
+    let g1 = g0 + own.len();
     for &b in &blocks.sources[bi] {
         let b = b as usize;
         let (e0, e1) = (blocks.spill_start[b], blocks.spill_start[b + 1]);
@@ -474,15 +553,22 @@ pub(crate) fn add_spills<'s>(
         // The entries of block b for this block's grains (targets ascend).
         let from = tg.partition_point(|&k| (k as usize) < g0);
         let to = tg.partition_point(|&k| (k as usize) < g1);
-        for (&k, sp) in tg[from..to].iter().zip(&s[from..to]) {
+        for ((&k, row), &nb) in tg[from..to]
+            .iter()
+            .zip(&s.rows[from..to])
+            .zip(&s.began[from..to])
+        {
             let l = k as usize - g0;
-            f[l] = add(f[l], sp.f);
-            t[l] = add(t[l], sp.t);
-            if sp.nbegan > 0 {
+            let a = &mut own[l].0;
+            for q in 0..3 {
+                a[q] += row.0[q];
+                a[4 + q] += row.0[4 + q];
+            }
+            if nb > 0 {
                 if nbegan.is_empty() {
-                    nbegan = vec![0; f.len()];
+                    nbegan = vec![0; own.len()];
                 }
-                nbegan[l] += sp.nbegan;
+                nbegan[l] += nb;
             }
         }
     }

@@ -9,29 +9,32 @@
 //! 3. forces (`pair_phase`): blocks of consecutive grains in parallel, each testing
 //!    its grains' candidate pairs, evaluating the touching ones in vector batches, and adding each force
 //!    to its grains and each reaction to its partner (or to the block's spill buffer when the
-//!    partner lies beyond the block), then its grains' wall contacts; then every grain adds
-//!    the spills that reach it (in block order), gravity, then its wall contacts, inside the
-//!    block's job when the earlier blocks it depends on are done, else in a pass after
-//!    (deterministic: no atomics in the sums, no thread-dependent summation order);
+//!    partner lies beyond the block), then its grains' wall contacts (`wall_phase`); then
+//!    every grain adds the spills that reach it (in block order), gravity, then its wall
+//!    contacts, run by whichever job completes the last of what the block waits for (its own
+//!    and those of the earlier blocks that spill into it) (deterministic: no atomics in the
+//!    sums, no thread-dependent summation order);
 //! 4. half kick ([`integrate::final_integrate`]); inside a `run`, every step but the last
 //!    leaves it to the next step's pass 1, which applies it first (bitwise the same).
 //!
 //! Before the first step, forces are computed once without advancing the tangential history
 //! (LAMMPS' setup), so that both codes start alike from a data file.
 
-use crate::contact::{hertz_history, ContactHist, ContactIn, ContactOut, LawParams};
+use crate::contact::{ContactHist, ContactOut, LawParams};
 use crate::contact_list;
 use crate::error::{out_of_range, DemError, Result};
 use crate::history::{PairRecord, WallRecord, WallStore};
 use crate::integrate;
 use crate::neighbor::{build_half_list, cell_order, HalfList};
-use crate::pair_phase::{self, Blocks, Hot, PairMem, Spill};
+use crate::pair_phase::{self, Acc, Blocks, Hot, PairMem, Spill};
 use crate::space::SimBox;
 use crate::state::Particles;
 use crate::vec3::{add, dot, is_finite, scale, sub, V3};
+use crate::wall_phase;
 use crate::walls::Wall;
 use rayon::prelude::*;
-use std::sync::OnceLock;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, OnceLock};
 
 /// The worker pool for a thread count, shared by every simulation that asks for that count:
 /// creating threads per simulation would make short-lived simulations (tests, sweeps) pay
@@ -202,10 +205,10 @@ pub struct WallContact {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct WallCand {
-    grain: u32,
-    slot: u32,
-    facet: u32,
+pub(crate) struct WallCand {
+    pub grain: u32,
+    pub slot: u32,
+    pub facet: u32,
 }
 
 /// Everything needed to continue a run exactly: the grains in memory order, the positions of
@@ -318,7 +321,10 @@ pub struct Simulation {
     vlim: f64,
     blocks: Blocks,
     /// Reactions of each block on grains beyond it (see `pair_phase`), one buffer per block.
-    spill: Vec<Vec<Spill>>,
+    /// The pair phase's sums: per block, a row per grain then a row per spill entry
+    /// (`pair_phase::Acc`), and per spill entry the spilled contacts that began.
+    acc: Vec<Acc>,
+    spill_began: Vec<u32>,
     /// Contact memory per slot of the half list.
     pair_mem: PairMem,
     /// `Some((R, m))` when every grain has radius R and mass m (set at each build: the
@@ -410,7 +416,8 @@ impl Simulation {
                 nbr: Vec::new(),
             },
             blocks: Blocks::default(),
-            spill: Vec::new(),
+            acc: Vec::new(),
+            spill_began: Vec::new(),
             pair_mem: PairMem::default(),
             uniform: None,
             simd_ok: false,
@@ -540,9 +547,10 @@ impl Simulation {
         Ok(())
     }
 
-    /// Whether a block's combine (spills, gravity, walls) may run inside the block's job, as
-    /// soon as the earlier blocks it depends on are done (the default), or always in a pass
-    /// after every block. Results are the same either way: a switch for tests.
+    /// Whether a block's combine (spills, gravity, walls) runs inside the pair phase's jobs,
+    /// as soon as the block and the earlier blocks it depends on are done (the default), or
+    /// always in a pass after every block. Results are the same either way: a switch for
+    /// tests.
     pub fn set_fused_combine(&mut self, on: bool) {
         self.fuse_combine = on;
     }
@@ -912,12 +920,9 @@ impl Simulation {
         // Blocks and spills are the Verlet list's: a candidate's spill entry is its Verlet
         // slot's, so they need no rebuild with the candidates.
         self.blocks = Blocks::build(&self.verlet, n, BLOCK);
-        self.spill = (0..self.blocks.range.len())
-            .map(|b| {
-                let (e0, e1) = (self.blocks.spill_start[b], self.blocks.spill_start[b + 1]);
-                vec![Spill::default(); e1 - e0]
-            })
-            .collect();
+        let spills = self.blocks.spill_start.last().copied().unwrap_or(0);
+        self.acc = vec![Acc::default(); n + spills];
+        self.spill_began = vec![0; spills];
         self.verlet_ok = n > 0
             && self.verlet.start.len() == n + 1
             && self.blocks.spill_pos.len() == self.verlet.nbr.len()
@@ -1026,12 +1031,11 @@ impl Simulation {
                 && radius.len() == n_grains
                 && self.owner.len() == list.nbr.len(),
         };
-        // Each block's job: its pairs (see `pair_phase`), then its grains' wall contacts,
-        // then, if every earlier block whose spill reaches it is done, its combine (spills,
-        // gravity, walls), while its grains are still in cache. Blocks whose sources are not
-        // all done yet (on several threads, the first blocks of a thread's run) are combined
-        // after. The combine's arithmetic is the same wherever it runs, so results do not
-        // depend on which blocks are combined where, nor on the thread count.
+        // Each block's job: its pairs (see `pair_phase`), then its grains' wall contacts;
+        // then the combines (spills, gravity, walls) of the blocks it was the last to wait
+        // for: usually its own, while its grains are still in cache (see `run_block_job`).
+        // The combine's arithmetic is the same wherever it runs, so results do not depend on
+        // which blocks are combined where, nor on the thread count.
         let nb = self.blocks.range.len();
         let cand = &self.wall_cand;
         let mut jobs = Vec::with_capacity(nb);
@@ -1046,7 +1050,8 @@ impl Simulation {
             let mut l_rest: &mut [u64] = last_collision;
             let mut wh_rest: &mut [ContactHist] = &mut self.wall_hist;
             let mut wo_rest: &mut [ContactOut] = &mut self.wall_out;
-            let mut spills = std::mem::take(&mut self.spill).into_iter();
+            let mut a_rest: &mut [Acc] = &mut self.acc;
+            let mut sb_rest: &mut [u32] = &mut self.spill_began;
             let mut c0 = 0;
             for (bi, &(g0, g1)) in self.blocks.range.iter().enumerate() {
                 let len = (list.start[g1] - list.start[g0]) as usize;
@@ -1065,7 +1070,10 @@ impl Simulation {
                     h_rest, st_rest, p_rest, f_rest, t_rest, c_rest, b_rest, l_rest, wh_rest,
                     wo_rest,
                 ) = (hr, str_, ptr, fr, tr, cr, br, lr, whr, wor);
-                let spill = spills.next().unwrap_or_default();
+                let ns = self.blocks.spill_start[bi + 1] - self.blocks.spill_start[bi];
+                let (acc, ar) = std::mem::take(&mut a_rest).split_at_mut(g1 - g0 + ns);
+                let (spill_began, sbr) = std::mem::take(&mut sb_rest).split_at_mut(ns);
+                (a_rest, sb_rest) = (ar, sbr);
                 let spill_pos =
                     &self.cand_spill_pos[list.start[g0] as usize..list.start[g1] as usize];
                 jobs.push(BlockJob {
@@ -1078,7 +1086,8 @@ impl Simulation {
                     hot,
                     start,
                     touch,
-                    spill,
+                    acc,
+                    spill_began,
                     spill_pos,
                     cand: &cand[c0..c1],
                     wall_hist: wh,
@@ -1087,7 +1096,7 @@ impl Simulation {
                 c0 = c1;
             }
         }
-        let published: Vec<OnceLock<Vec<Spill>>> = (0..nb).map(|_| OnceLock::new()).collect();
+        let published: Vec<OnceLock<Spill>> = (0..nb).map(|_| OnceLock::new()).collect();
         let comb = Combine {
             blocks: &self.blocks,
             id,
@@ -1099,24 +1108,37 @@ impl Simulation {
             fuse: self.fuse_combine,
         };
         let walls = &self.walls;
-        let mut results: Vec<BlockResult> = jobs
+        // The walls' facet constants, once per evaluation (a few values per wall).
+        let table = &wall_phase::FacetTable::new(walls);
+        let sched = Schedule::new(&self.blocks);
+        let results: Vec<BlockResult> = jobs
             .into_par_iter()
             .map(|j| {
                 // One scratch per worker thread for the life of the thread: made per job
                 // batch, its allocation and zeroing were measurable, and on 2 threads they
                 // contended in the allocator.
                 SCRATCH.with(|sc| {
-                    run_block_job(&ctx, &comb, walls, &published, &mut sc.borrow_mut(), j)
+                    run_block_job(
+                        &ctx,
+                        &comb,
+                        &sched,
+                        walls,
+                        table,
+                        &published,
+                        &mut sc.borrow_mut(),
+                        j,
+                    )
                 })
             })
             .collect();
         let t_pairs = std::time::Instant::now();
-        // The blocks left to combine, now that every spill is published.
-        results.par_iter_mut().for_each(|r| {
-            if let Some(mut p) = r.pending.take() {
-                r.combined = Some(combine_block(&comb, &mut p, &published));
-            }
-        });
+        // Unfused, every block is combined now, all spills published.
+        if !comb.fuse {
+            (0..nb).into_par_iter().with_max_len(1).for_each(|k| {
+                let p = take(&sched.pending[k]).expect("every job stored its outputs");
+                sched.combine(&comb, &published, k, p);
+            });
+        }
         let t_combine = std::time::Instant::now();
         let mut report = PhaseReport::default();
         let mut wall_report = PhaseReport::default();
@@ -1133,17 +1155,19 @@ impl Simulation {
                 self.contact_f.extend_from_slice(&r.kept);
             }
             wall_secs += r.wall_secs;
-            fused_secs += r.combine_secs;
-            // In block order, as the blocks' grains: the first bad grain is the one reported.
-            if let Some((f, bad)) = r.combined {
-                found.extend(f);
-                nonfinite = nonfinite.or(bad);
-            }
         }
-        self.spill = published
-            .into_iter()
-            .map(|p| p.into_inner().unwrap_or_default())
-            .collect();
+        for c in sched.combined {
+            // In block order, as the blocks' grains: the first bad grain is the one reported.
+            let (f, bad, secs) = c
+                .into_inner()
+                .unwrap_or_else(|e| e.into_inner())
+                .expect("every block was combined");
+            if comb.fuse {
+                fused_secs += secs;
+            }
+            found.extend(f);
+            nonfinite = nonfinite.or(bad);
+        }
         if comb.want_intervals {
             self.intervals.extend(found);
         }
@@ -1512,7 +1536,7 @@ struct Combine<'a> {
     g: V3,
     step: u64,
     want_intervals: bool,
-    /// Combine a block inside its job when its sources are done (else always after).
+    /// Combine a block inside the jobs, once it and its sources are done (else all after).
     fuse: bool,
 }
 
@@ -1528,7 +1552,8 @@ struct BlockJob<'a> {
     hot: &'a mut [Hot],
     start: &'a mut [u64],
     touch: &'a mut [bool],
-    spill: Vec<Spill>,
+    acc: &'a mut [Acc],
+    spill_began: &'a mut [u32],
     spill_pos: &'a [u32],
     cand: &'a [WallCand],
     wall_hist: &'a mut [ContactHist],
@@ -1539,6 +1564,8 @@ struct BlockJob<'a> {
 /// it waits for the spills of earlier blocks.
 struct Pending<'a> {
     bi: usize,
+    /// The block's grains' rows of sums (`pair_phase::Acc`).
+    acc: &'a mut [Acc],
     f: &'a mut [V3],
     t: &'a mut [V3],
     coll: &'a mut [u32],
@@ -1549,27 +1576,26 @@ struct Pending<'a> {
 }
 
 /// What a block's job returns.
-struct BlockResult<'a> {
+struct BlockResult {
     pairs: PhaseReport,
     walls: PhaseReport,
     kept: Vec<V3>,
     wall_secs: f64,
-    combine_secs: f64,
-    /// The combine's collision intervals and first non-finite grain, once combined.
-    combined: Option<(Vec<CollisionInterval>, Option<usize>)>,
-    pending: Option<Pending<'a>>,
 }
 
 /// A block's job (see `compute_forces`): pairs, wall contacts, and the combine if every
 /// spill that reaches the block is already published.
+#[allow(clippy::too_many_arguments)]
 fn run_block_job<'a>(
     ctx: &pair_phase::Ctx,
     comb: &Combine,
+    sched: &Schedule<'a>,
     walls: &[(u64, Wall)],
-    published: &[OnceLock<Vec<Spill>>],
+    table: &wall_phase::FacetTable,
+    published: &[OnceLock<Spill<'a>>],
     sc: &mut pair_phase::Scratch,
-    mut j: BlockJob<'a>,
-) -> BlockResult<'a> {
+    j: BlockJob<'a>,
+) -> BlockResult {
     let bi = j.bi;
     let (g0, g1) = comb.blocks.range[bi];
     let (pairs, kept) = {
@@ -1579,26 +1605,30 @@ fn run_block_job<'a>(
             hot: j.hot,
             start: j.start,
             touch: j.touch,
-            f: &mut *j.f,
-            t: &mut *j.t,
+            acc: &mut *j.acc,
+            spill_began: &mut *j.spill_began,
             coll: &mut *j.coll,
             began: &mut *j.began,
-            spill: &mut j.spill,
             spill_pos: j.spill_pos,
         };
         pair_phase::run_block(ctx, &mut o, sc)
     };
     let tw = std::time::Instant::now();
-    let walls_rep = wall_contacts(ctx, walls, j.cand, j.wall_hist, j.wall_out);
+    let walls_rep = if ctx.simd_ok {
+        wall_phase::wall_contacts(ctx, walls, table, j.cand, j.wall_hist, j.wall_out, sc)
+    } else {
+        wall_phase::wall_contacts_scalar(ctx, walls, j.cand, j.wall_hist, j.wall_out)
+    };
     let wall_secs = tw.elapsed().as_secs_f64();
     // Each block publishes once; a second `set` cannot happen (one job per block).
-    let _ = published[bi].set(j.spill);
-    let ready = comb.fuse
-        && comb.blocks.sources[bi]
-            .iter()
-            .all(|&b| published[b as usize].get().is_some());
-    let mut p = Pending {
+    let (own, rows) = j.acc.split_at_mut(g1 - g0);
+    let _ = published[bi].set(Spill {
+        rows,
+        began: j.spill_began,
+    });
+    let p = Pending {
         bi,
+        acc: own,
         f: j.f,
         t: j.t,
         coll: j.coll,
@@ -1607,102 +1637,70 @@ fn run_block_job<'a>(
         cand: j.cand,
         wall_out: j.wall_out,
     };
-    let mut out = BlockResult {
+    let out = BlockResult {
         pairs,
         walls: walls_rep,
         kept,
         wall_secs,
-        combine_secs: 0.0,
-        combined: None,
-        pending: None,
     };
-    if ready {
-        let tc = std::time::Instant::now();
-        out.combined = Some(combine_block(comb, &mut p, published));
-        out.combine_secs = tc.elapsed().as_secs_f64();
-    } else {
-        out.pending = Some(p);
+    // Stored before any count below: a source finishing meanwhile then finds them.
+    *lock(&sched.pending[bi]) = Some(p);
+    if !comb.fuse {
+        return out;
+    }
+    // This block, and each later one its spill reaches, is combined by the job that
+    // completes the last of what it waits for (its own job and its sources' jobs: the
+    // count in `remaining`), right away, on the thread that finished it. (AcqRel: the
+    // combining thread sees every write of the jobs counted down before it.)
+    for k in std::iter::once(bi).chain(comb.blocks.dependents[bi].iter().map(|&k| k as usize)) {
+        if sched.remaining[k].fetch_sub(1, Ordering::AcqRel) == 1 {
+            let p = take(&sched.pending[k])
+                .expect("a block stores its outputs before counting itself done");
+            sched.combine(comb, published, k, p);
+        }
     }
     out
 }
 
-/// The wall contacts of one block's candidates, in candidate order.
-fn wall_contacts(
-    c: &pair_phase::Ctx,
-    walls: &[(u64, Wall)],
-    cand: &[WallCand],
-    hist: &mut [ContactHist],
-    out: &mut [ContactOut],
-) -> PhaseReport {
-    let mut rep = PhaseReport::default();
-    let (law, dt, step, update) = (c.law, c.dt, c.step, c.update);
-    for ((cd, h), o) in cand.iter().zip(hist.iter_mut()).zip(out.iter_mut()) {
-        let k = cd.grain as usize;
-        let (wid, wall) = &walls[cd.slot as usize];
-        let ri = c.radius[k];
-        match wall.hit(cd.facet, c.x[k], ri, ri) {
-            Some(hit) => {
-                let began = !h.touching;
-                if began {
-                    *h = ContactHist {
-                        start_step: step,
-                        touching: true,
-                        ..ContactHist::default()
-                    };
-                }
-                let rsq = dot(hit.del, hit.del);
-                let r = rsq.sqrt();
-                let delta = ri - r;
-                let cin = ContactIn {
-                    del: hit.del,
-                    rsq,
-                    r,
-                    delta,
-                    reff: hit.reff,
-                    vr: c.v[k],
-                    wsum: scale(c.omega[k], ri),
-                    meff: c.mass[k],
-                    mu: wall.mu,
-                };
-                *o = hertz_history(law, &cin, &mut h.s, dt, update);
-                if update {
-                    h.impulse += o.fnorm * dt;
-                }
-                if began || !update {
-                    let v_in = -dot(cin.vr, cin.del) / r;
-                    rep.note_impact(law, cin.reff, cin.meff, v_in, dt, k, || {
-                        format!("wall {wid}")
-                    });
-                }
-                let ratio = delta / (2.0 * ri);
-                if hit.dist <= 0.0 {
-                    rep.note(f64::INFINITY, k, || {
-                        format!("its centre is beyond wall {wid} (facet {})", cd.facet)
-                    });
-                } else if ratio > c.max_overlap {
-                    rep.note(ratio, k, || {
-                        format!("overlaps wall {wid} by {ratio:.3} of its diameter")
-                    });
-                }
-            }
-            None => {
-                if h.touching && c.record {
-                    rep.ended.push(EndedContact {
-                        id: c.id[k],
-                        partner: *wid,
-                        is_wall: true,
-                        impulse: h.impulse,
-                        start_step: h.start_step,
-                        end_step: step,
-                        position: c.x[k],
-                    });
-                }
-                *h = ContactHist::default();
-                *o = ContactOut::default();
-            }
+/// The pair phase's combines (see `run_block_job`): per block, what it still waits for,
+/// its outputs while it waits, and its combine's outcome.
+struct Schedule<'a> {
+    remaining: Vec<AtomicUsize>,
+    pending: Vec<Mutex<Option<Pending<'a>>>>,
+    combined: Vec<Mutex<Option<Combined>>>,
+}
+
+/// A block's combine's outcome: its collision intervals, its first non-finite grain, and
+/// the time it took.
+type Combined = (Vec<CollisionInterval>, Option<usize>, f64);
+
+impl<'a> Schedule<'a> {
+    fn new(blocks: &Blocks) -> Self {
+        let nb = blocks.range.len();
+        Self {
+            remaining: (0..nb)
+                .map(|k| AtomicUsize::new(1 + blocks.sources[k].len()))
+                .collect(),
+            pending: (0..nb).map(|_| Mutex::new(None)).collect(),
+            combined: (0..nb).map(|_| Mutex::new(None)).collect(),
         }
     }
-    rep
+
+    fn combine(&self, comb: &Combine, published: &[OnceLock<Spill<'a>>], k: usize, mut p: Pending) {
+        let tc = std::time::Instant::now();
+        let (found, bad) = combine_block(comb, &mut p, published);
+        *lock(&self.combined[k]) = Some((found, bad, tc.elapsed().as_secs_f64()));
+    }
+}
+
+/// The lock of a slot of the schedule. (A thread that panicked while holding one is
+/// reported by rayon anyway; the slot's contents stay usable.)
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn take<T>(m: &Mutex<Option<T>>) -> Option<T> {
+    lock(m).take()
 }
 
 /// The combine of one block: each grain adds the spills of earlier blocks that reach it
@@ -1710,33 +1708,28 @@ fn wall_contacts(
 /// torque is -R times the summed n x F_t, then its wall torques. A contact that began at
 /// this step is a collision of both grains. Returns the collision intervals found and the
 /// first grain whose force or torque is not finite.
-fn combine_block(
+fn combine_block<'a>(
     c: &Combine,
     p: &mut Pending,
-    published: &[OnceLock<Vec<Spill>>],
+    published: &[OnceLock<Spill<'a>>],
 ) -> (Vec<CollisionInterval>, Option<usize>) {
     // Called only once every block whose spill reaches this one has published it.
     let spill_of = |b: usize| {
-        published[b]
+        *published[b]
             .get()
-            .map(Vec::as_slice)
             .expect("a block is combined only after the blocks that spill into it")
     };
     let (bi, cand, wall_out, began) = (p.bi, p.cand, p.wall_out, p.began);
     let (fc, tc, cc, lc) = (&mut *p.f, &mut *p.t, &mut *p.coll, &mut *p.last);
     let mut found = Vec::new();
-    let nbegan = pair_phase::add_spills(c.blocks, spill_of, bi, fc, tc);
+    let nbegan = pair_phase::add_spills(c.blocks, spill_of, bi, p.acc);
     let k0 = c.blocks.range[bi].0;
     let len = fc.len();
     let (mass, radius) = (&c.mass[k0..k0 + len], &c.radius[k0..k0 + len]);
     // In passes over the block (in cache by now), each grain's additions in the same order
-    // as one loop would make them: gravity for all, which vectorises; then the few wall
-    // contacts; then the checks and collision counters.
-    let g = c.g;
-    for (((f, t), &m), &rk) in fc.iter_mut().zip(tc.iter_mut()).zip(mass).zip(radius) {
-        *f = [f[0] + m * g[0], f[1] + m * g[1], f[2] + m * g[2]];
-        *t = scale(*t, -rk);
-    }
+    // as one loop would make them: its sums plus gravity for all, which vectorises; then the
+    // few wall contacts; then the checks and collision counters.
+    let mut finite = pair_phase::add_gravity(p.acc, fc, tc, (mass, radius, c.g));
     for (cd, o) in cand.iter().zip(wall_out) {
         let l = cd.grain as usize - k0;
         let rk = radius[l];
@@ -1747,11 +1740,8 @@ fn combine_block(
             t[1] - rk * o.tq[1],
             t[2] - rk * o.tq[2],
         ];
+        finite &= is_finite(fc[l]) & is_finite(tc[l]);
     }
-    let finite = fc
-        .iter()
-        .zip(tc.iter())
-        .fold(true, |ok, (f, t)| ok & is_finite(*f) & is_finite(*t));
     let bad = if finite {
         None
     } else {

@@ -1,0 +1,659 @@
+//! The grain-wall contacts of one block, candidate by candidate in candidate order.
+//!
+//! Two paths with bitwise the same results:
+//! - [`wall_contacts_scalar`]: [`Wall::hit`] and [`hertz_history`] per candidate (the
+//!   reference, and the path of `Simulation::set_vector_overlap(false)`);
+//! - [`wall_contacts`]: the candidates in chunks of [`BATCH`]. The geometry of a candidate on
+//!   a revolution wall (distance to its profile segment, the contact vector, R_eff) is
+//!   computed for the whole chunk in vector lanes; a candidate whose foot is a rim or lies
+//!   within a grain radius of a corner of the profile (where `Wall::hit`'s corner rules
+//!   apply) and a candidate on a plane take `Wall::hit` instead. The touching ones are then
+//!   evaluated by the vector law ([`Batch::evaluate_given`]). Both are the operations of the
+//!   scalar path on the same values (IEEE arithmetic rounds alike in vector and scalar
+//!   units), so they give the same bits.
+//!
+//! Why: every step pays two to four square roots and divisions per wall contact for the
+//! geometry and as many for the law; a scalar square root or division takes the divider as
+//! long as a vector one of eight lanes, and in the hopper the wall contacts (about one grain
+//! in eight) cost a tenth of the step on the scalar path.
+
+use crate::contact::{hertz_history, ContactHist, ContactIn, ContactOut};
+use crate::law_batch::{Batch, BATCH};
+use crate::pair_phase::{Ctx, Scratch};
+use crate::simulation::{EndedContact, PhaseReport, WallCand};
+use crate::vec3::{dot, scale};
+use crate::walls::{Curvature, Wall, WallHit, WallShape};
+
+/// The constants of one facet that the geometry reads, computed as [`Wall::hit`] computes
+/// them per call (the same expressions, so the same values).
+#[derive(Debug, Clone, Copy, Default)]
+struct Facet {
+    /// A segment of a revolution wall's profile (else a plane: the scalar path).
+    revolution: bool,
+    /// Axis (x, y); the segment's lower end (r, z) and its extent (sr, sz) = b - a.
+    ax: f64,
+    ay: f64,
+    ar: f64,
+    az: f64,
+    sr: f64,
+    sz: f64,
+    /// sr^2 + sz^2, the segment's length, |cos| of the normal's angle to the horizontal.
+    len2: f64,
+    seglen: f64,
+    cosphi: f64,
+    /// Whether a segment precedes / follows this one in the profile.
+    lower: bool,
+    upper: bool,
+    curvature: Curvature,
+}
+
+/// Every wall's facets, indexed by (wall slot, facet).
+pub(crate) struct FacetTable {
+    first: Vec<usize>,
+    facets: Vec<Facet>,
+}
+
+impl FacetTable {
+    pub(crate) fn new(walls: &[(u64, Wall)]) -> Self {
+        let mut first = Vec::with_capacity(walls.len());
+        let mut facets = Vec::new();
+        for (_, w) in walls {
+            first.push(facets.len());
+            match &w.shape {
+                WallShape::Plane { .. } => facets.push(Facet::default()),
+                WallShape::Revolution { axis, profile } => {
+                    let nseg = profile.len() - 1;
+                    for k in 0..nseg {
+                        let (a, b) = (profile[k], profile[k + 1]);
+                        let (sr, sz) = (b[0] - a[0], b[1] - a[1]);
+                        facets.push(Facet {
+                            revolution: true,
+                            ax: axis[0],
+                            ay: axis[1],
+                            ar: a[0],
+                            az: a[1],
+                            sr,
+                            sz,
+                            len2: sr * sr + sz * sz,
+                            seglen: ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt(),
+                            cosphi: sz.abs() / (sr * sr + sz * sz).sqrt(),
+                            lower: k > 0,
+                            upper: k + 1 < nseg,
+                            curvature: w.curvature,
+                        });
+                    }
+                }
+            }
+        }
+        Self { first, facets }
+    }
+
+    fn get(&self, slot: u32, facet: u32) -> &Facet {
+        &self.facets[self.first[slot as usize] + facet as usize]
+    }
+}
+
+/// Per-thread lanes of the geometry: inputs, then outputs.
+pub(crate) struct WallLanes {
+    px: [f64; BATCH],
+    py: [f64; BATCH],
+    pz: [f64; BATCH],
+    ri: [f64; BATCH],
+    ax: [f64; BATCH],
+    ay: [f64; BATCH],
+    ar: [f64; BATCH],
+    az: [f64; BATCH],
+    sr: [f64; BATCH],
+    sz: [f64; BATCH],
+    len2: [f64; BATCH],
+    seglen: [f64; BATCH],
+    cosphi: [f64; BATCH],
+    lower: [bool; BATCH],
+    upper: [bool; BATCH],
+    /// Within reach of the segment (d < R), and within reach with an interior foot far from
+    /// the segment's ends (the lanes whose contact the vector pass computes).
+    near: [bool; BATCH],
+    plain: [bool; BATCH],
+    del: [[f64; BATCH]; 3],
+    dist: [f64; BATCH],
+    reff: [f64; BATCH],
+    /// Per law lane: the candidate (index in the block), whether it began, its signed
+    /// distance.
+    cand: [u32; BATCH],
+    began: [bool; BATCH],
+    ldist: [f64; BATCH],
+}
+
+impl Default for WallLanes {
+    fn default() -> Self {
+        let z = [0.0; BATCH];
+        let f = [false; BATCH];
+        Self {
+            px: z,
+            py: z,
+            pz: z,
+            ri: z,
+            ax: z,
+            ay: z,
+            ar: z,
+            az: z,
+            sr: z,
+            sz: z,
+            len2: z,
+            seglen: z,
+            cosphi: z,
+            lower: f,
+            upper: f,
+            near: f,
+            plain: f,
+            del: [z; 3],
+            dist: z,
+            reff: z,
+            cand: [0; BATCH],
+            began: f,
+            ldist: z,
+        }
+    }
+}
+
+/// The contact geometry of the first `m` lanes, as [`Wall::hit`] for a foot inside the
+/// segment (`CURV`: 0 flat, 1 Hertz, 2 LAMMPS' convention), without branches so that it
+/// runs in vector lanes. A lane is `plain` where `Wall::hit` would take exactly this route:
+/// within reach, foot inside the segment (0 <= t <= 1), and the foot at least a grain radius
+/// from every end shared with a neighbour segment (then no contact patch reaches the corner,
+/// and `Wall::hit`'s merge test fails at its first condition, |t - t_v| L < patch <= R).
+#[inline(always)]
+fn geometry_lanes<const CURV: u8>(g: &mut WallLanes, m: usize) {
+    for l in 0..m.min(BATCH) {
+        let (x, y, z, radius) = (g.px[l], g.py[l], g.pz[l], g.ri[l]);
+        let (ar, az, sr, sz) = (g.ar[l], g.az[l], g.sr[l], g.sz[l]);
+        let dx = x - g.ax[l];
+        let dy = y - g.ay[l];
+        let rho = (dx * dx + dy * dy).sqrt();
+        // The foot on the segment (`walls::seg_foot`).
+        let t = ((rho - ar) * sr + (z - az) * sz) / g.len2[l];
+        let tc = t.clamp(0.0, 1.0);
+        let (rc, zc) = (ar + tc * sr, az + tc * sz);
+        let d = ((rho - rc).powi(2) + (z - zc).powi(2)).sqrt();
+        // Negated, as `Wall::hit`'s `d >= cutoff` test: NaN counts as within reach there.
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
+        let near = !(d >= radius);
+        let seglen = g.seglen[l];
+        let inside_seg = (0.0..=1.0).contains(&t);
+        let clear_lower = !g.lower[l] | ((t - 0.0).abs() * seglen >= radius);
+        let clear_upper = !g.upper[l] | ((t - 1.0).abs() * seglen >= radius);
+        g.near[l] = near;
+        g.plain[l] = near & inside_seg & clear_lower & clear_upper;
+        let dr = rho - rc;
+        let dzc = z - zc;
+        let pos = rho > 0.0;
+        let ex = if pos { dx / rho } else { 1.0 };
+        let ey = if pos { dy / rho } else { 0.0 };
+        let side = sz * (rc - rho) - sr * (zc - z);
+        g.dist[l] = if side >= 0.0 { d } else { -d };
+        g.reff[l] = match CURV {
+            1 => {
+                let inv_r2 = 1.0 / radius - g.cosphi[l] / rc;
+                let hz = (radius / inv_r2).sqrt();
+                if inv_r2 > 0.0 {
+                    hz
+                } else {
+                    radius
+                }
+            }
+            2 => {
+                let rw = -2.0 * rc;
+                radius * rw / (rw + radius)
+            }
+            _ => radius,
+        };
+        g.del[0][l] = dr * ex;
+        g.del[1][l] = dr * ey;
+        g.del[2][l] = dzc;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn geometry_avx512<const CURV: u8>(g: &mut WallLanes, m: usize) {
+    geometry_lanes::<CURV>(g, m);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn geometry_avx2<const CURV: u8>(g: &mut WallLanes, m: usize) {
+    geometry_lanes::<CURV>(g, m);
+}
+
+fn geometry<const CURV: u8>(g: &mut WallLanes, m: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the same code compiled for AVX-512F, which the CPU has (checked above).
+            unsafe { geometry_avx512::<CURV>(g, m) };
+            return;
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: as above, for AVX2 (checked above).
+            unsafe { geometry_avx2::<CURV>(g, m) };
+            return;
+        }
+    }
+    geometry_lanes::<CURV>(g, m);
+}
+
+/// The checks on a wall contact's law inputs, as both paths make them: a contact that
+/// begins (or exists at setup) must last enough steps at its approach speed `v_in`; the
+/// centre must be inside the wall (`dist > 0`) and the overlap `delta` within the limit.
+#[allow(clippy::too_many_arguments)]
+fn check_wall_contact(
+    c: &Ctx,
+    rep: &mut PhaseReport,
+    wid: u64,
+    cd: &WallCand,
+    impact: Option<(f64, f64, f64)>,
+    ri: f64,
+    delta: f64,
+    dist: f64,
+) {
+    let k = cd.grain as usize;
+    if let Some((reff, meff, v_in)) = impact {
+        rep.note_impact(c.law, reff, meff, v_in, c.dt, k, || format!("wall {wid}"));
+    }
+    let ratio = delta / (2.0 * ri);
+    if dist <= 0.0 {
+        rep.note(f64::INFINITY, k, || {
+            format!("its centre is beyond wall {wid} (facet {})", cd.facet)
+        });
+    } else if ratio > c.max_overlap {
+        rep.note(ratio, k, || {
+            format!("overlaps wall {wid} by {ratio:.3} of its diameter")
+        });
+    }
+}
+
+/// A wall candidate in reach: a contact that begins now starts with no history. Returns
+/// whether it began.
+fn begin_wall_contact(h: &mut ContactHist, step: u64) -> bool {
+    let began = !h.touching;
+    if began {
+        *h = ContactHist {
+            start_step: step,
+            touching: true,
+            ..ContactHist::default()
+        };
+    }
+    began
+}
+
+/// A wall candidate out of reach: record the contact if it just ended, and clear it.
+fn clear_wall_contact(
+    c: &Ctx,
+    rep: &mut PhaseReport,
+    wid: u64,
+    k: usize,
+    h: &mut ContactHist,
+    o: &mut ContactOut,
+) {
+    if h.touching && c.record {
+        rep.ended.push(EndedContact {
+            id: c.id[k],
+            partner: wid,
+            is_wall: true,
+            impulse: h.impulse,
+            start_step: h.start_step,
+            end_step: c.step,
+            position: c.x[k],
+        });
+    }
+    *h = ContactHist::default();
+    *o = ContactOut::default();
+}
+
+/// The block's wall contacts in chunks (see the module documentation).
+pub(crate) fn wall_contacts(
+    c: &Ctx,
+    walls: &[(u64, Wall)],
+    table: &FacetTable,
+    cand: &[WallCand],
+    hist: &mut [ContactHist],
+    out: &mut [ContactOut],
+    sc: &mut Scratch,
+) -> PhaseReport {
+    // (The pair phase has applied its last batch: the batch is free.)
+    let Scratch {
+        batch: b, walls: g, ..
+    } = sc;
+    let (b, g): (&mut Batch, &mut WallLanes) = (b, g);
+    let mut rep = PhaseReport::default();
+    let (law, dt, step, update) = (c.law, c.dt, c.step, c.update);
+    // The law lanes filled so far, and the friction coefficient they share.
+    let mut n = 0usize;
+    let mut mu = 0.0f64;
+    let flush = |b: &mut Batch,
+                 g: &WallLanes,
+                 n: usize,
+                 mu: f64,
+                 hist: &mut [ContactHist],
+                 out: &mut [ContactOut],
+                 rep: &mut PhaseReport| {
+        b.n = n;
+        b.evaluate_given(law, mu, dt, update);
+        for q in 0..n.min(BATCH) {
+            let ci = g.cand[q] as usize;
+            let cd = cand[ci];
+            let h = &mut hist[ci];
+            h.s = [b.s[0][q], b.s[1][q], b.s[2][q]];
+            let o = ContactOut {
+                f: [b.f[0][q], b.f[1][q], b.f[2][q]],
+                tq: [b.tq[0][q], b.tq[1][q], b.tq[2][q]],
+                fnorm: b.fnorm[q],
+            };
+            out[ci] = o;
+            if update {
+                h.impulse += o.fnorm * dt;
+            }
+            let wid = walls[cd.slot as usize].0;
+            let impact = (g.began[q] || !update).then(|| {
+                let del = [b.del[0][q], b.del[1][q], b.del[2][q]];
+                let vr = [b.vr[0][q], b.vr[1][q], b.vr[2][q]];
+                (b.reff[q], b.meff[q], -dot(vr, del) / b.r[q])
+            });
+            check_wall_contact(
+                c,
+                rep,
+                wid,
+                &cd,
+                impact,
+                b.radsum[q],
+                b.delta[q],
+                g.ldist[q],
+            );
+        }
+        b.n = 0;
+    };
+    // (Law lanes fill across chunks: they keep their candidate's index in the block.)
+    for c0 in (0..cand.len()).step_by(BATCH) {
+        let c1 = (c0 + BATCH).min(cand.len());
+        let m = c1 - c0;
+        // The chunk's inputs; one curvature convention for the vector pass.
+        let mut curv = None;
+        let mut mixed = false;
+        for (l, cd) in cand[c0..c1].iter().enumerate() {
+            let k = cd.grain as usize;
+            let x = c.x[k];
+            let fc = table.get(cd.slot, cd.facet);
+            g.px[l] = x[0];
+            g.py[l] = x[1];
+            g.pz[l] = x[2];
+            g.ri[l] = c.radius[k];
+            g.ax[l] = fc.ax;
+            g.ay[l] = fc.ay;
+            g.ar[l] = fc.ar;
+            g.az[l] = fc.az;
+            g.sr[l] = fc.sr;
+            g.sz[l] = fc.sz;
+            // (A plane's lane computes on a unit segment and is never read.)
+            g.len2[l] = if fc.revolution { fc.len2 } else { 1.0 };
+            g.seglen[l] = fc.seglen;
+            g.cosphi[l] = fc.cosphi;
+            g.lower[l] = fc.lower;
+            g.upper[l] = fc.upper;
+            if fc.revolution {
+                mixed |= curv.is_some_and(|cv| cv != fc.curvature);
+                curv = Some(fc.curvature);
+            }
+        }
+        match curv {
+            Some(Curvature::Hertz) => geometry::<1>(g, m),
+            Some(Curvature::Lammps) => geometry::<2>(g, m),
+            _ => geometry::<0>(g, m),
+        }
+        for (l, cd) in cand[c0..c1].iter().enumerate() {
+            let ci = c0 + l;
+            let k = cd.grain as usize;
+            let (wid, wall) = &walls[cd.slot as usize];
+            let ri = c.radius[k];
+            let fc = table.get(cd.slot, cd.facet);
+            let hit = if !fc.revolution || mixed || (g.near[l] && !g.plain[l]) {
+                wall.hit(cd.facet, c.x[k], ri, ri)
+            } else if g.plain[l] {
+                Some(WallHit {
+                    facet: cd.facet,
+                    del: [g.del[0][l], g.del[1][l], g.del[2][l]],
+                    dist: g.dist[l],
+                    reff: g.reff[l],
+                })
+            } else {
+                None
+            };
+            let h = &mut hist[ci];
+            match hit {
+                Some(hit) => {
+                    let began = begin_wall_contact(h, step);
+                    if n > 0 && mu.to_bits() != wall.mu.to_bits() {
+                        flush(b, g, n, mu, hist, out, &mut rep);
+                        n = 0;
+                    }
+                    let h = &hist[ci];
+                    mu = wall.mu;
+                    let q = n;
+                    let del = hit.del;
+                    let (v, w) = (c.v[k], scale(c.omega[k], ri));
+                    for a in 0..3 {
+                        b.del[a][q] = del[a];
+                        b.vr[a][q] = v[a];
+                        b.wsum[a][q] = w[a];
+                        b.s[a][q] = h.s[a];
+                    }
+                    b.rsq[q] = dot(del, del);
+                    b.radsum[q] = ri;
+                    b.ri[q] = ri;
+                    b.rj[q] = ri;
+                    b.reff[q] = hit.reff;
+                    b.meff[q] = c.mass[k];
+                    g.cand[q] = ci as u32;
+                    g.began[q] = began;
+                    g.ldist[q] = hit.dist;
+                    n += 1;
+                    if n == BATCH {
+                        flush(b, g, n, mu, hist, out, &mut rep);
+                        n = 0;
+                    }
+                }
+                None => clear_wall_contact(c, &mut rep, *wid, k, h, &mut out[ci]),
+            }
+        }
+    }
+    if n > 0 {
+        flush(b, g, n, mu, hist, out, &mut rep);
+    }
+    rep
+}
+
+/// The block's wall contacts one by one: the reference path.
+pub(crate) fn wall_contacts_scalar(
+    c: &Ctx,
+    walls: &[(u64, Wall)],
+    cand: &[WallCand],
+    hist: &mut [ContactHist],
+    out: &mut [ContactOut],
+) -> PhaseReport {
+    let mut rep = PhaseReport::default();
+    let (law, dt, step, update) = (c.law, c.dt, c.step, c.update);
+    for ((cd, h), o) in cand.iter().zip(hist.iter_mut()).zip(out.iter_mut()) {
+        let k = cd.grain as usize;
+        let (wid, wall) = &walls[cd.slot as usize];
+        let ri = c.radius[k];
+        match wall.hit(cd.facet, c.x[k], ri, ri) {
+            Some(hit) => {
+                let began = begin_wall_contact(h, step);
+                let rsq = dot(hit.del, hit.del);
+                let r = rsq.sqrt();
+                let delta = ri - r;
+                let cin = ContactIn {
+                    del: hit.del,
+                    rsq,
+                    r,
+                    delta,
+                    reff: hit.reff,
+                    vr: c.v[k],
+                    wsum: scale(c.omega[k], ri),
+                    meff: c.mass[k],
+                    mu: wall.mu,
+                };
+                *o = hertz_history(law, &cin, &mut h.s, dt, update);
+                if update {
+                    h.impulse += o.fnorm * dt;
+                }
+                let impact =
+                    (began || !update).then(|| (cin.reff, cin.meff, -dot(cin.vr, cin.del) / r));
+                check_wall_contact(c, &mut rep, *wid, cd, impact, ri, delta, hit.dist);
+            }
+            None => clear_wall_contact(c, &mut rep, *wid, k, h, o),
+        }
+    }
+    rep
+}
+
+/// The unit tests compare the two paths directly on random candidates of a hopper.
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::contact::LawParams;
+    use crate::neighbor::HalfList;
+    use crate::space::SimBox;
+    use crate::vec3::V3;
+
+    use crate::test_rng::Lcg;
+
+    fn bits3(v: V3) -> [u64; 3] {
+        v.map(f64::to_bits)
+    }
+
+    fn hopper(c: Curvature) -> Wall {
+        Wall::hopper([0.0, 0.0], 10.0, 3.0, 0.0, 50.0, 160.0, 0.5, c).unwrap()
+    }
+
+    #[test]
+    fn vector_path_is_bitwise_the_scalar_path() {
+        let plane = || Wall::plane([0.0, 0.0, -2.0], [0.0, 0.0, 1.0], 0.3).unwrap();
+        let cone = Wall::cone([0.0, 0.0], 3.0, 10.0, 0.0, 50.0, 0.4, Curvature::Hertz).unwrap();
+        for walls in [
+            vec![hopper(Curvature::Lammps)],
+            vec![hopper(Curvature::Hertz), plane()],
+            vec![hopper(Curvature::Flat), plane()],
+            vec![hopper(Curvature::Lammps), plane(), cone],
+        ] {
+            let walls: Vec<(u64, Wall)> = walls
+                .into_iter()
+                .enumerate()
+                .map(|(i, w)| (i as u64 + 4, w))
+                .collect();
+            compare(&walls);
+        }
+    }
+
+    fn compare(walls: &[(u64, Wall)]) {
+        let mut g = Lcg(11);
+        let n = 3000;
+        let (mut x, mut v, mut w, mut radius, mut mass) = (vec![], vec![], vec![], vec![], vec![]);
+        let mut cand = Vec::new();
+        for k in 0..n {
+            // Grains near the hopper's wall: on the cone, the cylinder, at the junction
+            // (z = 50), at the aperture rim (z = 0), and some beyond the wall.
+            let z = match k % 5 {
+                0 => 50.0 + 2.0 * (g.next() - 0.5),
+                1 => 0.0 + 2.0 * (g.next() - 0.5),
+                _ => 100.0 * g.next(),
+            };
+            let rw = if z < 50.0 {
+                3.0 + 7.0 * z.max(0.0) / 50.0
+            } else {
+                10.0
+            };
+            let rr = 0.5 + 0.1 * (g.next() - 0.5);
+            let rho = rw - rr * (-0.2 + 1.7 * g.next());
+            let phi = std::f64::consts::TAU * g.next();
+            x.push([rho * phi.cos(), rho * phi.sin(), z]);
+            v.push([g.next() - 0.5, g.next() - 0.5, g.next() - 0.5]);
+            w.push([g.next() - 0.5, g.next() - 0.5, g.next() - 0.5]);
+            radius.push(rr);
+            mass.push(0.52 * (1.0 + 0.1 * g.next()));
+            for (slot, (_, wall)) in walls.iter().enumerate() {
+                for facet in 0..wall.n_facets() {
+                    if (k + slot) % 3 != 0 || slot == 0 {
+                        cand.push(WallCand {
+                            grain: k as u32,
+                            slot: slot as u32,
+                            facet,
+                        });
+                    }
+                }
+            }
+        }
+        let id: Vec<u64> = (0..n as u64).collect();
+        let list = HalfList::default();
+        let sbox = SimBox::new([-20.0, -20.0, -10.0], [20.0, 20.0, 170.0], [false; 3]).unwrap();
+        let law = LawParams::default();
+        for update in [true, false] {
+            let ctx = Ctx {
+                sbox: &sbox,
+                law: &law,
+                list: &list,
+                owner: &[],
+                id: &id,
+                x: &x,
+                v: &v,
+                omega: &w,
+                radius: &radius,
+                mass: &mass,
+                uniform: None,
+                dt: 1e-4,
+                step: 7,
+                update,
+                record: true,
+                keep: false,
+                max_overlap: 0.05,
+                simd_ok: true,
+            };
+            // Some candidates touching already, with history; some not.
+            let mut h0 = vec![ContactHist::default(); cand.len()];
+            for (q, h) in h0.iter_mut().enumerate() {
+                if q % 2 == 0 {
+                    h.touching = true;
+                    h.s = [1e-3 * (g.next() - 0.5), 1e-2 * (g.next() - 0.5), 0.0];
+                    h.impulse = g.next();
+                    h.start_step = 3;
+                }
+            }
+            let (mut ha, mut hb) = (h0.clone(), h0);
+            let mut oa = vec![ContactOut::default(); cand.len()];
+            let mut ob = oa.clone();
+            let table = FacetTable::new(walls);
+            let mut sc = Scratch::default();
+            let ra = wall_contacts(&ctx, walls, &table, &cand, &mut ha, &mut oa, &mut sc);
+            let rb = wall_contacts_scalar(&ctx, walls, &cand, &mut hb, &mut ob);
+            let mut touching = 0;
+            for q in 0..cand.len() {
+                assert_eq!(ha[q].touching, hb[q].touching, "candidate {q}");
+                touching += ha[q].touching as usize;
+                assert_eq!(bits3(ha[q].s), bits3(hb[q].s), "s of candidate {q}");
+                assert_eq!(ha[q].impulse.to_bits(), hb[q].impulse.to_bits());
+                assert_eq!(ha[q].start_step, hb[q].start_step);
+                assert_eq!(bits3(oa[q].f), bits3(ob[q].f), "f of candidate {q}");
+                assert_eq!(bits3(oa[q].tq), bits3(ob[q].tq), "tq of candidate {q}");
+                assert_eq!(oa[q].fnorm.to_bits(), ob[q].fnorm.to_bits());
+            }
+            assert!(touching > cand.len() / 8, "{touching} of {}", cand.len());
+            assert!(touching < cand.len(), "some candidates must miss");
+            assert_eq!(ra.ended.len(), rb.ended.len());
+            assert!(!ra.ended.is_empty());
+            assert_eq!(
+                ra.worst.as_ref().map(|w| (w.0.to_bits(), w.1, w.2.clone())),
+                rb.worst.as_ref().map(|w| (w.0.to_bits(), w.1, w.2.clone()))
+            );
+            assert!(ra.worst.is_some(), "some grains are beyond the wall");
+        }
+    }
+}
