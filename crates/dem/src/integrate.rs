@@ -53,11 +53,10 @@ pub fn initial_integrate_step(
     owed: bool,
 ) -> DriftReport {
     let dtf = 0.5 * dt;
-    let dtfrot = dtf / INERTIA_SPHERE;
     let k = Drift {
         dt,
         dtf,
-        dtfrot,
+        dtfrot: dtf / INERTIA_SPHERE,
         z0: plane.unwrap_or(f64::NEG_INFINITY),
         // Without reference positions every grain counts as moved.
         trigger: if x_ref.len() == p.x.len() {

@@ -39,7 +39,8 @@ pub struct Batch {
     /// Tangential history, read and written back.
     pub s: [[f64; BATCH]; 3],
     // Outputs.
-    /// R_i R_j / (R_i + R_j) and m_i m_j / (m_i + m_j).
+    /// R_i R_j / (R_i + R_j) and m_i m_j / (m_i + m_j) (inputs to
+    /// [`Batch::evaluate_given`], which leaves them as they are).
     pub reff: [f64; BATCH],
     pub meff: [f64; BATCH],
     pub r: [f64; BATCH],

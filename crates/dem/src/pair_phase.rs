@@ -3,12 +3,13 @@
 //! Each block is one serial job, and blocks run in parallel. A block walks its grains' half
 //! list (pairs i < j), tests each pair for overlap, and queues the touching ones into a
 //! [`Batch`], which evaluates the law in vector lanes. The batch's results are then applied
-//! in contact order: the force on i is added to i, its reaction to j. A block owns the force,
-//! torque and collision counters of its own grains; a reaction on a grain beyond the block
-//! (j >= the block's end) goes to j's entry in the block's *spill* (one entry per distinct
-//! grain beyond the block that the block's list reaches, fixed at each build). The combine
-//! pass ([`add_spills`]) then adds to each grain the spill entries of earlier blocks, in
-//! ascending block order, before gravity.
+//! in contact order: the force on i is added to i, its reaction to j. A block owns a row of
+//! sums ([`Acc`]: force and n x F_t) and the collision counters of each of its own grains; a
+//! reaction on a grain beyond the block (j >= the block's end) goes to j's row in the block's
+//! *spill* (one row per distinct grain beyond the block that the block's list reaches, fixed
+//! at each build). The combine ([`add_spills`], [`add_gravity`]) then adds to each grain's row
+//! the spill rows of earlier blocks, in ascending block order, and writes its force and
+//! torque with gravity.
 //!
 //! Every sum therefore runs in an order fixed by the list alone: within a block, contact
 //! order; across blocks, block order. Blocks are a fixed number of grains, so results are

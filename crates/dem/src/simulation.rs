@@ -320,7 +320,6 @@ pub struct Simulation {
     travel: f64,
     vlim: f64,
     blocks: Blocks,
-    /// Reactions of each block on grains beyond it (see `pair_phase`), one buffer per block.
     /// The pair phase's sums: per block, a row per grain then a row per spill entry
     /// (`pair_phase::Acc`), and per spill entry the spilled contacts that began.
     acc: Vec<Acc>,
@@ -1078,20 +1077,22 @@ impl Simulation {
                     &self.cand_spill_pos[list.start[g0] as usize..list.start[g1] as usize];
                 jobs.push(BlockJob {
                     bi,
-                    f,
-                    t,
-                    coll,
-                    began,
-                    last,
                     hot,
                     start,
                     touch,
                     acc,
                     spill_began,
                     spill_pos,
-                    cand: &cand[c0..c1],
                     wall_hist: wh,
-                    wall_out: wo,
+                    out: GrainsOut {
+                        f,
+                        t,
+                        coll,
+                        began,
+                        last,
+                        cand: &cand[c0..c1],
+                        wall_out: wo,
+                    },
                 });
                 c0 = c1;
             }
@@ -1540,39 +1541,40 @@ struct Combine<'a> {
     fuse: bool,
 }
 
-/// One block's share of the step: its grains' outputs, its pair slots' memory, its spill
-/// buffer and its wall candidates.
+/// One block's share of the step: its pair slots' memory, its rows of sums and spill
+/// entries, its wall candidates' memory, and its grains' outputs.
 struct BlockJob<'a> {
     bi: usize,
-    f: &'a mut [V3],
-    t: &'a mut [V3],
-    coll: &'a mut [u32],
-    began: &'a mut [bool],
-    last: &'a mut [u64],
     hot: &'a mut [Hot],
     start: &'a mut [u64],
     touch: &'a mut [bool],
     acc: &'a mut [Acc],
     spill_began: &'a mut [u32],
     spill_pos: &'a [u32],
-    cand: &'a [WallCand],
     wall_hist: &'a mut [ContactHist],
-    wall_out: &'a mut [ContactOut],
+    out: GrainsOut<'a>,
 }
 
-/// What a block's combine writes and reads of the block: combined in its job, or after if
-/// it waits for the spills of earlier blocks.
-struct Pending<'a> {
-    bi: usize,
-    /// The block's grains' rows of sums (`pair_phase::Acc`).
-    acc: &'a mut [Acc],
+/// A block's grains' outputs (force, torque, collision counters, whether a contact began,
+/// last collision step) and its wall candidates and their contacts: written by its job,
+/// then by its combine.
+struct GrainsOut<'a> {
     f: &'a mut [V3],
     t: &'a mut [V3],
     coll: &'a mut [u32],
-    began: &'a [bool],
+    began: &'a mut [bool],
     last: &'a mut [u64],
     cand: &'a [WallCand],
-    wall_out: &'a [ContactOut],
+    wall_out: &'a mut [ContactOut],
+}
+
+/// What a block's combine works on: the block's own rows of sums (`pair_phase::Acc`) and
+/// its grains' outputs, kept until whichever job completes the last of what the block
+/// waits for combines it (see `run_block_job`).
+struct Pending<'a> {
+    bi: usize,
+    acc: &'a mut [Acc],
+    out: GrainsOut<'a>,
 }
 
 /// What a block's job returns.
@@ -1583,8 +1585,9 @@ struct BlockResult {
     wall_secs: f64,
 }
 
-/// A block's job (see `compute_forces`): pairs, wall contacts, and the combine if every
-/// spill that reaches the block is already published.
+/// A block's job (see `compute_forces`): its pairs and wall contacts; it publishes its
+/// spill, then combines each block (itself, or a later one its spill reaches) that it was the
+/// last to wait for.
 #[allow(clippy::too_many_arguments)]
 fn run_block_job<'a>(
     ctx: &pair_phase::Ctx,
@@ -1607,17 +1610,25 @@ fn run_block_job<'a>(
             touch: j.touch,
             acc: &mut *j.acc,
             spill_began: &mut *j.spill_began,
-            coll: &mut *j.coll,
-            began: &mut *j.began,
+            coll: &mut *j.out.coll,
+            began: &mut *j.out.began,
             spill_pos: j.spill_pos,
         };
         pair_phase::run_block(ctx, &mut o, sc)
     };
     let tw = std::time::Instant::now();
     let walls_rep = if ctx.simd_ok {
-        wall_phase::wall_contacts(ctx, walls, table, j.cand, j.wall_hist, j.wall_out, sc)
+        wall_phase::wall_contacts(
+            ctx,
+            walls,
+            table,
+            j.out.cand,
+            j.wall_hist,
+            j.out.wall_out,
+            sc,
+        )
     } else {
-        wall_phase::wall_contacts_scalar(ctx, walls, j.cand, j.wall_hist, j.wall_out)
+        wall_phase::wall_contacts_scalar(ctx, walls, j.out.cand, j.wall_hist, j.out.wall_out)
     };
     let wall_secs = tw.elapsed().as_secs_f64();
     // Each block publishes once; a second `set` cannot happen (one job per block).
@@ -1629,13 +1640,7 @@ fn run_block_job<'a>(
     let p = Pending {
         bi,
         acc: own,
-        f: j.f,
-        t: j.t,
-        coll: j.coll,
-        began: j.began,
-        last: j.last,
-        cand: j.cand,
-        wall_out: j.wall_out,
+        out: j.out,
     };
     let out = BlockResult {
         pairs,
@@ -1719,8 +1724,9 @@ fn combine_block<'a>(
             .get()
             .expect("a block is combined only after the blocks that spill into it")
     };
-    let (bi, cand, wall_out, began) = (p.bi, p.cand, p.wall_out, p.began);
-    let (fc, tc, cc, lc) = (&mut *p.f, &mut *p.t, &mut *p.coll, &mut *p.last);
+    let o = &mut p.out;
+    let (bi, cand, wall_out, began) = (p.bi, o.cand, &*o.wall_out, &*o.began);
+    let (fc, tc, cc, lc) = (&mut *o.f, &mut *o.t, &mut *o.coll, &mut *o.last);
     let mut found = Vec::new();
     let nbegan = pair_phase::add_spills(c.blocks, spill_of, bi, p.acc);
     let k0 = c.blocks.range[bi].0;

@@ -8,7 +8,8 @@
 //!   computed for the whole chunk in vector lanes; a candidate whose foot is a rim or lies
 //!   within a grain radius of a corner of the profile (where `Wall::hit`'s corner rules
 //!   apply) and a candidate on a plane take `Wall::hit` instead. The touching ones are then
-//!   evaluated by the vector law ([`Batch::evaluate_given`]). Both are the operations of the
+//!   evaluated by the vector law ([`Batch::evaluate_given`]). Both use the same geometry
+//!   helpers of `walls` (`seg_foot`, `contact_vector`, `facet_reff`) and are the operations of the
 //!   scalar path on the same values (IEEE arithmetic rounds alike in vector and scalar
 //!   units), so they give the same bits.
 //!
@@ -22,23 +23,23 @@ use crate::law_batch::{Batch, BATCH};
 use crate::pair_phase::{Ctx, Scratch};
 use crate::simulation::{EndedContact, PhaseReport, WallCand};
 use crate::vec3::{dot, scale};
-use crate::walls::{Curvature, Wall, WallHit, WallShape};
+use crate::walls::{
+    contact_vector, facet_reff, seg_foot, segment_cosphi, segment_len, Curvature, Wall, WallHit,
+    WallShape,
+};
 
-/// The constants of one facet that the geometry reads, computed as [`Wall::hit`] computes
-/// them per call (the same expressions, so the same values).
+/// The constants of one facet that the geometry reads (computed by the helpers `Wall::hit`
+/// uses, so the same values).
 #[derive(Debug, Clone, Copy, Default)]
 struct Facet {
     /// A segment of a revolution wall's profile (else a plane: the scalar path).
     revolution: bool,
-    /// Axis (x, y); the segment's lower end (r, z) and its extent (sr, sz) = b - a.
+    /// Axis (x, y); the segment's ends (r, z).
     ax: f64,
     ay: f64,
-    ar: f64,
-    az: f64,
-    sr: f64,
-    sz: f64,
-    /// sr^2 + sz^2, the segment's length, |cos| of the normal's angle to the horizontal.
-    len2: f64,
+    a: [f64; 2],
+    b: [f64; 2],
+    /// The segment's length, and |cos| of its normal's angle to the horizontal.
     seglen: f64,
     cosphi: f64,
     /// Whether a segment precedes / follows this one in the profile.
@@ -65,18 +66,14 @@ impl FacetTable {
                     let nseg = profile.len() - 1;
                     for k in 0..nseg {
                         let (a, b) = (profile[k], profile[k + 1]);
-                        let (sr, sz) = (b[0] - a[0], b[1] - a[1]);
                         facets.push(Facet {
                             revolution: true,
                             ax: axis[0],
                             ay: axis[1],
-                            ar: a[0],
-                            az: a[1],
-                            sr,
-                            sz,
-                            len2: sr * sr + sz * sz,
-                            seglen: ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt(),
-                            cosphi: sz.abs() / (sr * sr + sz * sz).sqrt(),
+                            a,
+                            b,
+                            seglen: segment_len(a, b),
+                            cosphi: segment_cosphi(a, b),
                             lower: k > 0,
                             upper: k + 1 < nseg,
                             curvature: w.curvature,
@@ -101,11 +98,8 @@ pub(crate) struct WallLanes {
     ri: [f64; BATCH],
     ax: [f64; BATCH],
     ay: [f64; BATCH],
-    ar: [f64; BATCH],
-    az: [f64; BATCH],
-    sr: [f64; BATCH],
-    sz: [f64; BATCH],
-    len2: [f64; BATCH],
+    /// The segment's ends: r and z of a, r and z of b.
+    seg: [[f64; BATCH]; 4],
     seglen: [f64; BATCH],
     cosphi: [f64; BATCH],
     lower: [bool; BATCH],
@@ -135,11 +129,7 @@ impl Default for WallLanes {
             ri: z,
             ax: z,
             ay: z,
-            ar: z,
-            az: z,
-            sr: z,
-            sz: z,
-            len2: z,
+            seg: [z; 4],
             seglen: z,
             cosphi: z,
             lower: f,
@@ -157,24 +147,27 @@ impl Default for WallLanes {
 }
 
 /// The contact geometry of the first `m` lanes, as [`Wall::hit`] for a foot inside the
-/// segment (`CURV`: 0 flat, 1 Hertz, 2 LAMMPS' convention), without branches so that it
-/// runs in vector lanes. A lane is `plain` where `Wall::hit` would take exactly this route:
-/// within reach, foot inside the segment (0 <= t <= 1), and the foot at least a grain radius
-/// from every end shared with a neighbour segment (then no contact patch reaches the corner,
-/// and `Wall::hit`'s merge test fails at its first condition, |t - t_v| L < patch <= R).
+/// segment (by the same helpers: `walls::seg_foot`, `contact_vector`, `facet_reff`), without
+/// branches so that it runs in vector lanes; `CURV` is the lanes' curvature convention
+/// (0 flat, 1 Hertz, 2 LAMMPS'). A lane is `plain` where `Wall::hit` would take exactly this
+/// route: within reach, foot inside the segment (0 <= t <= 1), and the foot at least a grain
+/// radius from every end shared with a neighbour segment (then no contact patch reaches the
+/// corner, and `Wall::hit`'s merge test fails at its first condition,
+/// |t - t_v| L < patch <= R).
 #[inline(always)]
 fn geometry_lanes<const CURV: u8>(g: &mut WallLanes, m: usize) {
+    let curvature = match CURV {
+        1 => Curvature::Hertz,
+        2 => Curvature::Lammps,
+        _ => Curvature::Flat,
+    };
     for l in 0..m.min(BATCH) {
         let (x, y, z, radius) = (g.px[l], g.py[l], g.pz[l], g.ri[l]);
-        let (ar, az, sr, sz) = (g.ar[l], g.az[l], g.sr[l], g.sz[l]);
+        let (a, b) = ([g.seg[0][l], g.seg[1][l]], [g.seg[2][l], g.seg[3][l]]);
         let dx = x - g.ax[l];
         let dy = y - g.ay[l];
         let rho = (dx * dx + dy * dy).sqrt();
-        // The foot on the segment (`walls::seg_foot`).
-        let t = ((rho - ar) * sr + (z - az) * sz) / g.len2[l];
-        let tc = t.clamp(0.0, 1.0);
-        let (rc, zc) = (ar + tc * sr, az + tc * sz);
-        let d = ((rho - rc).powi(2) + (z - zc).powi(2)).sqrt();
+        let (t, rc, zc, d) = seg_foot(a, b, rho, z);
         // Negated, as `Wall::hit`'s `d >= cutoff` test: NaN counts as within reach there.
         #[allow(clippy::neg_cmp_op_on_partial_ord)]
         let near = !(d >= radius);
@@ -184,32 +177,12 @@ fn geometry_lanes<const CURV: u8>(g: &mut WallLanes, m: usize) {
         let clear_upper = !g.upper[l] | ((t - 1.0).abs() * seglen >= radius);
         g.near[l] = near;
         g.plain[l] = near & inside_seg & clear_lower & clear_upper;
-        let dr = rho - rc;
-        let dzc = z - zc;
-        let pos = rho > 0.0;
-        let ex = if pos { dx / rho } else { 1.0 };
-        let ey = if pos { dy / rho } else { 0.0 };
-        let side = sz * (rc - rho) - sr * (zc - z);
-        g.dist[l] = if side >= 0.0 { d } else { -d };
-        g.reff[l] = match CURV {
-            1 => {
-                let inv_r2 = 1.0 / radius - g.cosphi[l] / rc;
-                let hz = (radius / inv_r2).sqrt();
-                if inv_r2 > 0.0 {
-                    hz
-                } else {
-                    radius
-                }
-            }
-            2 => {
-                let rw = -2.0 * rc;
-                radius * rw / (rw + radius)
-            }
-            _ => radius,
-        };
-        g.del[0][l] = dr * ex;
-        g.del[1][l] = dr * ey;
-        g.del[2][l] = dzc;
+        let (del, dist) = contact_vector(a, b, [dx, dy, rho, z], [rc, zc, d], false);
+        g.dist[l] = dist;
+        g.reff[l] = facet_reff(curvature, radius, rc, g.cosphi[l]);
+        for (q, &e) in del.iter().enumerate() {
+            g.del[q][l] = e;
+        }
     }
 }
 
@@ -246,6 +219,7 @@ fn geometry<const CURV: u8>(g: &mut WallLanes, m: usize) {
 /// begins (or exists at setup) must last enough steps at its approach speed `v_in`; the
 /// centre must be inside the wall (`dist > 0`) and the overlap `delta` within the limit.
 #[allow(clippy::too_many_arguments)]
+#[inline]
 fn check_wall_contact(
     c: &Ctx,
     rep: &mut PhaseReport,
@@ -389,12 +363,10 @@ pub(crate) fn wall_contacts(
             g.ri[l] = c.radius[k];
             g.ax[l] = fc.ax;
             g.ay[l] = fc.ay;
-            g.ar[l] = fc.ar;
-            g.az[l] = fc.az;
-            g.sr[l] = fc.sr;
-            g.sz[l] = fc.sz;
-            // (A plane's lane computes on a unit segment and is never read.)
-            g.len2[l] = if fc.revolution { fc.len2 } else { 1.0 };
+            // (A plane's lane computes on a zero segment and is never read.)
+            for (q, &e) in fc.a.iter().chain(&fc.b).enumerate() {
+                g.seg[q][l] = e;
+            }
             g.seglen[l] = fc.seglen;
             g.cosphi[l] = fc.cosphi;
             g.lower[l] = fc.lower;

@@ -287,14 +287,14 @@ impl Wall {
                     // touched too and both contact patches reach the vertex, the two form one
                     // contact with a continuous surface: keep only the nearer facet.
                     let patch = |dd: f64| (radius * radius - dd * dd).max(0.0).sqrt();
-                    let seglen = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
+                    let seglen = segment_len(a, b);
                     let merged_away = |n: usize, t_vertex: f64| {
                         let (pa, pb) = (profile[n], profile[n + 1]);
                         let (tn, _, _, dn) = seg_foot(pa, pb, rho, z);
                         if !(0.0..=1.0).contains(&tn) || dn >= cutoff {
                             return false;
                         }
-                        let nlen = ((pb[0] - pa[0]).powi(2) + (pb[1] - pa[1]).powi(2)).sqrt();
+                        let nlen = segment_len(pa, pb);
                         let tn_vertex = if n < k { 1.0 } else { 0.0 };
                         let reach_k = (t - t_vertex).abs() * seglen < patch(d);
                         let reach_n = (tn - tn_vertex).abs() * nlen < patch(dn);
@@ -307,42 +307,15 @@ impl Wall {
                     }
                 }
                 let rim = !(0.0..=1.0).contains(&t);
-                let dr = rho - rc;
-                let dz = z - zc;
-                // Unit radial direction (any horizontal one on the axis itself).
-                let (ex, ey) = if rho > 0.0 {
-                    (dx / rho, dy / rho)
-                } else {
-                    (1.0, 0.0)
-                };
-                // Inside means on the axis side of the segment line.
-                let (sr, sz) = (b[0] - a[0], b[1] - a[1]);
-                let side = sz * (rc - rho) - sr * (zc - z);
-                let inside = rim || side >= 0.0;
-                let dist = if inside { d } else { -d };
+                let (del, dist) = contact_vector(a, b, [dx, dy, rho, z], [rc, zc, d], rim);
                 let reff = if rim {
                     radius
                 } else {
-                    let cosphi = sz.abs() / (sr * sr + sz * sz).sqrt();
-                    match self.curvature {
-                        Curvature::Flat => radius,
-                        Curvature::Hertz => {
-                            let inv_r2 = 1.0 / radius - cosphi / rc;
-                            if inv_r2 > 0.0 {
-                                (radius / inv_r2).sqrt()
-                            } else {
-                                radius
-                            }
-                        }
-                        Curvature::Lammps => {
-                            let rw = -2.0 * rc;
-                            radius * rw / (rw + radius)
-                        }
-                    }
+                    facet_reff(self.curvature, radius, rc, segment_cosphi(a, b))
                 };
                 Some(WallHit {
                     facet,
-                    del: [dr * ex, dr * ey, dz],
+                    del,
                     dist,
                     reff,
                 })
@@ -417,10 +390,72 @@ impl Wall {
     }
 }
 
+/// The length of the profile segment a -> b.
+#[inline(always)]
+pub(crate) fn segment_len(a: [f64; 2], b: [f64; 2]) -> f64 {
+    ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt()
+}
+
+/// |cos phi| of the segment a -> b: phi the angle between its surface normal and the
+/// horizontal.
+#[inline(always)]
+pub(crate) fn segment_cosphi(a: [f64; 2], b: [f64; 2]) -> f64 {
+    let (sr, sz) = (b[0] - a[0], b[1] - a[1]);
+    sz.abs() / (sr * sr + sz * sz).sqrt()
+}
+
+/// The contact of a grain at `(dx, dy)` from the axis (`rho` its distance to it) and height
+/// `z`, with its foot `(rc, zc)` at distance `d` on the segment a -> b: the vector from the
+/// contact point to the centre, and the signed distance (negative if the centre is beyond
+/// the surface; a rim contact is always inside).
+#[inline(always)]
+pub(crate) fn contact_vector(
+    a: [f64; 2],
+    b: [f64; 2],
+    [dx, dy, rho, z]: [f64; 4],
+    [rc, zc, d]: [f64; 3],
+    rim: bool,
+) -> (V3, f64) {
+    let dr = rho - rc;
+    let dz = z - zc;
+    // Unit radial direction (any horizontal one on the axis itself).
+    let (ex, ey) = if rho > 0.0 {
+        (dx / rho, dy / rho)
+    } else {
+        (1.0, 0.0)
+    };
+    // Inside means on the axis side of the segment line.
+    let (sr, sz) = (b[0] - a[0], b[1] - a[1]);
+    let side = sz * (rc - rho) - sr * (zc - z);
+    let inside = rim || side >= 0.0;
+    ([dr * ex, dr * ey, dz], if inside { d } else { -d })
+}
+
+/// R_eff of a contact with the inside of a segment (not a rim), whose foot lies at radius
+/// `rc`, by the wall's curvature convention (see the module documentation).
+#[inline(always)]
+pub(crate) fn facet_reff(curvature: Curvature, radius: f64, rc: f64, cosphi: f64) -> f64 {
+    match curvature {
+        Curvature::Flat => radius,
+        Curvature::Hertz => {
+            let inv_r2 = 1.0 / radius - cosphi / rc;
+            if inv_r2 > 0.0 {
+                (radius / inv_r2).sqrt()
+            } else {
+                radius
+            }
+        }
+        Curvature::Lammps => {
+            let rw = -2.0 * rc;
+            radius * rw / (rw + radius)
+        }
+    }
+}
+
 /// Foot of the point (r, z) on the segment a -> b in the meridional plane: the projection
 /// parameter t (unclamped), the clamped foot (r_c, z_c) and the distance to it.
 #[inline(always)]
-fn seg_foot(a: [f64; 2], b: [f64; 2], r: f64, z: f64) -> (f64, f64, f64, f64) {
+pub(crate) fn seg_foot(a: [f64; 2], b: [f64; 2], r: f64, z: f64) -> (f64, f64, f64, f64) {
     let (sr, sz) = (b[0] - a[0], b[1] - a[1]);
     let t = ((r - a[0]) * sr + (z - a[1]) * sz) / (sr * sr + sz * sz);
     let tc = t.clamp(0.0, 1.0);
