@@ -22,6 +22,11 @@ use rayon::prelude::*;
 /// the fastest steps on the shared 40000-grain hopper (see `bench/`).
 pub const MARGIN_OF_SKIN: f64 = 0.25;
 
+/// One grain in this many, the fastest at a build, is exempt from the speed limit that
+/// bounds the others' travel (see `Simulation::set_speed_limit`): all its Verlet pairs are
+/// candidates.
+pub const EXEMPT_PER: usize = 100;
+
 /// Grains per parallel job of a rebuild.
 const CHUNK: usize = 2048;
 
@@ -50,7 +55,8 @@ pub(crate) struct Candidates {
     pub vslot: Vec<u32>,
 }
 
-/// The pairs of `verlet` within `margin` of touching at positions `x`, with their memory:
+/// The pairs of `verlet` within `margin` of touching at positions `x`, and every pair of a
+/// grain flagged in `exempt` (empty: none), with their memory:
 /// taken from `old` (the Verlet slots of the previous candidates of the same list, and their
 /// memory) where a pair was already a candidate, zero otherwise. A pair that touched at the
 /// last evaluation stays a candidate whatever its distance now, so that its end is seen and
@@ -61,8 +67,7 @@ pub(crate) fn build(
     verlet: &HalfList,
     spill_pos: &[u32],
     sbox: &SimBox,
-    x: &[V3],
-    radius: &[f64],
+    (x, radius, exempt): (&[V3], &[f64], &[bool]),
     margin: f64,
     old: Option<(Vec<u32>, &PairMem)>,
 ) -> Candidates {
@@ -86,6 +91,12 @@ pub(crate) fn build(
         _ => (Vec::new(), &empty),
     };
     let carry = map.len() == verlet.nbr.len();
+    let no_exempt = vec![false; if exempt.len() == n { 0 } else { n }];
+    let exempt = if exempt.len() == n {
+        exempt
+    } else {
+        &no_exempt
+    };
     let sbox = *sbox;
     let parts: Vec<Part> = (0..n)
         .into_par_iter()
@@ -105,12 +116,13 @@ pub(crate) fn build(
             for i in g0..g1 {
                 let k_i = k;
                 let (s0, s1) = (verlet.start[i] as usize, verlet.start[i + 1] as usize);
-                let (xi, ri) = (x[i], radius[i]);
+                let (xi, ri, ei) = (x[i], radius[i], exempt[i]);
                 for (vs, &j) in (s0..s1).zip(&verlet.nbr[s0..s1]) {
                     let m = if carry { map[vs] } else { NONE };
                     let d = sbox.delta(xi, x[j as usize]);
                     let reach = ri + radius[j as usize] + margin;
-                    let keep = dot(d, d) < reach * reach || m & TOUCHED != 0;
+                    let keep =
+                        (dot(d, d) < reach * reach) | (m & TOUCHED != 0) | ei | exempt[j as usize];
                     p.vslot[k] = vs as u32;
                     p.had[k] = m & !TOUCHED;
                     k += keep as usize;
@@ -219,7 +231,7 @@ mod tests {
         let radius = vec![0.5; x.len()];
         let verlet = build_half_list(&sbox, &x, &radius, 0.2);
         let sp = vec![0; verlet.nbr.len()];
-        let got = build(&verlet, &sp, &sbox, &x, &radius, 0.05, None);
+        let got = build(&verlet, &sp, &sbox, (&x, &radius, &[]), 0.05, None);
         let (c, mem, vslot) = (got.list, got.mem, got.vslot);
         assert_eq!(got.owner, vec![0, 1, 2, 5]);
         let want: Vec<(u32, u32)> = vec![(0, 1), (1, 2), (2, 3), (5, 6)];
@@ -241,8 +253,7 @@ mod tests {
             &verlet,
             &sp,
             &sbox,
-            &x2,
-            &radius,
+            (&x2, &radius, &[]),
             0.05,
             Some((vslot, &mem2)),
         );
@@ -251,5 +262,27 @@ mod tests {
         assert_eq!(m2.hot[1].impulse, 7.0);
         assert!(m2.touch[1]);
         assert_eq!(m2.start[2], 9);
+    }
+
+    #[test]
+    fn every_verlet_pair_of_an_exempt_grain_is_a_candidate() {
+        let sbox = SimBox::new([0.0; 3], [40.0, 5.0, 5.0], [false; 3]).unwrap();
+        // Gaps of 0.1 and 0.15: Verlet pairs (skin 0.2), not candidates (margin 0.05).
+        let x = vec![
+            [1.0, 2.5, 2.5],
+            [2.1, 2.5, 2.5],
+            [3.25, 2.5, 2.5],
+            [4.4, 2.5, 2.5],
+        ];
+        let radius = vec![0.5; x.len()];
+        let verlet = build_half_list(&sbox, &x, &radius, 0.2);
+        assert_eq!(verlet.pairs(), vec![(0, 1), (1, 2), (2, 3)]);
+        let sp = vec![0; verlet.nbr.len()];
+        let none = build(&verlet, &sp, &sbox, (&x, &radius, &[]), 0.05, None);
+        assert!(none.list.pairs().is_empty());
+        let exempt = [false, false, true, false];
+        let got = build(&verlet, &sp, &sbox, (&x, &radius, &exempt), 0.05, None);
+        assert_eq!(got.list.pairs(), vec![(1, 2), (2, 3)]);
+        assert_eq!(got.owner, vec![1, 2]);
     }
 }

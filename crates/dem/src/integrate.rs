@@ -14,8 +14,8 @@ pub struct DriftReport {
     /// Whether some grain is now more than `trigger` (squared distance) away from its
     /// position at the last neighbor build.
     pub moved: bool,
-    /// Whether some grain drifted faster than the speed limit given (squared).
-    pub fast: bool,
+    /// How many grains drifted faster than the speed limit given (squared).
+    pub fast: u64,
 }
 
 /// Grains per parallel chunk of the integrator.
@@ -92,10 +92,7 @@ pub fn initial_integrate_step(
             .map(|((((x, v), w), pass), (((f, t), (m, r)), xr))| {
                 drift_dispatch(k, x, v, w, pass, f, t, m, r, xr)
             })
-            .reduce(
-                || (0, false, false),
-                |a, b| (a.0 + b.0, a.1 || b.1, a.2 || b.2),
-            );
+            .reduce(|| (0, false, 0), |a, b| (a.0 + b.0, a.1 || b.1, a.2 + b.2));
     p.passes = passes;
     DriftReport {
         crossings,
@@ -122,7 +119,7 @@ fn drift_dispatch(
     m: &[f64],
     r: &[f64],
     xr: &[V3],
-) -> (u64, bool, bool) {
+) -> (u64, bool, u64) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
@@ -151,7 +148,7 @@ fn drift_avx512(
     m: &[f64],
     r: &[f64],
     xr: &[V3],
-) -> (u64, bool, bool) {
+) -> (u64, bool, u64) {
     drift_chunk(k, x, v, w, pass, f, t, m, r, xr)
 }
 
@@ -169,7 +166,7 @@ fn drift_avx2(
     m: &[f64],
     r: &[f64],
     xr: &[V3],
-) -> (u64, bool, bool) {
+) -> (u64, bool, u64) {
     drift_chunk(k, x, v, w, pass, f, t, m, r, xr)
 }
 
@@ -187,10 +184,10 @@ fn drift_chunk(
     m: &[f64],
     r: &[f64],
     xr: &[V3],
-) -> (u64, bool, bool) {
+) -> (u64, bool, u64) {
     let mut crossings = 0u64;
     let mut moved = false;
-    let mut fast = false;
+    let mut fast = 0u64;
     let it = x
         .iter_mut()
         .zip(v.iter_mut())
@@ -217,9 +214,9 @@ fn drift_chunk(
         crossings += crossed as u64;
         let d = [x[0] - xr[0], x[1] - xr[1], x[2] - xr[2]];
         moved |= d[0] * d[0] + d[1] * d[1] + d[2] * d[2] > k.trigger;
-        // (A flag, like `moved`, rather than the largest speed: a running maximum is a
-        // dependency chain through every grain, and measured slower.)
-        fast |= v[0] * v[0] + v[1] * v[1] + v[2] * v[2] > k.vlim_sq;
+        // (A count rather than the largest speed: a running maximum is a dependency chain
+        // through every grain, and measured slower.)
+        fast += (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] > k.vlim_sq) as u64;
     }
     (crossings, moved, fast)
 }

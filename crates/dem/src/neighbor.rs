@@ -202,6 +202,13 @@ pub fn build_half_list(b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> HalfL
 /// ascending order yields the partners already sorted. Half the distance tests of the
 /// general path, one stencil per cell instead of per grain, no per-grain allocation; the
 /// same list.
+///
+/// Neighbor cells of consecutive flat index are one index range of grains, so a grain's
+/// candidates are a few ranges (five inside the grid: the rest of its own cell with the
+/// next, and four rows of three cells). Inside the grid the ranges and the minimum image
+/// are known without the general stencil: a neighbor in an adjacent cell, not wrapped, lies
+/// less than two cells away, under half a periodic length of four cells or more, so the
+/// plain difference is the minimum image.
 fn half_list_sorted(
     b: &SimBox,
     x: &[V3],
@@ -211,47 +218,65 @@ fn half_list_sorted(
     cstart: &[u32],
 ) -> HalfList {
     let nc = grid.n_cells();
+    let [dx, dy, dz] = grid.dims;
+    // (At least four cells along a periodic axis, three along any, for the inner path.)
+    let inner_ok = (0..3).all(|a| grid.dims[a] >= if grid.periodic[a] { 4 } else { 3 });
     let chunks: Vec<(Vec<u32>, Vec<u32>)> = (0..nc)
         .into_par_iter()
         .with_min_len(64)
         .fold(
-            || (Vec::new(), Vec::new(), Vec::new()),
-            |(mut counts, mut nbr, mut stencil), c| {
+            || (Vec::new(), Vec::new(), Vec::new(), Vec::new()),
+            |(mut counts, mut nbr, mut stencil, mut ranges), c| {
                 let (c0, c1) = (cstart[c] as usize, cstart[c + 1] as usize);
                 if c0 == c1 {
-                    return (counts, nbr, stencil);
+                    return (counts, nbr, stencil, ranges);
                 }
-                let cc = [
-                    c % grid.dims[0],
-                    (c / grid.dims[0]) % grid.dims[1],
-                    c / (grid.dims[0] * grid.dims[1]),
-                ];
-                grid.stencil(cc, &mut stencil);
-                for i in c0..c1 {
-                    let xi = x[i];
-                    let ri = radius[i];
-                    let before = nbr.len();
-                    let test = |j: usize, nbr: &mut Vec<u32>| {
-                        let d = b.delta(xi, x[j]);
-                        let cut = ri + radius[j] + skin;
-                        if dot(d, d) < cut * cut {
-                            nbr.push(j as u32);
-                        }
-                    };
-                    for j in i + 1..c1 {
-                        test(j, &mut nbr);
-                    }
+                let cc = [c % dx, (c / dx) % dy, c / (dx * dy)];
+                let inner = inner_ok
+                    && (1..dx - 1).contains(&cc[0])
+                    && (1..dy - 1).contains(&cc[1])
+                    && (1..dz - 1).contains(&cc[2]);
+                // Later cells as ranges of flat indices [a, b), ascending, merged where
+                // consecutive (the grain's own cell comes first, from the grain on).
+                ranges.clear();
+                if inner {
+                    let row = |k: usize| (k - 1, k + 2);
+                    ranges.push((c, c + 2));
+                    ranges.push(row(c + dx));
+                    let up = c + dx * dy;
+                    ranges.extend([row(up - dx), row(up), row(up + dx)]);
+                } else {
+                    grid.stencil(cc, &mut stencil);
+                    ranges.push((c, c + 1));
                     for &c2 in stencil.iter().filter(|&&c2| c2 > c) {
-                        for j in cstart[c2] as usize..cstart[c2 + 1] as usize {
-                            test(j, &mut nbr);
+                        match ranges.last_mut() {
+                            Some(r) if r.1 == c2 => r.1 = c2 + 1,
+                            _ => ranges.push((c2, c2 + 1)),
+                        }
+                    }
+                }
+                for i in c0..c1 {
+                    let (xi, ri) = (x[i], radius[i]);
+                    let before = nbr.len();
+                    for (k, &(a, bb)) in ranges.iter().enumerate() {
+                        let j0 = if k == 0 { i + 1 } else { cstart[a] as usize };
+                        let j1 = cstart[bb] as usize;
+                        if inner {
+                            push_close(&mut nbr, xi, ri, skin, j0..j1, x, radius, |a, b| {
+                                [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+                            });
+                        } else {
+                            push_close(&mut nbr, xi, ri, skin, j0..j1, x, radius, |a, c| {
+                                b.delta(a, c)
+                            });
                         }
                     }
                     counts.push((nbr.len() - before) as u32);
                 }
-                (counts, nbr, stencil)
+                (counts, nbr, stencil, ranges)
             },
         )
-        .map(|(counts, nbr, _)| (counts, nbr))
+        .map(|(counts, nbr, _, _)| (counts, nbr))
         .collect();
     let total: usize = chunks.iter().map(|c| c.1.len()).sum();
     let mut start = Vec::with_capacity(x.len() + 1);
@@ -264,6 +289,32 @@ fn half_list_sorted(
         nbr.extend_from_slice(&part);
     }
     HalfList { start, nbr }
+}
+
+/// Append to `nbr` the grains j of `js` within R_i + R_j + skin of `xi` (`delta`: the
+/// separation). Every j is written at the next place and the place advances only if j is
+/// close: no branch on the distance test, which is a coin flip in a dense packing.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn push_close(
+    nbr: &mut Vec<u32>,
+    xi: V3,
+    ri: f64,
+    skin: f64,
+    js: std::ops::Range<usize>,
+    x: &[V3],
+    radius: &[f64],
+    delta: impl Fn(V3, V3) -> V3,
+) {
+    let mut k = nbr.len();
+    nbr.resize(k + js.len() + 1, 0);
+    for (xj, (rj, j)) in x[js.clone()].iter().zip(radius[js.clone()].iter().zip(js)) {
+        let d = delta(xi, *xj);
+        let cut = ri + rj + skin;
+        nbr[k] = j as u32;
+        k += (dot(d, d) < cut * cut) as usize;
+    }
+    nbr.truncate(k);
 }
 
 /// All pairs i < j within R_i + R_j + skin, by checking every pair: the test oracle.

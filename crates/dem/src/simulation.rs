@@ -81,6 +81,12 @@ const MIN_GRAINS_PER_THREAD: usize = 4000;
 /// 4096, and no slower on 2.
 const BLOCK: usize = 3072;
 
+/// The speed limit of the candidates over the fastest grain not exempt from it: room for
+/// grains to speed up before one breaks it (which rebuilds the candidates at once). On the
+/// flowing hopper 1.5 rebuilt least often (1.25: twice as often, grains near the orifice
+/// breaking the limit; 2: a fifth more often, by the travel bound).
+const SPEED_HEADROOM: f64 = 1.5;
+
 /// Numerical settings of a run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Settings {
@@ -315,10 +321,14 @@ pub struct Simulation {
     /// Combine blocks inside their jobs where possible (a switch for tests: results are the
     /// same either way).
     fuse_combine: bool,
-    /// A bound on how far any grain has moved since the candidates were built, and the
-    /// speed limit it assumes (a grain faster than it rebuilds the candidates).
+    /// A bound on how far any grain but the exempt ones has moved since the candidates were
+    /// built, and the speed limit it assumes (a grain faster than it rebuilds the
+    /// candidates).
     travel: f64,
     vlim: f64,
+    /// The grains exempt from the speed limit (ascending): the fastest at the candidates'
+    /// build, all of whose Verlet pairs are candidates.
+    exempt: Vec<u32>,
     blocks: Blocks,
     /// The pair phase's sums: per block, a row per grain then a row per spill entry
     /// (`pair_phase::Acc`), and per spill entry the spilled contacts that began.
@@ -405,6 +415,7 @@ impl Simulation {
             verlet: HalfList::default(),
             travel: 0.0,
             vlim: 0.0,
+            exempt: Vec::new(),
             cand_spill_pos: Vec::new(),
             cand_vslot: Vec::new(),
             margin_of_skin: contact_list::MARGIN_OF_SKIN,
@@ -716,11 +727,13 @@ impl Simulation {
         // the time since the candidates were built.
         self.travel += self.vlim * dt;
         let rebuild = self.force_rebuild || drift.moved;
+        // The drift counted every grain above the limit; the exempt ones may be.
+        let fast = drift.fast > 0 && drift.fast > self.exempt_fast();
         let t1 = std::time::Instant::now();
         if rebuild {
             self.rebuild(true, false)?;
             self.timings.builds += 1;
-        } else if drift.fast || self.travel > 0.49 * self.margin() {
+        } else if fast || self.travel > 0.49 * self.margin() {
             // (0.49, not 0.5, for the rounding of the sums above.)
             self.rebuild_candidates();
             self.timings.candidate_builds += 1;
@@ -854,7 +867,8 @@ impl Simulation {
         self.simd_ok = false;
         let vslot = std::mem::take(&mut self.cand_vslot);
         let mem = std::mem::take(&mut self.pair_mem);
-        let c = self.build_candidates(Some((vslot, &mem)));
+        let exempt = self.set_speed_limit();
+        let c = self.build_candidates(Some((vslot, &mem)), &exempt);
         drop(mem);
         self.pair_mem = c.mem;
         self.cand_vslot = c.vslot;
@@ -863,13 +877,16 @@ impl Simulation {
 
     /// The contact candidates of the Verlet list at the current positions, carrying the
     /// memory of `old` (the previous candidates' Verlet slots and memory) if given.
-    fn build_candidates(&self, old: Option<(Vec<u32>, &PairMem)>) -> contact_list::Candidates {
+    fn build_candidates(
+        &self,
+        old: Option<(Vec<u32>, &PairMem)>,
+        exempt: &[bool],
+    ) -> contact_list::Candidates {
         contact_list::build(
             &self.verlet,
             &self.blocks.spill_pos,
             &self.sbox,
-            &self.p.x,
-            &self.p.radius,
+            (&self.p.x, &self.p.radius, exempt),
             self.margin(),
             old,
         )
@@ -886,29 +903,57 @@ impl Simulation {
             && self.owner.len() == self.list.nbr.len()
             && self.cand_spill_pos.len() == self.list.nbr.len()
             && self.list.start.len() == n + 1;
-        self.reset_travel();
     }
 
-    /// Start the travel bound afresh after a build of the candidates. The speed limit is a
-    /// little above the fastest grain now, so that grains speeding up (falling from the
-    /// orifice) rarely break it before the travel bound calls for a rebuild anyway.
-    fn reset_travel(&mut self) {
-        let vmax_sq = self
-            .p
-            .v
-            .par_iter()
-            .map(|v| dot(*v, *v))
-            .reduce(|| 0.0, f64::max);
+    /// Start the travel bound afresh for a build of the candidates, and choose the grains
+    /// exempt from it (returned as a flag per grain, for the build).
+    ///
+    /// The fastest grains of a flow (falling from the orifice) are few and far apart, but
+    /// a limit above them all calls for rebuilds two to three times as often as one above
+    /// all but the fastest percent. So the fastest percent are exempt: all their Verlet
+    /// pairs are candidates, and the limit is a little above the fastest of the others
+    /// (so that grains speeding up rarely break it before the travel bound calls for a
+    /// rebuild anyway). A pair left out of the candidates then has two grains that moved
+    /// less than the travel bound each; which pairs are candidates changes no force.
+    fn set_speed_limit(&mut self) -> Vec<bool> {
+        let speed_sq: Vec<f64> = self.p.v.par_iter().map(|v| dot(*v, *v)).collect();
+        let n = speed_sq.len();
+        // The speed (squared) of the fastest grain that is not exempt. (`total_cmp` orders
+        // NaN above every number: a NaN limit means more than a percent of NaN speeds.)
+        let cut_sq = {
+            let mut s = speed_sq.clone();
+            match s.len().checked_sub(1 + n / contact_list::EXEMPT_PER) {
+                Some(k) => *s.select_nth_unstable_by(k, f64::total_cmp).1,
+                None => 0.0,
+            }
+        };
+        // (A grain of NaN speed is exempt.)
+        let flags: Vec<bool> = speed_sq.iter().map(|&s| s.is_nan() || s > cut_sq).collect();
+        self.exempt = (0..n as u32).filter(|&g| flags[g as usize]).collect();
         self.travel = 0.0;
         // Not finite (a runaway grain): every step rebuilds, until the force pass reports it.
         // At least the speed that travels half the margin in 1000 steps: in a nearly still
         // packing, each new fastest grain would otherwise break a tiny limit and rebuild.
         let floor = self.margin() / (2000.0 * self.set.dt);
-        self.vlim = if vmax_sq.is_finite() {
-            (1.25 * vmax_sq.sqrt()).max(floor)
+        self.vlim = if cut_sq.is_finite() {
+            (SPEED_HEADROOM * cut_sq.sqrt()).max(floor)
         } else {
             0.0
         };
+        flags
+    }
+
+    /// How many exempt grains are above the speed limit (by the drift's test).
+    fn exempt_fast(&self) -> u64 {
+        let vlim_sq = self.vlim * self.vlim;
+        let v = &self.p.v;
+        self.exempt
+            .iter()
+            .filter(|&&g| {
+                let v = v[g as usize];
+                v[0] * v[0] + v[1] * v[1] + v[2] * v[2] > vlim_sq
+            })
+            .count() as u64
     }
 
     /// Build the lists (the Verlet list from `x_ref`, the candidates from the current
@@ -927,7 +972,9 @@ impl Simulation {
             && self.blocks.spill_pos.len() == self.verlet.nbr.len()
             && 3 * n + 2 <= i32::MAX as usize
             && self.verlet.nbr.par_iter().all(|&j| (j as usize) < n);
-        let c = self.build_candidates(None);
+        let exempt = self.set_speed_limit();
+        let c = self.build_candidates(None, &exempt);
+        drop(exempt);
         self.cand_vslot = c.vslot;
         let c_mem = c.mem;
         self.take_candidates(c.list, c.owner, c.spill_pos);

@@ -308,6 +308,65 @@ fn contact_candidate_margin_does_not_change_results() {
 }
 
 #[test]
+fn the_fastest_grains_are_exempt_from_the_candidates_speed_limit() {
+    // A still lattice with gaps of 0.08 (between the candidates' margin, 0.05, and half the
+    // skin, 0.1) and two grains shot at a neighbor: they close the gap in 400 steps, before
+    // the Verlet list or the travel bound of the still grains calls for a rebuild. The two
+    // are the fastest percent, exempt from the speed limit: their contacts are found only
+    // because all their Verlet pairs are candidates. The neighbors they hit then break the
+    // limit (set from still grains) and must rebuild the candidates at once to find their
+    // own next neighbors in time. The whole skin as margin (every Verlet pair a candidate)
+    // must agree bitwise.
+    let make = || {
+        let a = 1.08;
+        let mut grains = Vec::new();
+        for iz in 0..6 {
+            for iy in 0..6 {
+                for ix in 0..6 {
+                    let x = [
+                        (ix as f64 + 0.5) * a,
+                        (iy as f64 + 0.5) * a,
+                        (iz as f64 + 0.5) * a,
+                    ];
+                    let k = grains.len();
+                    let v = if k == 7 || k == 100 {
+                        [2.0, 0.0, 0.0]
+                    } else {
+                        [0.0; 3]
+                    };
+                    grains.push(Grain::unit(1 + k as u64, x).with_v(v));
+                }
+            }
+        }
+        let sbox = SimBox::new([0.0; 3], [6.0 * a; 3], [true; 3]).unwrap();
+        sim(
+            &grains,
+            sbox,
+            LawParams::default(),
+            settings(1e-4, 0.2, [0.0; 3]),
+        )
+    };
+    const STEPS: u64 = 950;
+    let mut runs = Vec::new();
+    for fraction in [dem::contact_list::MARGIN_OF_SKIN, 1.0] {
+        let mut s = make();
+        s.set_candidate_margin(fraction).unwrap();
+        s.run(STEPS).unwrap();
+        let t = s.timings();
+        assert_eq!(t.builds, 0, "no Verlet rebuild in the run");
+        let hits: u32 = s.particles().collisions.iter().sum();
+        eprintln!("margin {fraction} of the skin: {hits} collisions");
+        assert!(hits >= 8, "the shot grains' neighbors must hit theirs");
+        runs.push(fingerprint(&s));
+    }
+    assert_eq!(
+        bits(&runs[0]),
+        bits(&runs[1]),
+        "the exempt grains' contacts differ"
+    );
+}
+
+#[test]
 fn snapshot_restore_continues_bitwise() {
     let n = 150;
     let mut a = poured(1);
