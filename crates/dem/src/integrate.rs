@@ -35,10 +35,12 @@ struct Drift {
 }
 
 /// First half: v += dt/2 F/m, w += dt/2 T/I, x += dt v, in one pass that also tests the
-/// displacement since the last neighbor build (`x_ref`, squared distance `trigger`) and,
+/// displacement since the last neighbor build (with `x_ref = Some(..)`: whether some grain
+/// is farther than the root of `trigger` from it; with reference positions not one per
+/// grain, every grain counts as moved; with `None` the test is left to the caller) and,
 /// with `plane = Some(z0)`, counts grains whose drift takes them from z >= z0 to z < z0
-/// (incrementing their `Particles::passes`), and whether some grain drifted at a speed
-/// above the root of `vlim_sq`.
+/// (incrementing their `Particles::passes`), and how many grains drifted at a speed above
+/// the root of `vlim_sq`.
 ///
 /// With `owed`, the previous step's closing half kick ([`final_integrate`]) is applied first
 /// in the same pass: the forces have not changed since, so the result is bitwise that of
@@ -46,7 +48,7 @@ struct Drift {
 pub fn initial_integrate_step(
     p: &mut Particles,
     dt: f64,
-    x_ref: &[V3],
+    x_ref: Option<&[V3]>,
     trigger: f64,
     vlim_sq: f64,
     plane: Option<f64>,
@@ -58,23 +60,15 @@ pub fn initial_integrate_step(
         dtf,
         dtfrot: dtf / INERTIA_SPHERE,
         z0: plane.unwrap_or(f64::NEG_INFINITY),
-        // Without reference positions every grain counts as moved.
-        trigger: if x_ref.len() == p.x.len() {
-            trigger
-        } else {
-            f64::NEG_INFINITY
-        },
+        trigger,
         vlim_sq,
         owed,
     };
-    let have_ref = x_ref.len() == p.x.len();
-    let n = p.x.len();
-    let zeros;
-    let x_ref = if have_ref {
-        x_ref
-    } else {
-        zeros = vec![[0.0; 3]; n];
-        &zeros
+    // Without reference positions for every grain, every grain counts as moved.
+    let (x_ref, unref) = match x_ref {
+        Some(r) if r.len() == p.x.len() => (Some(r), false),
+        Some(_) => (None, true),
+        None => (None, false),
     };
     let mut passes = std::mem::take(&mut p.passes);
     let (crossings, moved, fast) =
@@ -87,16 +81,17 @@ pub fn initial_integrate_step(
                     .par_chunks(CHUNK)
                     .zip(p.torque.par_chunks(CHUNK))
                     .zip(p.mass.par_chunks(CHUNK).zip(p.radius.par_chunks(CHUNK)))
-                    .zip(x_ref.par_chunks(CHUNK)),
+                    .enumerate(),
             )
-            .map(|((((x, v), w), pass), (((f, t), (m, r)), xr))| {
+            .map(|((((x, v), w), pass), (c, ((f, t), (m, r))))| {
+                let xr = x_ref.map(|r| &r[c * CHUNK..c * CHUNK + x.len()]);
                 drift_dispatch(k, x, v, w, pass, f, t, m, r, xr)
             })
             .reduce(|| (0, false, 0), |a, b| (a.0 + b.0, a.1 || b.1, a.2 + b.2));
     p.passes = passes;
     DriftReport {
         crossings,
-        moved,
+        moved: moved || unref,
         fast,
     }
 }
@@ -118,7 +113,7 @@ fn drift_dispatch(
     t: &[V3],
     m: &[f64],
     r: &[f64],
-    xr: &[V3],
+    xr: Option<&[V3]>,
 ) -> (u64, bool, u64) {
     #[cfg(target_arch = "x86_64")]
     {
@@ -147,7 +142,7 @@ fn drift_avx512(
     t: &[V3],
     m: &[f64],
     r: &[f64],
-    xr: &[V3],
+    xr: Option<&[V3]>,
 ) -> (u64, bool, u64) {
     drift_chunk(k, x, v, w, pass, f, t, m, r, xr)
 }
@@ -165,12 +160,13 @@ fn drift_avx2(
     t: &[V3],
     m: &[f64],
     r: &[f64],
-    xr: &[V3],
+    xr: Option<&[V3]>,
 ) -> (u64, bool, u64) {
     drift_chunk(k, x, v, w, pass, f, t, m, r, xr)
 }
 
-/// The drift, branch-free so that it vectorises (LAMMPS' arithmetic: dtf/m, dtfrot/(R^2 m)).
+/// The drift of one chunk, with or without the test of the displacement since the last
+/// neighbor build (without it, the reference positions are not read).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn drift_chunk(
@@ -183,7 +179,27 @@ fn drift_chunk(
     t: &[V3],
     m: &[f64],
     r: &[f64],
-    xr: &[V3],
+    xr: Option<&[V3]>,
+) -> (u64, bool, u64) {
+    match xr {
+        Some(xr) => drift_grains::<true>(k, x, v, w, pass, (f, t, m, r), xr.iter()),
+        None => drift_grains::<false>(k, x, v, w, pass, (f, t, m, r), std::iter::repeat(&ORIGIN)),
+    }
+}
+
+const ORIGIN: V3 = [0.0; 3];
+
+/// The drift, branch-free so that it vectorises (LAMMPS' arithmetic: dtf/m, dtfrot/(R^2 m)).
+/// With `REF`, the displacement from `xr` is tested.
+#[inline(always)]
+fn drift_grains<'a, const REF: bool>(
+    k: Drift,
+    x: &mut [V3],
+    v: &mut [V3],
+    w: &mut [V3],
+    pass: &mut [u32],
+    (f, t, m, r): (&[V3], &[V3], &[f64], &[f64]),
+    xr: impl Iterator<Item = &'a V3>,
 ) -> (u64, bool, u64) {
     let mut crossings = 0u64;
     let mut moved = false;
@@ -212,13 +228,22 @@ fn drift_chunk(
         let crossed = z_old >= k.z0 && x[2] < k.z0;
         *pass += crossed as u32;
         crossings += crossed as u64;
-        let d = [x[0] - xr[0], x[1] - xr[1], x[2] - xr[2]];
-        moved |= d[0] * d[0] + d[1] * d[1] + d[2] * d[2] > k.trigger;
+        if REF {
+            moved |= displaced_sq(x, xr) > k.trigger;
+        }
         // (A count rather than the largest speed: a running maximum is a dependency chain
         // through every grain, and measured slower.)
         fast += (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] > k.vlim_sq) as u64;
     }
     (crossings, moved, fast)
+}
+
+/// The squared displacement of a grain at `x` from `xr` (the drift's test, and that of the
+/// caller on the grains the drift did not test).
+#[inline(always)]
+pub fn displaced_sq(x: &V3, xr: &V3) -> f64 {
+    let d = [x[0] - xr[0], x[1] - xr[1], x[2] - xr[2]];
+    d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
 }
 
 /// Second half: v += dt/2 F/m, w += dt/2 T/I.

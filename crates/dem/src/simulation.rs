@@ -329,6 +329,9 @@ pub struct Simulation {
     /// The grains exempt from the speed limit (ascending): the fastest at the candidates'
     /// build, all of whose Verlet pairs are candidates.
     exempt: Vec<u32>,
+    /// The largest distance of a grain from its place at the neighbor build, at the
+    /// candidates' build (`ref_gap + travel` bounds it for every grain but the exempt).
+    ref_gap: f64,
     blocks: Blocks,
     /// The pair phase's sums: per block, a row per grain then a row per spill entry
     /// (`pair_phase::Acc`), and per spill entry the spilled contacts that began.
@@ -416,6 +419,7 @@ impl Simulation {
             travel: 0.0,
             vlim: 0.0,
             exempt: Vec::new(),
+            ref_gap: f64::INFINITY,
             cand_spill_pos: Vec::new(),
             cand_vslot: Vec::new(),
             margin_of_skin: contact_list::MARGIN_OF_SKIN,
@@ -713,10 +717,16 @@ impl Simulation {
         let dt = self.set.dt;
         let t0 = std::time::Instant::now();
         let trigger = 0.25 * self.set.skin * self.set.skin;
+        // Unless a grain breaks the speed limit in this drift, every grain but the exempt
+        // ones stays within `ref_gap + travel` of its place at the neighbor build. While that
+        // is well inside half the skin the drift need not read the reference positions:
+        // the exempt grains are tested here after it (all grains, if one broke the limit).
+        let bound = self.ref_gap + self.travel + self.vlim * dt;
+        let test_all = self.force_rebuild || bound.is_nan() || bound >= 0.49 * self.set.skin;
         let drift = integrate::initial_integrate_step(
             &mut self.p,
             dt,
-            &self.x_ref,
+            test_all.then_some(&self.x_ref[..]),
             trigger,
             self.vlim * self.vlim,
             self.flow_plane,
@@ -726,9 +736,14 @@ impl Simulation {
         // Unless a grain broke the speed limit, none has moved farther than the limit times
         // the time since the candidates were built.
         self.travel += self.vlim * dt;
-        let rebuild = self.force_rebuild || drift.moved;
         // The drift counted every grain above the limit; the exempt ones may be.
         let fast = drift.fast > 0 && drift.fast > self.exempt_fast();
+        let moved = if test_all {
+            drift.moved
+        } else {
+            self.any_moved(fast, trigger)
+        };
+        let rebuild = self.force_rebuild || moved;
         let t1 = std::time::Instant::now();
         if rebuild {
             self.rebuild(true, false)?;
@@ -757,15 +772,19 @@ impl Simulation {
     /// The live contact memory as id-keyed records.
     fn records(&self) -> (Vec<PairRecord>, Vec<WallRecord>) {
         let id = &self.p.id;
-        let mut pairs = Vec::new();
-        for i in 0..self.p.len() {
-            for slot in self.list.start[i] as usize..self.list.start[i + 1] as usize {
-                if self.pair_mem.touch[slot] {
-                    let h = self.pair_mem.get(slot);
-                    pairs.push(PairRecord::new(id[i], id[self.list.nbr[slot] as usize], h));
-                }
-            }
-        }
+        let (list, mem) = (&self.list, &self.pair_mem);
+        // (In parallel, in grain order: the order of the records is that of the list.)
+        let pairs: Vec<PairRecord> = (0..self.p.len())
+            .into_par_iter()
+            .with_min_len(1024)
+            .flat_map_iter(|i| {
+                (list.start[i] as usize..list.start[i + 1] as usize)
+                    .filter(|&slot| mem.touch[slot])
+                    .map(move |slot| {
+                        PairRecord::new(id[i], id[list.nbr[slot] as usize], mem.get(slot))
+                    })
+            })
+            .collect();
         let mut walls = Vec::new();
         for (c, h) in self.wall_cand.iter().zip(&self.wall_hist) {
             if h.touching {
@@ -931,6 +950,18 @@ impl Simulation {
         let flags: Vec<bool> = speed_sq.iter().map(|&s| s.is_nan() || s > cut_sq).collect();
         self.exempt = (0..n as u32).filter(|&g| flags[g as usize]).collect();
         self.travel = 0.0;
+        // (`f64::max` passes over NaN, as the drift's test does: `NaN > trigger` is false.)
+        self.ref_gap = if self.x_ref.len() == n {
+            let (x, x_ref) = (&self.p.x, &self.x_ref);
+            let far_sq = (0..n)
+                .into_par_iter()
+                .with_min_len(4096)
+                .map(|g| integrate::displaced_sq(&x[g], &x_ref[g]))
+                .reduce(|| 0.0, f64::max);
+            far_sq.sqrt()
+        } else {
+            f64::INFINITY
+        };
         // Not finite (a runaway grain): every step rebuilds, until the force pass reports it.
         // At least the speed that travels half the margin in 1000 steps: in a nearly still
         // packing, each new fastest grain would otherwise break a tiny limit and rebuild.
@@ -941,6 +972,21 @@ impl Simulation {
             0.0
         };
         flags
+    }
+
+    /// Whether some grain (`all`), or some exempt grain, is farther than the root of
+    /// `trigger` from its place at the neighbor build (by the drift's test).
+    fn any_moved(&self, all: bool, trigger: f64) -> bool {
+        let (x, x_ref) = (&self.p.x, &self.x_ref);
+        if x_ref.len() != x.len() {
+            return true;
+        }
+        let far = |g: usize| integrate::displaced_sq(&x[g], &x_ref[g]) > trigger;
+        if all {
+            (0..x.len()).into_par_iter().with_min_len(4096).any(far)
+        } else {
+            self.exempt.iter().any(|&g| far(g as usize))
+        }
     }
 
     /// How many exempt grains are above the speed limit (by the drift's test).
@@ -1836,22 +1882,26 @@ fn attach_pairs(
         return mem;
     }
     let index = IdIndex::new(id);
-    for r in records {
-        let (Some(ia), Some(ib)) = (index.get(r.id_a), index.get(r.id_b)) else {
-            continue;
+    // The lookups in parallel, the writes (one slot per record: pairs are distinct) after.
+    let found: Vec<(usize, ContactHist)> = records
+        .par_iter()
+        .with_min_len(1024)
+        .filter_map(|r| {
+            let (ia, ib) = (index.get(r.id_a)?, index.get(r.id_b)?);
+            let (i, j) = (ia.min(ib), ia.max(ib));
+            let (s0, s1) = (list.start[i] as usize, list.start[i + 1] as usize);
+            let p = list.nbr[s0..s1].binary_search(&(j as u32)).ok()?;
+            Some((s0 + p, r.hist_for(id[i])))
+        })
+        .collect();
+    drop(records);
+    for (slot, h) in found {
+        mem.hot[slot] = Hot {
+            s: h.s,
+            impulse: h.impulse,
         };
-        let (i, j) = (ia.min(ib), ia.max(ib));
-        let h = r.hist_for(id[i]);
-        let (s0, s1) = (list.start[i] as usize, list.start[i + 1] as usize);
-        if let Ok(p) = list.nbr[s0..s1].binary_search(&(j as u32)) {
-            let slot = s0 + p;
-            mem.hot[slot] = Hot {
-                s: h.s,
-                impulse: h.impulse,
-            };
-            mem.start[slot] = h.start_step;
-            mem.touch[slot] = h.touching;
-        }
+        mem.start[slot] = h.start_step;
+        mem.touch[slot] = h.touching;
     }
     mem
 }

@@ -367,6 +367,46 @@ fn the_fastest_grains_are_exempt_from_the_candidates_speed_limit() {
 }
 
 #[test]
+fn exempt_grains_far_from_their_place_rebuild_the_verlet_list() {
+    // Still grains 0.3 apart and two shot at a neighbor at speed 5: they are the exempt
+    // ones, and the still grains' bound leaves the drift's test of the displacement to the
+    // test of the exempt grains after it. It must rebuild the Verlet list when a shot grain
+    // has gone half the skin (0.1, step 200), so that the pair it closes (at step 600) is
+    // in the list; the still grains alone would not rebuild it before step 980.
+    let a = 1.3;
+    let mut grains = Vec::new();
+    for iz in 0..6 {
+        for iy in 0..6 {
+            for ix in 0..6 {
+                let x = [
+                    (ix as f64 + 0.5) * a,
+                    (iy as f64 + 0.5) * a,
+                    (iz as f64 + 0.5) * a,
+                ];
+                let k = grains.len();
+                let v = if k == 7 || k == 100 {
+                    [5.0, 0.0, 0.0]
+                } else {
+                    [0.0; 3]
+                };
+                grains.push(Grain::unit(1 + k as u64, x).with_v(v));
+            }
+        }
+    }
+    let sbox = SimBox::new([0.0; 3], [6.0 * a; 3], [true; 3]).unwrap();
+    let mut s = sim(
+        &grains,
+        sbox,
+        LawParams::default(),
+        settings(1e-4, 0.2, [0.0; 3]),
+    );
+    s.run(900).unwrap();
+    let hits: u32 = s.particles().collisions.iter().sum();
+    eprintln!("{hits} collisions, {} Verlet builds", s.timings().builds);
+    assert!(hits >= 4, "the shot grains must hit their neighbors");
+}
+
+#[test]
 fn snapshot_restore_continues_bitwise() {
     let n = 150;
     let mut a = poured(1);
