@@ -5,6 +5,7 @@
 use crate::state::{Particles, INERTIA_SPHERE};
 use crate::vec3::V3;
 use rayon::prelude::*;
+use std::iter::repeat;
 
 /// What the drift saw, for the step to act on.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -32,37 +33,61 @@ struct Drift {
     vlim_sq: f64,
     /// Apply the previous step's closing half kick first (see [`initial_integrate_step`]).
     owed: bool,
+    /// Every grain's kick coefficients, when all grains are alike.
+    alike: Option<(f64, f64)>,
 }
 
-/// First half: v += dt/2 F/m, w += dt/2 T/I, x += dt v, in one pass that also tests the
-/// displacement since the last neighbor build (with `x_ref = Some(..)`: whether some grain
-/// is farther than the root of `trigger` from it; with reference positions not one per
-/// grain, every grain counts as moved; with `None` the test is left to the caller) and,
-/// with `plane = Some(z0)`, counts grains whose drift takes them from z >= z0 to z < z0
-/// (incrementing their `Particles::passes`), and how many grains drifted at a speed above
-/// the root of `vlim_sq`.
+/// A grain's kick coefficients dtf/m and dtfrot/(R^2 m), as LAMMPS computes them.
+#[inline(always)]
+fn kick_coefficients(dtf: f64, dtfrot: f64, m: f64, r: f64) -> (f64, f64) {
+    (dtf / m, dtfrot / (r * r * m))
+}
+
+/// What a drift pass tests and counts besides moving the grains.
+#[derive(Debug, Clone, Copy)]
+pub struct DriftChecks<'a> {
+    /// The grains' places at the last neighbor build: the pass reports whether some grain is
+    /// farther than the root of `trigger` from its place (with places not one per grain,
+    /// every grain counts as moved); `None` leaves the test to the caller.
+    pub x_ref: Option<&'a [V3]>,
+    pub trigger: f64,
+    /// The pass counts the grains faster than the root of this.
+    pub vlim_sq: f64,
+    /// `Some(z0)`: count the grains whose drift takes them from z >= z0 to z < z0.
+    pub plane: Option<f64>,
+}
+
+/// First half: v += dt/2 F/m, w += dt/2 T/I, x += dt v, in one pass that also makes the
+/// `checks` (crossings of the plane increment the grains' `Particles::passes`).
 ///
 /// With `owed`, the previous step's closing half kick ([`final_integrate`]) is applied first
 /// in the same pass: the forces have not changed since, so the result is bitwise that of
-/// the two passes, with one read of the grains instead of two.
+/// the two passes, with one read of the grains instead of two. `uniform = Some((R, m))`
+/// says that every grain has radius R and mass m.
 pub fn initial_integrate_step(
     p: &mut Particles,
     dt: f64,
-    x_ref: Option<&[V3]>,
-    trigger: f64,
-    vlim_sq: f64,
-    plane: Option<f64>,
+    checks: DriftChecks,
     owed: bool,
+    uniform: Option<(f64, f64)>,
 ) -> DriftReport {
+    let DriftChecks {
+        x_ref,
+        trigger,
+        vlim_sq,
+        plane,
+    } = checks;
     let dtf = 0.5 * dt;
+    let dtfrot = dtf / INERTIA_SPHERE;
     let k = Drift {
         dt,
         dtf,
-        dtfrot: dtf / INERTIA_SPHERE,
+        dtfrot,
         z0: plane.unwrap_or(f64::NEG_INFINITY),
         trigger,
         vlim_sq,
         owed,
+        alike: uniform.map(|(r, m)| kick_coefficients(dtf, dtfrot, m, r)),
     };
     // Without reference positions for every grain, every grain counts as moved.
     let (x_ref, unref) = match x_ref {
@@ -181,24 +206,35 @@ fn drift_chunk(
     r: &[f64],
     xr: Option<&[V3]>,
 ) -> (u64, bool, u64) {
-    match xr {
-        Some(xr) => drift_grains::<true>(k, x, v, w, pass, (f, t, m, r), xr.iter()),
-        None => drift_grains::<false>(k, x, v, w, pass, (f, t, m, r), std::iter::repeat(&ORIGIN)),
+    // With alike grains the coefficients are the same for every grain (bitwise: the same
+    // operations on the same values), so they are computed once and the grains' masses and
+    // radii are not read: the pass streams less memory, which bounds it on two threads.
+    let per_grain = m.iter().zip(r);
+    let per_grain = per_grain.map(|(&m, &r)| kick_coefficients(k.dtf, k.dtfrot, m, r));
+    let origin = std::iter::repeat(&ORIGIN);
+    match (xr, k.alike) {
+        (Some(xr), Some(c)) => drift_grains::<true>(k, x, v, w, pass, (f, t), repeat(c), xr.iter()),
+        (Some(xr), None) => drift_grains::<true>(k, x, v, w, pass, (f, t), per_grain, xr.iter()),
+        (None, Some(c)) => drift_grains::<false>(k, x, v, w, pass, (f, t), repeat(c), origin),
+        (None, None) => drift_grains::<false>(k, x, v, w, pass, (f, t), per_grain, origin),
     }
 }
 
 const ORIGIN: V3 = [0.0; 3];
 
-/// The drift, branch-free so that it vectorises (LAMMPS' arithmetic: dtf/m, dtfrot/(R^2 m)).
-/// With `REF`, the displacement from `xr` is tested.
+/// The drift, branch-free so that it vectorises (LAMMPS' arithmetic: the kick coefficients
+/// dtf/m, dtfrot/(R^2 m) given per grain by `coef`). With `REF`, the displacement from `xr`
+/// is tested.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn drift_grains<'a, const REF: bool>(
     k: Drift,
     x: &mut [V3],
     v: &mut [V3],
     w: &mut [V3],
     pass: &mut [u32],
-    (f, t, m, r): (&[V3], &[V3], &[f64], &[f64]),
+    (f, t): (&[V3], &[V3]),
+    coef: impl Iterator<Item = (f64, f64)>,
     xr: impl Iterator<Item = &'a V3>,
 ) -> (u64, bool, u64) {
     let mut crossings = 0u64;
@@ -209,10 +245,8 @@ fn drift_grains<'a, const REF: bool>(
         .zip(v.iter_mut())
         .zip(w.iter_mut())
         .zip(pass.iter_mut())
-        .zip(f.iter().zip(t).zip(m.iter().zip(r)).zip(xr));
-    for ((((x, v), w), pass), (((f, t), (&m, &r)), xr)) in it {
-        let dtfm = k.dtf / m;
-        let dtirot = k.dtfrot / (r * r * m);
+        .zip(f.iter().zip(t).zip(coef).zip(xr));
+    for ((((x, v), w), pass), (((f, t), (dtfm, dtirot)), xr)) in it {
         let z_old = x[2];
         if k.owed {
             for a in 0..3 {

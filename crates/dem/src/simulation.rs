@@ -726,11 +726,14 @@ impl Simulation {
         let drift = integrate::initial_integrate_step(
             &mut self.p,
             dt,
-            test_all.then_some(&self.x_ref[..]),
-            trigger,
-            self.vlim * self.vlim,
-            self.flow_plane,
+            integrate::DriftChecks {
+                x_ref: test_all.then_some(&self.x_ref[..]),
+                trigger,
+                vlim_sq: self.vlim * self.vlim,
+                plane: self.flow_plane,
+            },
             owed,
+            self.uniform,
         );
         self.n_passed += drift.crossings;
         // Unless a grain broke the speed limit, none has moved farther than the limit times
