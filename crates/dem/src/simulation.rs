@@ -775,19 +775,35 @@ impl Simulation {
     /// The live contact memory as id-keyed records.
     fn records(&self) -> (Vec<PairRecord>, Vec<WallRecord>) {
         let id = &self.p.id;
-        let (list, mem) = (&self.list, &self.pair_mem);
-        // (In parallel, in grain order: the order of the records is that of the list.)
-        let pairs: Vec<PairRecord> = (0..self.p.len())
-            .into_par_iter()
-            .with_min_len(1024)
-            .flat_map_iter(|i| {
-                (list.start[i] as usize..list.start[i + 1] as usize)
-                    .filter(|&slot| mem.touch[slot])
-                    .map(move |slot| {
-                        PairRecord::new(id[i], id[list.nbr[slot] as usize], mem.get(slot))
-                    })
-            })
-            .collect();
+        let (list, mem, owner) = (&self.list, &self.pair_mem, &self.owner);
+        // In list order, in parallel: the touching slots, then a record for each, written in
+        // place (an indexed collect: the records are not held twice, and they are at the
+        // peak of a rebuild's memory).
+        let pairs: Vec<PairRecord> = if owner.len() == list.nbr.len() {
+            let touching: Vec<usize> = (0..mem.len())
+                .into_par_iter()
+                .filter(|&slot| mem.touch[slot])
+                .collect();
+            touching
+                .par_iter()
+                .with_min_len(1024)
+                .map(|&slot| {
+                    let (i, j) = (owner[slot] as usize, list.nbr[slot] as usize);
+                    PairRecord::new(id[i], id[j], mem.get(slot))
+                })
+                .collect()
+        } else {
+            let mut pairs = Vec::new();
+            for i in 0..self.p.len() {
+                for slot in list.start[i] as usize..list.start[i + 1] as usize {
+                    if mem.touch[slot] {
+                        let j = list.nbr[slot] as usize;
+                        pairs.push(PairRecord::new(id[i], id[j], mem.get(slot)));
+                    }
+                }
+            }
+            pairs
+        };
         let mut walls = Vec::new();
         for (c, h) in self.wall_cand.iter().zip(&self.wall_hist) {
             if h.touching {
@@ -1886,19 +1902,27 @@ fn attach_pairs(
     }
     let index = IdIndex::new(id);
     // The lookups in parallel, the writes (one slot per record: pairs are distinct) after.
-    let found: Vec<(usize, ContactHist)> = records
+    // Per record its slot, and whether its history is seen from its second id there.
+    const NONE: usize = usize::MAX;
+    let found: Vec<(usize, bool)> = records
         .par_iter()
         .with_min_len(1024)
-        .filter_map(|r| {
-            let (ia, ib) = (index.get(r.id_a)?, index.get(r.id_b)?);
-            let (i, j) = (ia.min(ib), ia.max(ib));
-            let (s0, s1) = (list.start[i] as usize, list.start[i + 1] as usize);
-            let p = list.nbr[s0..s1].binary_search(&(j as u32)).ok()?;
-            Some((s0 + p, r.hist_for(id[i])))
+        .map(|r| {
+            let at = || {
+                let (ia, ib) = (index.get(r.id_a)?, index.get(r.id_b)?);
+                let (i, j) = (ia.min(ib), ia.max(ib));
+                let (s0, s1) = (list.start[i] as usize, list.start[i + 1] as usize);
+                let p = list.nbr[s0..s1].binary_search(&(j as u32)).ok()?;
+                Some((s0 + p, id[i] != r.id_a))
+            };
+            at().unwrap_or((NONE, false))
         })
         .collect();
-    drop(records);
-    for (slot, h) in found {
+    for (r, &(slot, flip)) in records.iter().zip(&found) {
+        if slot == NONE {
+            continue;
+        }
+        let h = r.hist_for(if flip { r.id_b } else { r.id_a });
         mem.hot[slot] = Hot {
             s: h.s,
             impulse: h.impulse,
