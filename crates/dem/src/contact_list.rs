@@ -1,12 +1,13 @@
 //! The contact candidates: the pairs of the Verlet list (skin `skin`) whose surfaces are
-//! within a much thinner margin, rebuilt from that list whenever some grain may have
-//! travelled half the margin since, and carrying the contact memory over.
+//! within a much thinner margin, and every Verlet pair of the few grains exempt from the
+//! speed limit (the fastest at the build), rebuilt from that list whenever some other grain
+//! may have travelled half the margin since, and carrying the contact memory over.
 //!
 //! The force pass tests and keeps memory only for these pairs: in a dense packing they are
 //! about 1.3 times the touching ones, where the Verlet list holds about 1.8 times, so the
 //! pass tests a third fewer pairs and streams a third less contact memory. A pair outside
-//! the candidates was at least `margin` apart at their build, and each grain has moved less
-//! than `margin / 2` since: it cannot touch. The candidates keep the Verlet list's order
+//! the candidates was at least `margin` apart at their build, and each of its grains (not
+//! exempt) has moved less than `margin / 2` since: it cannot touch. The candidates keep the Verlet list's order
 //! (grain by grain, partners ascending) and every touching pair, so the forces, summed over
 //! touching pairs in that order, are bitwise those of a pass over the whole Verlet list:
 //! when the candidates are rebuilt changes nothing but the time taken.
