@@ -780,14 +780,15 @@ impl Simulation {
         // place (an indexed collect: the records are not held twice, and they are at the
         // peak of a rebuild's memory).
         let pairs: Vec<PairRecord> = if owner.len() == list.nbr.len() {
-            let touching: Vec<usize> = (0..mem.len())
+            let touching: Vec<u32> = (0..mem.len() as u32)
                 .into_par_iter()
-                .filter(|&slot| mem.touch[slot])
+                .filter(|&slot| mem.touch[slot as usize])
                 .collect();
             touching
                 .par_iter()
                 .with_min_len(1024)
                 .map(|&slot| {
+                    let slot = slot as usize;
                     let (i, j) = (owner[slot] as usize, list.nbr[slot] as usize);
                     PairRecord::new(id[i], id[j], mem.get(slot))
                 })
@@ -1902,9 +1903,10 @@ fn attach_pairs(
     }
     let index = IdIndex::new(id);
     // The lookups in parallel, the writes (one slot per record: pairs are distinct) after.
-    // Per record its slot, and whether its history is seen from its second id there.
-    const NONE: usize = usize::MAX;
-    let found: Vec<(usize, bool)> = records
+    // Per record its slot, 4 bytes (this is at the peak of a rebuild's memory; slots are
+    // below u32::MAX, as the list's starts are u32).
+    const NONE: u32 = u32::MAX;
+    let found: Vec<u32> = records
         .par_iter()
         .with_min_len(1024)
         .map(|r| {
@@ -1913,16 +1915,19 @@ fn attach_pairs(
                 let (i, j) = (ia.min(ib), ia.max(ib));
                 let (s0, s1) = (list.start[i] as usize, list.start[i + 1] as usize);
                 let p = list.nbr[s0..s1].binary_search(&(j as u32)).ok()?;
-                Some((s0 + p, id[i] != r.id_a))
+                Some((s0 + p) as u32)
             };
-            at().unwrap_or((NONE, false))
+            at().unwrap_or(NONE)
         })
         .collect();
-    for (r, &(slot, flip)) in records.iter().zip(&found) {
+    for (r, &slot) in records.iter().zip(&found) {
         if slot == NONE {
             continue;
         }
-        let h = r.hist_for(if flip { r.id_b } else { r.id_a });
+        let slot = slot as usize;
+        // Seen from the slot's first grain: the one that is not its second.
+        let second = id[list.nbr[slot] as usize];
+        let h = r.hist_for(if second == r.id_a { r.id_b } else { r.id_a });
         mem.hot[slot] = Hot {
             s: h.s,
             impulse: h.impulse,
