@@ -9,10 +9,11 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from ._malloc import limit_arenas
+from ._malloc import fix_mmap_threshold, limit_arenas
 
 # Before the engine starts its threads (see _malloc).
 limit_arenas()
+fix_mmap_threshold()
 
 from ._core import (  # noqa: E402
     SNAPSHOT_VERSION,
