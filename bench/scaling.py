@@ -6,7 +6,7 @@ in a fully periodic box, no gravity, paper's law and dt. For N from 1e3 to 1e6 (
 whole unit cells) the stepping loop is timed and grain-steps per second printed, so that a
 flat cost per grain-step shows the engine scales linearly.
 
-Usage: python bench/scaling.py [--max-n 1000000] [--steps 200] [--threads 1]
+Usage: python bench/scaling.py [--max-n 1000000] [--steps 600] [--threads 1]
 """
 
 from __future__ import annotations
@@ -29,7 +29,8 @@ def fcc(cells: int, nn: float) -> np.ndarray:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--max-n", type=int, default=1_000_000, help="largest grain count")
-    ap.add_argument("--steps", type=int, default=200, help="timed steps per size")
+    ap.add_argument("--steps", type=int, default=600,
+                    help="timed steps per size (200 moved by up to 2x on the shared 2-core VM)")
     ap.add_argument("--threads", type=int, default=1, help="engine threads")
     a = ap.parse_args()
     rng = np.random.default_rng(1)
