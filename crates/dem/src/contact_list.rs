@@ -62,7 +62,8 @@ pub(crate) struct Candidates {
 /// memory) where a pair was already a candidate, zero otherwise. A pair that touched at the
 /// last evaluation stays a candidate whatever its distance now, so that its end is seen and
 /// recorded by the force pass. Without `old` every pair starts from zero. `spill_pos` is the
-/// Verlet list's, per slot.
+/// Verlet list's, per slot. `spare` is a buffer for the new memory's hot part (the largest
+/// array of a build; reused, it need not be mapped and faulted in afresh).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn build(
     verlet: &HalfList,
@@ -71,6 +72,7 @@ pub(crate) fn build(
     (x, radius, exempt): (&[V3], &[f64], &[bool]),
     margin: f64,
     old: Option<(Vec<u32>, &PairMem)>,
+    spare: Vec<Hot>,
 ) -> Candidates {
     let n = verlet.start.len().saturating_sub(1);
     // Per Verlet slot: its old candidate slot, flagged if it touched (or NONE).
@@ -146,13 +148,16 @@ pub(crate) fn build(
         start.push(at);
     }
     let total = at as usize;
+    let mut hot = spare;
+    hot.clear();
+    hot.resize(total, Hot::default());
     let mut out = Candidates {
         list: HalfList {
             start,
             nbr: vec![0; total],
         },
         mem: PairMem {
-            hot: vec![Hot::default(); total],
+            hot,
             start: vec![0; total],
             touch: vec![false; total],
         },
@@ -232,7 +237,15 @@ mod tests {
         let radius = vec![0.5; x.len()];
         let verlet = build_half_list(&sbox, &x, &radius, 0.2);
         let sp = vec![0; verlet.nbr.len()];
-        let got = build(&verlet, &sp, &sbox, (&x, &radius, &[]), 0.05, None);
+        let got = build(
+            &verlet,
+            &sp,
+            &sbox,
+            (&x, &radius, &[]),
+            0.05,
+            None,
+            Vec::new(),
+        );
         let (c, mem, vslot) = (got.list, got.mem, got.vslot);
         assert_eq!(got.owner, vec![0, 1, 2, 5]);
         let want: Vec<(u32, u32)> = vec![(0, 1), (1, 2), (2, 3), (5, 6)];
@@ -257,6 +270,7 @@ mod tests {
             (&x2, &radius, &[]),
             0.05,
             Some((vslot, &mem2)),
+            Vec::new(),
         );
         let (c2, m2) = (got.list, got.mem);
         assert_eq!(c2.pairs(), vec![(0, 1), (1, 2), (5, 6)]);
@@ -279,10 +293,26 @@ mod tests {
         let verlet = build_half_list(&sbox, &x, &radius, 0.2);
         assert_eq!(verlet.pairs(), vec![(0, 1), (1, 2), (2, 3)]);
         let sp = vec![0; verlet.nbr.len()];
-        let none = build(&verlet, &sp, &sbox, (&x, &radius, &[]), 0.05, None);
+        let none = build(
+            &verlet,
+            &sp,
+            &sbox,
+            (&x, &radius, &[]),
+            0.05,
+            None,
+            Vec::new(),
+        );
         assert!(none.list.pairs().is_empty());
         let exempt = [false, false, true, false];
-        let got = build(&verlet, &sp, &sbox, (&x, &radius, &exempt), 0.05, None);
+        let got = build(
+            &verlet,
+            &sp,
+            &sbox,
+            (&x, &radius, &exempt),
+            0.05,
+            None,
+            Vec::new(),
+        );
         assert_eq!(got.list.pairs(), vec![(1, 2), (2, 3)]);
         assert_eq!(got.owner, vec![1, 2]);
     }

@@ -332,6 +332,9 @@ pub struct Simulation {
     /// The largest distance of a grain from its place at the neighbor build, at the
     /// candidates' build (`ref_gap + travel` bounds it for every grain but the exempt).
     ref_gap: f64,
+    /// The buffer of the next candidates' build for their memory's hot part: the last
+    /// build's old one (freed at a neighbor build, whose peak of memory it would raise).
+    spare_hot: Vec<Hot>,
     blocks: Blocks,
     /// The pair phase's sums: per block, a row per grain then a row per spill entry
     /// (`pair_phase::Acc`), and per spill entry the spilled contacts that began.
@@ -420,6 +423,7 @@ impl Simulation {
             vlim: 0.0,
             exempt: Vec::new(),
             ref_gap: f64::INFINITY,
+            spare_hot: Vec::new(),
             cand_spill_pos: Vec::new(),
             cand_vslot: Vec::new(),
             margin_of_skin: contact_list::MARGIN_OF_SKIN,
@@ -825,6 +829,8 @@ impl Simulation {
     /// `setup` allows grains to be wrapped by several box lengths (initial positions may
     /// lie outside the box); during a run that means a runaway grain, reported as unstable.
     fn rebuild(&mut self, wrap: bool, setup: bool) -> Result<()> {
+        // (Before the records: they are at the peak of a rebuild's memory.)
+        self.spare_hot = Vec::new();
         let (pairs, walls) = if let Some(pending) = self.pending.take() {
             pending
         } else if self.pair_mem.len() == self.list.nbr.len() {
@@ -907,8 +913,10 @@ impl Simulation {
         let vslot = std::mem::take(&mut self.cand_vslot);
         let mem = std::mem::take(&mut self.pair_mem);
         let exempt = self.set_speed_limit();
-        let c = self.build_candidates(Some((vslot, &mem)), &exempt);
-        drop(mem);
+        let spare = std::mem::take(&mut self.spare_hot);
+        let c = self.build_candidates(Some((vslot, &mem)), &exempt, spare);
+        // The old memory's hot part is the next build's buffer (this build held both).
+        self.spare_hot = mem.hot;
         self.pair_mem = c.mem;
         self.cand_vslot = c.vslot;
         self.take_candidates(c.list, c.owner, c.spill_pos);
@@ -920,6 +928,7 @@ impl Simulation {
         &self,
         old: Option<(Vec<u32>, &PairMem)>,
         exempt: &[bool],
+        spare: Vec<Hot>,
     ) -> contact_list::Candidates {
         contact_list::build(
             &self.verlet,
@@ -928,6 +937,7 @@ impl Simulation {
             (&self.p.x, &self.p.radius, exempt),
             self.margin(),
             old,
+            spare,
         )
     }
 
@@ -1039,7 +1049,7 @@ impl Simulation {
             && 3 * n + 2 <= i32::MAX as usize
             && self.verlet.nbr.par_iter().all(|&j| (j as usize) < n);
         let exempt = self.set_speed_limit();
-        let c = self.build_candidates(None, &exempt);
+        let c = self.build_candidates(None, &exempt, Vec::new());
         drop(exempt);
         self.cand_vslot = c.vslot;
         let c_mem = c.mem;
