@@ -224,6 +224,22 @@ mod tests {
     use super::*;
     use crate::neighbor::build_half_list;
 
+    /// `build` with margin 0.05 and no spill targets; `spare` holds stale memory, which must
+    /// not show through.
+    fn close(
+        verlet: &HalfList,
+        grains: (&[V3], &[f64], &[bool]),
+        old: Option<(Vec<u32>, &PairMem)>,
+    ) -> Candidates {
+        let sbox = SimBox::new([0.0; 3], [40.0, 5.0, 5.0], [false; 3]).unwrap();
+        let sp = vec![0; verlet.nbr.len()];
+        let stale = Hot {
+            s: [1.0; 3],
+            impulse: 2.0,
+        };
+        build(verlet, &sp, &sbox, grains, 0.05, old, vec![stale; 3])
+    }
+
     #[test]
     fn candidates_are_the_close_pairs_and_keep_memory() {
         // A row of grains at growing gaps along x.
@@ -236,21 +252,13 @@ mod tests {
         }
         let radius = vec![0.5; x.len()];
         let verlet = build_half_list(&sbox, &x, &radius, 0.2);
-        let sp = vec![0; verlet.nbr.len()];
-        let got = build(
-            &verlet,
-            &sp,
-            &sbox,
-            (&x, &radius, &[]),
-            0.05,
-            None,
-            Vec::new(),
-        );
+        let got = close(&verlet, (&x, &radius, &[]), None);
         let (c, mem, vslot) = (got.list, got.mem, got.vslot);
         assert_eq!(got.owner, vec![0, 1, 2, 5]);
         let want: Vec<(u32, u32)> = vec![(0, 1), (1, 2), (2, 3), (5, 6)];
         assert_eq!(c.pairs(), want);
         assert!(mem.touch.iter().all(|&t| !t));
+        assert!(mem.hot.iter().all(|h| *h == Hot::default()));
         // Memory follows its pair; a touching pair far apart now stays a candidate.
         let mut mem2 = mem.clone();
         mem2.hot[1].impulse = 7.0;
@@ -263,15 +271,7 @@ mod tests {
         for p in x2.iter_mut().skip(3) {
             p[0] += 0.1;
         }
-        let got = build(
-            &verlet,
-            &sp,
-            &sbox,
-            (&x2, &radius, &[]),
-            0.05,
-            Some((vslot, &mem2)),
-            Vec::new(),
-        );
+        let got = close(&verlet, (&x2, &radius, &[]), Some((vslot, &mem2)));
         let (c2, m2) = (got.list, got.mem);
         assert_eq!(c2.pairs(), vec![(0, 1), (1, 2), (5, 6)]);
         assert_eq!(m2.hot[1].impulse, 7.0);
@@ -292,27 +292,10 @@ mod tests {
         let radius = vec![0.5; x.len()];
         let verlet = build_half_list(&sbox, &x, &radius, 0.2);
         assert_eq!(verlet.pairs(), vec![(0, 1), (1, 2), (2, 3)]);
-        let sp = vec![0; verlet.nbr.len()];
-        let none = build(
-            &verlet,
-            &sp,
-            &sbox,
-            (&x, &radius, &[]),
-            0.05,
-            None,
-            Vec::new(),
-        );
+        let none = close(&verlet, (&x, &radius, &[]), None);
         assert!(none.list.pairs().is_empty());
         let exempt = [false, false, true, false];
-        let got = build(
-            &verlet,
-            &sp,
-            &sbox,
-            (&x, &radius, &exempt),
-            0.05,
-            None,
-            Vec::new(),
-        );
+        let got = close(&verlet, (&x, &radius, &exempt), None);
         assert_eq!(got.list.pairs(), vec![(1, 2), (2, 3)]);
         assert_eq!(got.owner, vec![1, 2]);
     }
