@@ -3,31 +3,31 @@
 from __future__ import annotations
 
 import platform
+from collections.abc import Callable
 
 import pytest
 
+from hopperflow import _malloc
 
-def test_malloc_arena_setting_respects_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
-    from hopperflow._malloc import limit_arenas
 
-    monkeypatch.setenv("MALLOC_ARENA_MAX", "4")
-    assert limit_arenas() is False
-    monkeypatch.delenv("MALLOC_ARENA_MAX")
-    monkeypatch.setenv("HOPPERFLOW_MALLOC_ARENA_MAX", "0")
-    assert limit_arenas() is False
-    monkeypatch.setenv("HOPPERFLOW_MALLOC_ARENA_MAX", "1")
+@pytest.mark.parametrize(
+    ("setting", "glibc_var", "glibc_value", "our_var", "our_value"),
+    [
+        (_malloc.limit_arenas, "MALLOC_ARENA_MAX", "4", "HOPPERFLOW_MALLOC_ARENA_MAX", "1"),
+        (_malloc.fix_mmap_threshold, "MALLOC_MMAP_THRESHOLD_", "65536",
+         "HOPPERFLOW_MALLOC_MMAP_THRESHOLD", "1048576"),
+    ],
+)
+def test_malloc_setting_respects_the_environment(
+    monkeypatch: pytest.MonkeyPatch, setting: Callable[[], bool], glibc_var: str,
+    glibc_value: str, our_var: str, our_value: str,
+) -> None:
+    # glibc's own variable wins; ours at 0 leaves glibc's default; ours set is applied.
+    monkeypatch.setenv(glibc_var, glibc_value)
+    assert setting() is False
+    monkeypatch.delenv(glibc_var)
+    monkeypatch.setenv(our_var, "0")
+    assert setting() is False
+    monkeypatch.setenv(our_var, our_value)
     if platform.libc_ver()[0] == "glibc":
-        assert limit_arenas() is True
-
-
-def test_mmap_threshold_setting_respects_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
-    from hopperflow._malloc import fix_mmap_threshold
-
-    monkeypatch.setenv("MALLOC_MMAP_THRESHOLD_", "65536")
-    assert fix_mmap_threshold() is False
-    monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_")
-    monkeypatch.setenv("HOPPERFLOW_MALLOC_MMAP_THRESHOLD", "0")
-    assert fix_mmap_threshold() is False
-    monkeypatch.setenv("HOPPERFLOW_MALLOC_MMAP_THRESHOLD", "1048576")
-    if platform.libc_ver()[0] == "glibc":
-        assert fix_mmap_threshold() is True
+        assert setting() is True

@@ -3,7 +3,7 @@
 //! (dtf/m, dtf/(0.4 m R^2)) so that trajectories can be compared to round-off.
 
 use crate::state::{Particles, INERTIA_SPHERE};
-use crate::vec3::V3;
+use crate::vec3::{dot, V3};
 use rayon::prelude::*;
 use std::iter::repeat;
 
@@ -13,7 +13,8 @@ pub struct DriftReport {
     /// Grains that crossed the flow plane downwards.
     pub crossings: u64,
     /// Whether some grain is now more than `trigger` (squared distance) away from its
-    /// position at the last neighbor build.
+    /// position at the last neighbor build (false when the pass was given no positions to
+    /// test against: see [`DriftChecks::x_ref`]).
     pub moved: bool,
     /// How many grains drifted faster than the speed limit given (squared).
     pub fast: u64,
@@ -267,7 +268,7 @@ fn drift_grains<'a, const REF: bool>(
         }
         // (A count rather than the largest speed: a running maximum is a dependency chain
         // through every grain, and measured slower.)
-        fast += (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] > k.vlim_sq) as u64;
+        fast += (dot(*v, *v) > k.vlim_sq) as u64;
     }
     (crossings, moved, fast)
 }
@@ -346,8 +347,7 @@ fn kick_chunk(
         .zip(f.iter().zip(t))
         .zip(m.iter().zip(r));
     for (((v, w), (f, t)), (&m, &r)) in it {
-        let dtfm = dtf / m;
-        let dtirot = dtfrot / (r * r * m);
+        let (dtfm, dtirot) = kick_coefficients(dtf, dtfrot, m, r);
         for a in 0..3 {
             v[a] += dtfm * f[a];
             w[a] += dtirot * t[a];

@@ -25,11 +25,17 @@ impl HalfList {
 
     /// The pair (i, j) of pair slot `p` for each slot, in slot order.
     pub fn pairs(&self) -> Vec<(u32, u32)> {
+        self.owners()
+            .into_iter()
+            .zip(self.nbr.iter().copied())
+            .collect()
+    }
+
+    /// The first grain i of each pair slot, in slot order.
+    pub fn owners(&self) -> Vec<u32> {
         let mut out = Vec::with_capacity(self.nbr.len());
-        for i in 0..self.start.len().saturating_sub(1) {
-            for p in self.start[i] as usize..self.start[i + 1] as usize {
-                out.push((i as u32, self.nbr[p]));
-            }
+        for (i, w) in self.start.windows(2).enumerate() {
+            out.resize(out.len() + (w[1] - w[0]) as usize, i as u32);
         }
         out
     }

@@ -779,36 +779,32 @@ impl Simulation {
     /// The live contact memory as id-keyed records.
     fn records(&self) -> (Vec<PairRecord>, Vec<WallRecord>) {
         let id = &self.p.id;
-        let (list, mem, owner) = (&self.list, &self.pair_mem, &self.owner);
+        let (list, mem) = (&self.list, &self.pair_mem);
+        // Each slot's first grain: the candidates' own (derived from the list if it is not
+        // this list's).
+        let derived;
+        let owner = if self.owner.len() == list.nbr.len() {
+            &self.owner
+        } else {
+            derived = list.owners();
+            &derived
+        };
         // In list order, in parallel: the touching slots, then a record for each, written in
         // place (an indexed collect: the records are not held twice, and they are at the
         // peak of a rebuild's memory).
-        let pairs: Vec<PairRecord> = if owner.len() == list.nbr.len() {
-            let touching: Vec<u32> = (0..mem.len() as u32)
-                .into_par_iter()
-                .filter(|&slot| mem.touch[slot as usize])
-                .collect();
-            touching
-                .par_iter()
-                .with_min_len(1024)
-                .map(|&slot| {
-                    let slot = slot as usize;
-                    let (i, j) = (owner[slot] as usize, list.nbr[slot] as usize);
-                    PairRecord::new(id[i], id[j], mem.get(slot))
-                })
-                .collect()
-        } else {
-            let mut pairs = Vec::new();
-            for i in 0..self.p.len() {
-                for slot in list.start[i] as usize..list.start[i + 1] as usize {
-                    if mem.touch[slot] {
-                        let j = list.nbr[slot] as usize;
-                        pairs.push(PairRecord::new(id[i], id[j], mem.get(slot)));
-                    }
-                }
-            }
-            pairs
-        };
+        let touching: Vec<u32> = (0..mem.len() as u32)
+            .into_par_iter()
+            .filter(|&slot| mem.touch[slot as usize])
+            .collect();
+        let pairs: Vec<PairRecord> = touching
+            .par_iter()
+            .with_min_len(1024)
+            .map(|&slot| {
+                let slot = slot as usize;
+                let (i, j) = (owner[slot] as usize, list.nbr[slot] as usize);
+                PairRecord::new(id[i], id[j], mem.get(slot))
+            })
+            .collect();
         let mut walls = Vec::new();
         for (c, h) in self.wall_cand.iter().zip(&self.wall_hist) {
             if h.touching {
@@ -1023,13 +1019,8 @@ impl Simulation {
     fn exempt_fast(&self) -> u64 {
         let vlim_sq = self.vlim * self.vlim;
         let v = &self.p.v;
-        self.exempt
-            .iter()
-            .filter(|&&g| {
-                let v = v[g as usize];
-                v[0] * v[0] + v[1] * v[1] + v[2] * v[2] > vlim_sq
-            })
-            .count() as u64
+        let fast = |g: &&u32| dot(v[**g as usize], v[**g as usize]) > vlim_sq;
+        self.exempt.iter().filter(fast).count() as u64
     }
 
     /// Build the lists (the Verlet list from `x_ref`, the candidates from the current

@@ -307,6 +307,37 @@ fn contact_candidate_margin_does_not_change_results() {
     }
 }
 
+/// A still simple-cubic lattice of 6^3 alike grains at `spacing`, periodic, no gravity,
+/// skin 0.2, with grains 7 and 100 (the fastest percent) shot along +x at `speed`.
+fn shot_lattice(spacing: f64, speed: f64) -> Simulation {
+    let mut grains = Vec::new();
+    for iz in 0..6 {
+        for iy in 0..6 {
+            for ix in 0..6 {
+                let x = [
+                    (ix as f64 + 0.5) * spacing,
+                    (iy as f64 + 0.5) * spacing,
+                    (iz as f64 + 0.5) * spacing,
+                ];
+                let k = grains.len();
+                let v = if k == 7 || k == 100 {
+                    [speed, 0.0, 0.0]
+                } else {
+                    [0.0; 3]
+                };
+                grains.push(Grain::unit(1 + k as u64, x).with_v(v));
+            }
+        }
+    }
+    let sbox = SimBox::new([0.0; 3], [6.0 * spacing; 3], [true; 3]).unwrap();
+    sim(
+        &grains,
+        sbox,
+        LawParams::default(),
+        settings(1e-4, 0.2, [0.0; 3]),
+    )
+}
+
 #[test]
 fn the_fastest_grains_are_exempt_from_the_candidates_speed_limit() {
     // A still lattice with gaps of 0.08 (between the candidates' margin, 0.05, and half the
@@ -317,39 +348,10 @@ fn the_fastest_grains_are_exempt_from_the_candidates_speed_limit() {
     // limit (set from still grains) and must rebuild the candidates at once to find their
     // own next neighbors in time. The whole skin as margin (every Verlet pair a candidate)
     // must agree bitwise.
-    let make = || {
-        let a = 1.08;
-        let mut grains = Vec::new();
-        for iz in 0..6 {
-            for iy in 0..6 {
-                for ix in 0..6 {
-                    let x = [
-                        (ix as f64 + 0.5) * a,
-                        (iy as f64 + 0.5) * a,
-                        (iz as f64 + 0.5) * a,
-                    ];
-                    let k = grains.len();
-                    let v = if k == 7 || k == 100 {
-                        [2.0, 0.0, 0.0]
-                    } else {
-                        [0.0; 3]
-                    };
-                    grains.push(Grain::unit(1 + k as u64, x).with_v(v));
-                }
-            }
-        }
-        let sbox = SimBox::new([0.0; 3], [6.0 * a; 3], [true; 3]).unwrap();
-        sim(
-            &grains,
-            sbox,
-            LawParams::default(),
-            settings(1e-4, 0.2, [0.0; 3]),
-        )
-    };
     const STEPS: u64 = 950;
     let mut runs = Vec::new();
     for fraction in [dem::contact_list::MARGIN_OF_SKIN, 1.0] {
-        let mut s = make();
+        let mut s = shot_lattice(1.08, 2.0);
         s.set_candidate_margin(fraction).unwrap();
         s.run(STEPS).unwrap();
         let t = s.timings();
@@ -373,33 +375,7 @@ fn exempt_grains_far_from_their_place_rebuild_the_verlet_list() {
     // test of the exempt grains after it. It must rebuild the Verlet list when a shot grain
     // has gone half the skin (0.1, step 200), so that the pair it closes (at step 600) is
     // in the list; the still grains alone would not rebuild it before step 980.
-    let a = 1.3;
-    let mut grains = Vec::new();
-    for iz in 0..6 {
-        for iy in 0..6 {
-            for ix in 0..6 {
-                let x = [
-                    (ix as f64 + 0.5) * a,
-                    (iy as f64 + 0.5) * a,
-                    (iz as f64 + 0.5) * a,
-                ];
-                let k = grains.len();
-                let v = if k == 7 || k == 100 {
-                    [5.0, 0.0, 0.0]
-                } else {
-                    [0.0; 3]
-                };
-                grains.push(Grain::unit(1 + k as u64, x).with_v(v));
-            }
-        }
-    }
-    let sbox = SimBox::new([0.0; 3], [6.0 * a; 3], [true; 3]).unwrap();
-    let mut s = sim(
-        &grains,
-        sbox,
-        LawParams::default(),
-        settings(1e-4, 0.2, [0.0; 3]),
-    );
+    let mut s = shot_lattice(1.3, 5.0);
     s.run(900).unwrap();
     let hits: u32 = s.particles().collisions.iter().sum();
     eprintln!("{hits} collisions, {} Verlet builds", s.timings().builds);
