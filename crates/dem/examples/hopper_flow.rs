@@ -160,7 +160,7 @@ fn main() {
     let t = sim.timings();
     let total = t.integrate + t.neighbor + t.pairs + t.gather + t.walls;
     println!(
-        "per step (ms): integrate {:.3} neighbor {:.3} pairs {:.3} gather {:.3} walls {:.3} total {:.3}; builds {} candidate builds {}",
+        "per step (ms): integrate {:.3} neighbor {:.3} pairs {:.3} gather {:.3} walls {:.3} total {:.3}; builds {} candidate builds {}; force-phase idle {:.3} ms thread-time",
         1e3 * t.integrate / t.steps as f64,
         1e3 * t.neighbor / t.steps as f64,
         1e3 * t.pairs / t.steps as f64,
@@ -168,6 +168,7 @@ fn main() {
         1e3 * t.walls / t.steps as f64,
         1e3 * total / t.steps as f64,
         t.builds,
-        t.candidate_builds
+        t.candidate_builds,
+        1e3 * t.force_idle / t.steps as f64
     );
 }

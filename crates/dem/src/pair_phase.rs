@@ -135,9 +135,14 @@ pub(crate) struct Blocks {
 impl Blocks {
     pub fn build(list: &HalfList, n: usize, block: usize) -> Self {
         use rayon::prelude::*;
-        let range: Vec<(usize, usize)> = (0..n)
-            .step_by(block)
-            .map(|g0| (g0, (g0 + block).min(n)))
+        // An even number of blocks of equal size, about `block` grains each: with the
+        // threads taking blocks in turn, two threads then get the same count (14 blocks of
+        // 3072 and one of 64 left one thread a whole block of work after the other's end).
+        let nb = n.div_ceil(block.max(1)).max(1);
+        let nb = if nb > 1 { nb.next_multiple_of(2) } else { nb };
+        let range: Vec<(usize, usize)> = (0..nb)
+            .map(|k| (k * n / nb, (k + 1) * n / nb))
+            .filter(|&(g0, g1)| g1 > g0)
             .collect();
         // Per block: its distinct far partners, and each far slot's position among them.
         let per_block: Vec<(Vec<u32>, Vec<u32>)> = range

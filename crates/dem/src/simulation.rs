@@ -78,7 +78,8 @@ const MIN_GRAINS_PER_THREAD: usize = 4000;
 /// Grains per work block of the pair phase. Larger blocks spill fewer reactions across
 /// blocks, smaller ones keep a block's sums in a faster cache and balance threads better:
 /// on the shared 40000-grain hopper 3072 measured about 3 % faster on 1 thread than 2048 and
-/// 4096, and no slower on 2.
+/// 4096, and no slower on 2. (The default of `set_block_grains`: blocks are about this size,
+/// an even number of equal ones.)
 const BLOCK: usize = 3072;
 
 /// The speed limit of the candidates over the fastest grain not exempt from it: room for
@@ -176,6 +177,10 @@ pub struct Timings {
     pub gather: f64,
     /// Evaluating the wall contacts (their own time, concurrent with the pairs).
     pub walls: f64,
+    /// Thread-seconds idle in the force phase (its wall time times the threads, less the
+    /// time its jobs ran): the threads' imbalance, a part of the three times above. Zero on
+    /// one thread.
+    pub force_idle: f64,
     pub steps: u64,
     pub builds: u64,
     /// Rebuilds of the contact candidates between neighbor builds (see `contact_list`).
@@ -321,6 +326,8 @@ pub struct Simulation {
     /// Combine blocks inside their jobs where possible (a switch for tests: results are the
     /// same either way).
     fuse_combine: bool,
+    /// Grains per work block, about (see `set_block_grains`).
+    block_grains: usize,
     /// A bound on how far any grain but the exempt ones has moved since the candidates were
     /// built, and the speed limit it assumes (a grain faster than it rebuilds the
     /// candidates).
@@ -428,6 +435,7 @@ impl Simulation {
             cand_vslot: Vec::new(),
             margin_of_skin: contact_list::MARGIN_OF_SKIN,
             fuse_combine: true,
+            block_grains: BLOCK,
             verlet_ok: false,
             list: HalfList {
                 start: vec![0; n + 1],
@@ -539,8 +547,6 @@ impl Simulation {
         self.record_ended = on;
     }
 
-    /// Whether grains are re-ordered in memory by cell at each neighbor build (default on;
-    /// results are deterministic either way, but differ in the last bits between the two).
     /// Whether the pair phase may use the AVX-512 overlap test (default on; where the CPU
     /// lacks AVX-512 the scalar test runs anyway). Results are bitwise the same either way;
     /// the switch exists so that tests can check that.
@@ -565,6 +571,24 @@ impl Simulation {
         Ok(())
     }
 
+    /// About how many grains make a work block of the pair phase (default 3072; the grains
+    /// are split into an even number of equal blocks). Sums over a grain's contacts are
+    /// ordered by block, so results depend on it in the last bits, never on the thread
+    /// count: a switch for tests (many small blocks exercise the schedule) and tuning. The
+    /// next step rebuilds the lists.
+    pub fn set_block_grains(&mut self, grains: usize) -> Result<()> {
+        if grains == 0 {
+            return Err(out_of_range(
+                "block_grains",
+                grains as f64,
+                "a whole number of grains, at least 1",
+            ));
+        }
+        self.block_grains = grains;
+        self.force_rebuild = true;
+        Ok(())
+    }
+
     /// Whether a block's combine (spills, gravity, walls) runs inside the pair phase's jobs,
     /// as soon as the block and the earlier blocks it depends on are done (the default), or
     /// always in a pass after every block. Results are the same either way: a switch for
@@ -573,6 +597,8 @@ impl Simulation {
         self.fuse_combine = on;
     }
 
+    /// Whether grains are re-ordered in memory by cell at each neighbor build (default on;
+    /// results are deterministic either way, but differ in the last bits between the two).
     pub fn set_sort_grains(&mut self, on: bool) {
         self.sort_grains = on;
     }
@@ -1030,7 +1056,7 @@ impl Simulation {
         self.verlet = build_half_list(&self.sbox, &self.x_ref, &self.p.radius, self.set.skin);
         // Blocks and spills are the Verlet list's: a candidate's spill entry is its Verlet
         // slot's, so they need no rebuild with the candidates.
-        self.blocks = Blocks::build(&self.verlet, n, BLOCK);
+        self.blocks = Blocks::build(&self.verlet, n, self.block_grains);
         let spills = self.blocks.spill_start.last().copied().unwrap_or(0);
         self.acc = vec![Acc::default(); n + spills];
         self.spill_began = vec![0; spills];
@@ -1226,25 +1252,46 @@ impl Simulation {
         // The walls' facet constants, once per evaluation (a few values per wall).
         let table = &wall_phase::FacetTable::new(walls);
         let sched = Schedule::new(&self.blocks);
-        let results: Vec<BlockResult> = jobs
-            .into_par_iter()
-            .map(|j| {
-                // One scratch per worker thread for the life of the thread: made per job
-                // batch, its allocation and zeroing were measurable, and on 2 threads they
-                // contended in the allocator.
-                SCRATCH.with(|sc| {
-                    run_block_job(
-                        &ctx,
-                        &comb,
-                        &sched,
-                        walls,
-                        table,
-                        &published,
-                        &mut sc.borrow_mut(),
-                        j,
-                    )
-                })
+        // Jobs are taken in block order from a shared counter, by as many workers as
+        // threads: a thread that finishes early takes the next block, so the threads end
+        // at most a block apart (rayon's halving split of the job list gave each thread a
+        // fixed half, and its halves' costs differ by blocks).
+        let jobs: Vec<Mutex<Option<BlockJob>>> =
+            jobs.into_iter().map(|j| Mutex::new(Some(j))).collect();
+        let done: Vec<OnceLock<BlockResult>> = (0..nb).map(|_| OnceLock::new()).collect();
+        let next = AtomicUsize::new(0);
+        let finished = AtomicUsize::new(0);
+        let workers = rayon::current_num_threads().clamp(1, nb.max(1));
+        (0..workers).into_par_iter().with_max_len(1).for_each(|_| {
+            // One scratch per worker thread for the life of the thread: made per job
+            // batch, its allocation and zeroing were measurable, and on 2 threads they
+            // contended in the allocator.
+            SCRATCH.with(|sc| {
+                let sc = &mut sc.borrow_mut();
+                loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    if k >= nb {
+                        break;
+                    }
+                    // Counted on drop: a job that panics still counts as finished, so the
+                    // other workers' wait below ends (and the panic propagates).
+                    let _count = CountOnDrop(&finished);
+                    let j = take(&jobs[k]).expect("each job is taken once");
+                    let r = run_block_job(&ctx, &comb, &sched, walls, table, &published, sc, j);
+                    let _ = done[k].set(r);
+                }
+                // No job left: wait, spinning, for the others' last jobs. A worker that
+                // returned to rayon instead would, after a few tens of microseconds, sleep in
+                // the pool, and the join that ends the phase would then wait for its wake-up
+                // (50-80 us on this project's VM, measured: as much as a block's imbalance).
+                while finished.load(Ordering::Acquire) < nb {
+                    std::hint::spin_loop();
+                }
             })
+        });
+        let results: Vec<BlockResult> = done
+            .into_iter()
+            .map(|r| r.into_inner().expect("every job ran"))
             .collect();
         let t_pairs = std::time::Instant::now();
         // Unfused, every block is combined now, all spills published.
@@ -1260,7 +1307,7 @@ impl Simulation {
         if keep {
             self.contact_f.clear();
         }
-        let (mut wall_secs, mut fused_secs) = (0.0, 0.0);
+        let (mut wall_secs, mut fused_secs, mut busy_secs) = (0.0, 0.0, 0.0);
         let mut nonfinite = None;
         let mut found = Vec::new();
         for r in results {
@@ -1270,6 +1317,7 @@ impl Simulation {
                 self.contact_f.extend_from_slice(&r.kept);
             }
             wall_secs += r.wall_secs;
+            busy_secs += r.busy_secs;
         }
         for c in sched.combined {
             // In block order, as the blocks' grains: the first bad grain is the one reported.
@@ -1293,6 +1341,9 @@ impl Simulation {
         let shared = (wall_secs + fused_secs) / threads;
         self.timings.pairs += (section - shared).max(0.0);
         self.timings.walls += wall_secs / threads;
+        if threads > 1.0 {
+            self.timings.force_idle += (section * threads - busy_secs).max(0.0);
+        }
         self.timings.gather += (t_combine - t_pairs).as_secs_f64() + fused_secs / threads;
         let report = report.merge(wall_report);
         if record {
@@ -1697,6 +1748,8 @@ struct BlockResult {
     walls: PhaseReport,
     kept: Vec<V3>,
     wall_secs: f64,
+    /// The job's whole time (pairs, walls, combines).
+    busy_secs: f64,
 }
 
 /// A block's job (see `compute_forces`): its pairs and wall contacts; it publishes its
@@ -1713,6 +1766,7 @@ fn run_block_job<'a>(
     sc: &mut pair_phase::Scratch,
     j: BlockJob<'a>,
 ) -> BlockResult {
+    let t_job = std::time::Instant::now();
     let bi = j.bi;
     let (g0, g1) = comb.blocks.range[bi];
     let (pairs, kept) = {
@@ -1756,15 +1810,17 @@ fn run_block_job<'a>(
         acc: own,
         out: j.out,
     };
-    let out = BlockResult {
+    let mut out = BlockResult {
         pairs,
         walls: walls_rep,
         kept,
         wall_secs,
+        busy_secs: 0.0,
     };
     // Stored before any count below: a source finishing meanwhile then finds them.
     *lock(&sched.pending[bi]) = Some(p);
     if !comb.fuse {
+        out.busy_secs = t_job.elapsed().as_secs_f64();
         return out;
     }
     // This block, and each later one its spill reaches, is combined by the job that
@@ -1778,6 +1834,7 @@ fn run_block_job<'a>(
             sched.combine(comb, published, k, p);
         }
     }
+    out.busy_secs = t_job.elapsed().as_secs_f64();
     out
 }
 
@@ -1816,6 +1873,15 @@ impl<'a> Schedule<'a> {
 /// reported by rayon anyway; the slot's contents stay usable.)
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Adds one to its counter when dropped (see `compute_forces`' workers).
+struct CountOnDrop<'a>(&'a AtomicUsize);
+
+impl Drop for CountOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_add(1, Ordering::Release);
+    }
 }
 
 fn take<T>(m: &Mutex<Option<T>>) -> Option<T> {

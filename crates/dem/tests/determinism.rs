@@ -175,6 +175,45 @@ fn one_and_two_threads_agree_bitwise() {
     assert_eq!(bits(&f1), bits(&f2));
 }
 
+#[test]
+fn many_small_blocks_agree_bitwise_on_one_two_and_three_threads() {
+    // Blocks of 200 grains: about 20 blocks, each spilling into later ones, taken by the
+    // threads in turn (the schedule's every path: a block combined by its own job or by a
+    // source's, threads finishing apart). Every thread count must give the same bits.
+    let steps = 300;
+    let mut runs = Vec::new();
+    for threads in [1, 2, 3] {
+        let mut s = poured(threads);
+        s.set_block_grains(200).unwrap();
+        s.set_record_intervals(true);
+        s.run(steps).unwrap();
+        let iv: Vec<(u64, u64, u64)> = s
+            .take_intervals()
+            .iter()
+            .map(|c| (c.id, c.steps, c.step))
+            .collect();
+        runs.push((bits(&fingerprint(&s)), iv, s.particles().collisions.clone()));
+    }
+    assert!(!runs[0].1.is_empty(), "collisions must be recorded");
+    assert!(
+        runs[0] == runs[1],
+        "1 and 2 threads differ with small blocks"
+    );
+    assert!(
+        runs[0] == runs[2],
+        "1 and 3 threads differ with small blocks"
+    );
+    // The setting must take effect: other blocks sum some contacts in another order, and
+    // over a few hundred steps of a dense flow the last bits spread.
+    let mut d = poured(1);
+    d.run(steps).unwrap();
+    assert!(
+        bits(&fingerprint(&d)) != runs[0].0,
+        "blocks of 200 grains gave the bits of the default blocks"
+    );
+    assert!(poured(1).set_block_grains(0).is_err());
+}
+
 /// A periodic box of alike grains (the batch law's uniform path), dense enough for contacts
 /// across every periodic face.
 fn periodic_alike() -> Simulation {
