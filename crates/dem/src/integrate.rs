@@ -97,23 +97,28 @@ pub fn initial_integrate_step(
         None => (None, false),
     };
     let mut passes = std::mem::take(&mut p.passes);
-    let (crossings, moved, fast) =
-        p.x.par_chunks_mut(CHUNK)
-            .zip(p.v.par_chunks_mut(CHUNK))
-            .zip(p.omega.par_chunks_mut(CHUNK))
-            .zip(passes.par_chunks_mut(CHUNK))
+    // The chunks in turn (see `team`: this phase is short, and a thread left waiting at its
+    // end fell asleep).
+    let chunks: Vec<_> =
+        p.x.chunks_mut(CHUNK)
+            .zip(p.v.chunks_mut(CHUNK))
+            .zip(p.omega.chunks_mut(CHUNK))
+            .zip(passes.chunks_mut(CHUNK))
             .zip(
                 p.force
-                    .par_chunks(CHUNK)
-                    .zip(p.torque.par_chunks(CHUNK))
-                    .zip(p.mass.par_chunks(CHUNK).zip(p.radius.par_chunks(CHUNK)))
+                    .chunks(CHUNK)
+                    .zip(p.torque.chunks(CHUNK))
+                    .zip(p.mass.chunks(CHUNK).zip(p.radius.chunks(CHUNK)))
                     .enumerate(),
             )
-            .map(|((((x, v), w), pass), (c, ((f, t), (m, r))))| {
-                let xr = x_ref.map(|r| &r[c * CHUNK..c * CHUNK + x.len()]);
-                drift_dispatch(k, x, v, w, pass, f, t, m, r, xr)
-            })
-            .reduce(|| (0, false, 0), |a, b| (a.0 + b.0, a.1 || b.1, a.2 + b.2));
+            .collect();
+    let (crossings, moved, fast) =
+        crate::team::run_in_turn(chunks, |((((x, v), w), pass), (c, ((f, t), (m, r))))| {
+            let xr = x_ref.map(|r| &r[c * CHUNK..c * CHUNK + x.len()]);
+            drift_dispatch(k, x, v, w, pass, f, t, m, r, xr)
+        })
+        .into_iter()
+        .fold((0, false, 0), |a, b| (a.0 + b.0, a.1 || b.1, a.2 + b.2));
     p.passes = passes;
     DriftReport {
         crossings,

@@ -36,6 +36,7 @@ mod pair_phase;
 pub mod simulation;
 pub mod space;
 pub mod state;
+mod team;
 #[cfg(test)]
 mod test_rng;
 pub mod vec3;

@@ -1252,47 +1252,24 @@ impl Simulation {
         // The walls' facet constants, once per evaluation (a few values per wall).
         let table = &wall_phase::FacetTable::new(walls);
         let sched = Schedule::new(&self.blocks);
-        // Jobs are taken in block order from a shared counter, by as many workers as
-        // threads: a thread that finishes early takes the next block, so the threads end
-        // at most a block apart (rayon's halving split of the job list gave each thread a
-        // fixed half, and its halves' costs differ by blocks).
-        let jobs: Vec<Mutex<Option<BlockJob>>> =
-            jobs.into_iter().map(|j| Mutex::new(Some(j))).collect();
-        let done: Vec<OnceLock<BlockResult>> = (0..nb).map(|_| OnceLock::new()).collect();
-        let next = AtomicUsize::new(0);
-        let finished = AtomicUsize::new(0);
-        let workers = rayon::current_num_threads().clamp(1, nb.max(1));
-        (0..workers).into_par_iter().with_max_len(1).for_each(|_| {
+        // The threads take the jobs in block order, in turn (see `team`).
+        let results: Vec<BlockResult> = crate::team::run_in_turn(jobs, |j| {
             // One scratch per worker thread for the life of the thread: made per job
             // batch, its allocation and zeroing were measurable, and on 2 threads they
             // contended in the allocator.
             SCRATCH.with(|sc| {
-                let sc = &mut sc.borrow_mut();
-                loop {
-                    let k = next.fetch_add(1, Ordering::Relaxed);
-                    if k >= nb {
-                        break;
-                    }
-                    // Counted on drop: a job that panics still counts as finished, so the
-                    // other workers' wait below ends (and the panic propagates).
-                    let _count = CountOnDrop(&finished);
-                    let j = take(&jobs[k]).expect("each job is taken once");
-                    let r = run_block_job(&ctx, &comb, &sched, walls, table, &published, sc, j);
-                    let _ = done[k].set(r);
-                }
-                // No job left: wait, spinning, for the others' last jobs. A worker that
-                // returned to rayon instead would, after a few tens of microseconds, sleep in
-                // the pool, and the join that ends the phase would then wait for its wake-up
-                // (50-80 us on this project's VM, measured: as much as a block's imbalance).
-                while finished.load(Ordering::Acquire) < nb {
-                    std::hint::spin_loop();
-                }
+                run_block_job(
+                    &ctx,
+                    &comb,
+                    &sched,
+                    walls,
+                    table,
+                    &published,
+                    &mut sc.borrow_mut(),
+                    j,
+                )
             })
         });
-        let results: Vec<BlockResult> = done
-            .into_iter()
-            .map(|r| r.into_inner().expect("every job ran"))
-            .collect();
         let t_pairs = std::time::Instant::now();
         // Unfused, every block is combined now, all spills published.
         if !comb.fuse {
@@ -1873,15 +1850,6 @@ impl<'a> Schedule<'a> {
 /// reported by rayon anyway; the slot's contents stay usable.)
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-/// Adds one to its counter when dropped (see `compute_forces`' workers).
-struct CountOnDrop<'a>(&'a AtomicUsize);
-
-impl Drop for CountOnDrop<'_> {
-    fn drop(&mut self) {
-        self.0.fetch_add(1, Ordering::Release);
-    }
 }
 
 fn take<T>(m: &Mutex<Option<T>>) -> Option<T> {

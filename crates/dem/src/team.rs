@@ -1,0 +1,116 @@
+//! The per-step parallel phases' schedule: items taken in turn, threads waiting spinning.
+//!
+//! [`run_in_turn`] runs a task on each item on the current rayon pool's threads. Each
+//! thread takes the next item from a shared counter (in item order), so threads that finish
+//! early take more; at the end the threads wait for each other spinning.
+//!
+//! Why not a plain `par_iter`: rayon's split of an indexed iterator gave each thread a fixed
+//! half of the items, whose costs differ (the pair blocks by up to a block's time), and a
+//! thread that waited for the other at the join went to sleep within some 20 us; waking it
+//! took 45-80 us on this project's VM (measured in traces of both phases of the step). Which
+//! thread runs which item never changes results: each item writes only its own outputs.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+/// Adds one to its counter when dropped.
+struct CountOnDrop<'a>(&'a AtomicUsize);
+
+impl Drop for CountOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_add(1, Ordering::Release);
+    }
+}
+
+/// `task(item)` for every item, on the current pool's threads (see the module
+/// documentation); the results in item order.
+pub(crate) fn run_in_turn<I, T, F>(items: Vec<I>, task: F) -> Vec<T>
+where
+    I: Send,
+    T: Send,
+    F: Fn(I) -> T + Sync,
+{
+    use rayon::prelude::*;
+    let n = items.len();
+    let workers = rayon::current_num_threads().clamp(1, n.max(1));
+    if workers == 1 {
+        return items.into_iter().map(task).collect();
+    }
+    let items: Vec<Mutex<Option<I>>> = items.into_iter().map(|i| Mutex::new(Some(i))).collect();
+    // (Mutexes, not `OnceLock`s: those would need the results to be `Sync`.)
+    let done: Vec<Mutex<Option<T>>> = (0..n).map(|_| Mutex::new(None)).collect();
+    let next = AtomicUsize::new(0);
+    let finished = AtomicUsize::new(0);
+    (0..workers).into_par_iter().with_max_len(1).for_each(|_| {
+        loop {
+            let k = next.fetch_add(1, Ordering::Relaxed);
+            if k >= n {
+                break;
+            }
+            // Counted on drop: an item whose task panics still counts as finished, so
+            // the other workers' wait below ends (and the panic propagates).
+            let _count = CountOnDrop(&finished);
+            let item = items[k]
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .take()
+                .expect("each item is taken once");
+            let r = task(item);
+            *done[k].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+        }
+        while finished.load(Ordering::Acquire) < n {
+            std::hint::spin_loop();
+        }
+    });
+    done.into_iter()
+        .map(|r| {
+            r.into_inner()
+                .unwrap_or_else(|e| e.into_inner())
+                .expect("every item ran")
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_item_runs_once_and_results_keep_item_order() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        let ran = AtomicUsize::new(0);
+        let out = pool.install(|| {
+            run_in_turn((0..100u64).collect(), |i| {
+                ran.fetch_add(1, Ordering::Relaxed);
+                i * i
+            })
+        });
+        assert_eq!(ran.load(Ordering::Relaxed), 100);
+        assert_eq!(out, (0..100u64).map(|i| i * i).collect::<Vec<_>>());
+        let none: Vec<u8> = pool.install(|| run_in_turn(Vec::<u8>::new(), |i| i));
+        assert!(none.is_empty());
+    }
+
+    #[test]
+    fn a_panicking_item_propagates_instead_of_hanging() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            pool.install(|| {
+                run_in_turn((0..20).collect(), |i: i32| {
+                    if i == 7 {
+                        panic!("item 7");
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(1));
+                    i
+                })
+            })
+        }));
+        assert!(r.is_err());
+    }
+}
