@@ -15,6 +15,8 @@ use crate::vec3::{cross, V3};
 /// Contacts per batch: enough to amortise the set-up of a batch, few enough that a batch
 /// (about 14 KiB) stays in the L1 cache between being filled and being applied.
 pub const BATCH: usize = 64;
+// (`slide_lanes` keeps a bit per lane in a u64.)
+const _: () = assert!(BATCH <= 64);
 const _: () = assert!(BATCH.is_power_of_two() && BATCH.is_multiple_of(8));
 
 /// One batch: inputs filled by the caller, history updated in place, outputs written by
@@ -414,20 +416,37 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
 }
 
 /// The Coulomb limit on the lanes where |F_t| > mu |F_n|: F_t rescaled onto the cone, and s
-/// set back to match (as `hertz_history`, operation for operation).
+/// set back to match (as `hertz_history`, operation for operation). Out of line (rarely
+/// needed for a whole batch, it would crowd the law's loop), and compiled for the widest
+/// vector unit the CPU has: its test of the lanes is then a few vector compares.
 #[inline(never)]
 fn slide_lanes<const NO_GT: bool>(b: &mut Batch, c: &Consts) {
-    let sl = &b.slip;
-    // The sliding lanes' indices first, without a branch per lane (about one lane in ten
-    // slides in a flowing hopper: a branch would mispredict), then each of them.
-    let mut idx = [0u8; BATCH];
-    let mut m = 0;
-    for k in 0..b.n.min(BATCH) {
-        idx[m & (BATCH - 1)] = k as u8;
-        m += (sl.fssq[k] > sl.fnmax[k] * sl.fnmax[k]) as usize;
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the same code compiled for AVX-512F, which the CPU has (checked above).
+        return unsafe { slide_lanes_avx512::<NO_GT>(b, c) };
     }
-    for &k in &idx[..m.min(BATCH)] {
-        let k = k as usize;
+    slide_lanes_any::<NO_GT>(b, c)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn slide_lanes_avx512<const NO_GT: bool>(b: &mut Batch, c: &Consts) {
+    slide_lanes_any::<NO_GT>(b, c)
+}
+
+#[inline(always)]
+fn slide_lanes_any<const NO_GT: bool>(b: &mut Batch, c: &Consts) {
+    let sl = &b.slip;
+    // A bit per sliding lane first, without a branch per lane (about one lane in ten
+    // slides in a flowing hopper: a branch would mispredict), then each set bit.
+    let mut mask = 0u64;
+    for k in 0..b.n.min(BATCH) {
+        mask |= ((sl.fssq[k] > sl.fnmax[k] * sl.fnmax[k]) as u64) << k;
+    }
+    while mask != 0 {
+        let k = mask.trailing_zeros() as usize;
+        mask &= mask - 1;
         let (fssq, fnmax) = (sl.fssq[k], sl.fnmax[k]);
         let fs = [sl.fs[0][k], sl.fs[1][k], sl.fs[2][k]];
         let del = [b.del[0][k], b.del[1][k], b.del[2][k]];
