@@ -264,11 +264,15 @@ pub(crate) struct Lanes {
     pub began: [bool; BATCH],
 }
 
-/// Per-thread scratch: the batch and its lane map, and the wall phase's lanes.
+/// Per-thread scratch: the batch and its lane map, the wall phase's lanes, and the rows a
+/// block sums into (see `simulation::run_block_job`: reused block after block, they stay
+/// in the thread's cache, where a block's own part of the grains' row array had to be
+/// fetched from memory to be cleared, each step).
 pub(crate) struct Scratch {
     pub batch: Box<Batch>,
     pub lanes: Box<Lanes>,
     pub walls: Box<crate::wall_phase::WallLanes>,
+    pub rows: Vec<Acc>,
 }
 
 impl Default for Scratch {
@@ -282,6 +286,7 @@ impl Default for Scratch {
                 began: [false; BATCH],
             }),
             walls: Box::default(),
+            rows: Vec::new(),
         }
     }
 }

@@ -1746,6 +1746,14 @@ fn run_block_job<'a>(
     let t_job = std::time::Instant::now();
     let bi = j.bi;
     let (g0, g1) = comb.blocks.range[bi];
+    let len = g1 - g0;
+    // The block sums into the thread's scratch rows (its own grains', then its spill's),
+    // cleared by `run_block`; they are copied out below where others read them.
+    let mut rows = std::mem::take(&mut sc.rows);
+    if rows.len() < j.acc.len() {
+        rows.resize(j.acc.len(), Acc::default());
+    }
+    let rows_b = &mut rows[..j.acc.len()];
     let (pairs, kept) = {
         let mut o = pair_phase::BlockOut {
             g0,
@@ -1753,7 +1761,7 @@ fn run_block_job<'a>(
             hot: j.hot,
             start: j.start,
             touch: j.touch,
-            acc: &mut *j.acc,
+            acc: &mut *rows_b,
             spill_began: &mut *j.spill_began,
             coll: &mut *j.out.coll,
             began: &mut *j.out.began,
@@ -1776,17 +1784,14 @@ fn run_block_job<'a>(
         wall_phase::wall_contacts_scalar(ctx, walls, j.out.cand, j.wall_hist, j.out.wall_out)
     };
     let wall_secs = tw.elapsed().as_secs_f64();
+    let (own_rows, spill_rows) = rows_b.split_at_mut(len);
+    let (own, spill) = j.acc.split_at_mut(len);
+    spill.copy_from_slice(spill_rows);
     // Each block publishes once; a second `set` cannot happen (one job per block).
-    let (own, rows) = j.acc.split_at_mut(g1 - g0);
     let _ = published[bi].set(Spill {
-        rows,
+        rows: spill,
         began: j.spill_began,
     });
-    let p = Pending {
-        bi,
-        acc: own,
-        out: j.out,
-    };
     let mut out = BlockResult {
         pairs,
         walls: walls_rep,
@@ -1794,17 +1799,44 @@ fn run_block_job<'a>(
         wall_secs,
         busy_secs: 0.0,
     };
-    // Stored before any count below: a source finishing meanwhile then finds them.
-    *lock(&sched.pending[bi]) = Some(p);
+    // Every block that spills into this one done already (only this job's own count is
+    // left; AcqRel below, Acquire here: their writes are seen): no other job will combine
+    // it, and it is combined now, from the scratch rows.
+    let now = comb.fuse && sched.remaining[bi].load(Ordering::Acquire) == 1;
+    if now {
+        sched.combine(
+            comb,
+            published,
+            bi,
+            Pending {
+                bi,
+                acc: own_rows,
+                out: j.out,
+            },
+        );
+    } else {
+        own.copy_from_slice(own_rows);
+        // Stored before any count below: a source finishing meanwhile then finds them.
+        *lock(&sched.pending[bi]) = Some(Pending {
+            bi,
+            acc: own,
+            out: j.out,
+        });
+    }
+    sc.rows = rows;
     if !comb.fuse {
         out.busy_secs = t_job.elapsed().as_secs_f64();
         return out;
     }
-    // This block, and each later one its spill reaches, is combined by the job that
-    // completes the last of what it waits for (its own job and its sources' jobs: the
-    // count in `remaining`), right away, on the thread that finished it. (AcqRel: the
-    // combining thread sees every write of the jobs counted down before it.)
-    for k in std::iter::once(bi).chain(comb.blocks.dependents[bi].iter().map(|&k| k as usize)) {
+    // This block (unless combined above), and each later one its spill reaches, is combined
+    // by the job that completes the last of what it waits for (its own job and its sources'
+    // jobs: the count in `remaining`), right away, on the thread that finished it. (AcqRel:
+    // the combining thread sees every write of the jobs counted down before it.)
+    let own_count = (!now).then_some(bi);
+    for k in own_count
+        .into_iter()
+        .chain(comb.blocks.dependents[bi].iter().map(|&k| k as usize))
+    {
         if sched.remaining[k].fetch_sub(1, Ordering::AcqRel) == 1 {
             let p = take(&sched.pending[k])
                 .expect("a block stores its outputs before counting itself done");
