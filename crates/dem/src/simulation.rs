@@ -343,8 +343,9 @@ pub struct Simulation {
     /// build's old one (freed at a neighbor build, whose peak of memory it would raise).
     spare_hot: Vec<Hot>,
     blocks: Blocks,
-    /// The pair phase's sums: per block, a row per grain then a row per spill entry
-    /// (`pair_phase::Acc`), and per spill entry the spilled contacts that began.
+    /// The pair phase's spill rows: per block, a row per spill entry (`pair_phase::Acc`;
+    /// its own grains' rows live in the scratch of the thread that runs it), and per spill
+    /// entry the spilled contacts that began.
     acc: Vec<Acc>,
     spill_began: Vec<u32>,
     /// Contact memory per slot of the half list.
@@ -1058,7 +1059,7 @@ impl Simulation {
         // slot's, so they need no rebuild with the candidates.
         self.blocks = Blocks::build(&self.verlet, n, self.block_grains);
         let spills = self.blocks.spill_start.last().copied().unwrap_or(0);
-        self.acc = vec![Acc::default(); n + spills];
+        self.acc = vec![Acc::default(); spills];
         self.spill_began = vec![0; spills];
         self.verlet_ok = n > 0
             && self.verlet.start.len() == n + 1
@@ -1210,7 +1211,7 @@ impl Simulation {
                     wo_rest,
                 ) = (hr, str_, ptr, fr, tr, cr, br, lr, whr, wor);
                 let ns = self.blocks.spill_start[bi + 1] - self.blocks.spill_start[bi];
-                let (acc, ar) = std::mem::take(&mut a_rest).split_at_mut(g1 - g0 + ns);
+                let (acc, ar) = std::mem::take(&mut a_rest).split_at_mut(ns);
                 let (spill_began, sbr) = std::mem::take(&mut sb_rest).split_at_mut(ns);
                 (a_rest, sb_rest) = (ar, sbr);
                 let spill_pos =
@@ -1274,8 +1275,8 @@ impl Simulation {
         // Unfused, every block is combined now, all spills published.
         if !comb.fuse {
             (0..nb).into_par_iter().with_max_len(1).for_each(|k| {
-                let p = take(&sched.pending[k]).expect("every job stored its outputs");
-                sched.combine(&comb, &published, k, p);
+                let mut p = take(&sched.pending[k]).expect("every job stored its outputs");
+                sched.combine(&comb, &published, k, &mut p.acc, p.out);
             });
         }
         let t_combine = std::time::Instant::now();
@@ -1690,6 +1691,7 @@ struct BlockJob<'a> {
     hot: &'a mut [Hot],
     start: &'a mut [u64],
     touch: &'a mut [bool],
+    /// The block's spill rows, as the later blocks read them.
     acc: &'a mut [Acc],
     spill_began: &'a mut [u32],
     spill_pos: &'a [u32],
@@ -1714,8 +1716,8 @@ struct GrainsOut<'a> {
 /// its grains' outputs, kept until whichever job completes the last of what the block
 /// waits for combines it (see `run_block_job`).
 struct Pending<'a> {
-    bi: usize,
-    acc: &'a mut [Acc],
+    /// The block's own rows, copied out of the scratch of the thread that ran it.
+    acc: Vec<Acc>,
     out: GrainsOut<'a>,
 }
 
@@ -1750,10 +1752,11 @@ fn run_block_job<'a>(
     // The block sums into the thread's scratch rows (its own grains', then its spill's),
     // cleared by `run_block`; they are copied out below where others read them.
     let mut rows = std::mem::take(&mut sc.rows);
-    if rows.len() < j.acc.len() {
-        rows.resize(j.acc.len(), Acc::default());
+    let need = len + j.acc.len();
+    if rows.len() < need {
+        rows.resize(need, Acc::default());
     }
-    let rows_b = &mut rows[..j.acc.len()];
+    let rows_b = &mut rows[..need];
     let (pairs, kept) = {
         let mut o = pair_phase::BlockOut {
             g0,
@@ -1785,11 +1788,10 @@ fn run_block_job<'a>(
     };
     let wall_secs = tw.elapsed().as_secs_f64();
     let (own_rows, spill_rows) = rows_b.split_at_mut(len);
-    let (own, spill) = j.acc.split_at_mut(len);
-    spill.copy_from_slice(spill_rows);
+    j.acc.copy_from_slice(spill_rows);
     // Each block publishes once; a second `set` cannot happen (one job per block).
     let _ = published[bi].set(Spill {
-        rows: spill,
+        rows: j.acc,
         began: j.spill_began,
     });
     let mut out = BlockResult {
@@ -1804,22 +1806,11 @@ fn run_block_job<'a>(
     // it, and it is combined now, from the scratch rows.
     let now = comb.fuse && sched.remaining[bi].load(Ordering::Acquire) == 1;
     if now {
-        sched.combine(
-            comb,
-            published,
-            bi,
-            Pending {
-                bi,
-                acc: own_rows,
-                out: j.out,
-            },
-        );
+        sched.combine(comb, published, bi, own_rows, j.out);
     } else {
-        own.copy_from_slice(own_rows);
         // Stored before any count below: a source finishing meanwhile then finds them.
         *lock(&sched.pending[bi]) = Some(Pending {
-            bi,
-            acc: own,
+            acc: own_rows.to_vec(),
             out: j.out,
         });
     }
@@ -1838,9 +1829,9 @@ fn run_block_job<'a>(
         .chain(comb.blocks.dependents[bi].iter().map(|&k| k as usize))
     {
         if sched.remaining[k].fetch_sub(1, Ordering::AcqRel) == 1 {
-            let p = take(&sched.pending[k])
+            let mut p = take(&sched.pending[k])
                 .expect("a block stores its outputs before counting itself done");
-            sched.combine(comb, published, k, p);
+            sched.combine(comb, published, k, &mut p.acc, p.out);
         }
     }
     out.busy_secs = t_job.elapsed().as_secs_f64();
@@ -1871,9 +1862,16 @@ impl<'a> Schedule<'a> {
         }
     }
 
-    fn combine(&self, comb: &Combine, published: &[OnceLock<Spill<'a>>], k: usize, mut p: Pending) {
+    fn combine(
+        &self,
+        comb: &Combine,
+        published: &[OnceLock<Spill<'a>>],
+        k: usize,
+        acc: &mut [Acc],
+        mut out: GrainsOut,
+    ) {
         let tc = std::time::Instant::now();
-        let (found, bad) = combine_block(comb, &mut p, published);
+        let (found, bad) = combine_block(comb, k, acc, &mut out, published);
         *lock(&self.combined[k]) = Some((found, bad, tc.elapsed().as_secs_f64()));
     }
 }
@@ -1895,7 +1893,9 @@ fn take<T>(m: &Mutex<Option<T>>) -> Option<T> {
 /// first grain whose force or torque is not finite.
 fn combine_block<'a>(
     c: &Combine,
-    p: &mut Pending,
+    bi: usize,
+    acc: &mut [Acc],
+    o: &mut GrainsOut,
     published: &[OnceLock<Spill<'a>>],
 ) -> (Vec<CollisionInterval>, Option<usize>) {
     // Called only once every block whose spill reaches this one has published it.
@@ -1904,18 +1904,17 @@ fn combine_block<'a>(
             .get()
             .expect("a block is combined only after the blocks that spill into it")
     };
-    let o = &mut p.out;
-    let (bi, cand, wall_out, began) = (p.bi, o.cand, &*o.wall_out, &*o.began);
+    let (cand, wall_out, began) = (o.cand, &*o.wall_out, &*o.began);
     let (fc, tc, cc, lc) = (&mut *o.f, &mut *o.t, &mut *o.coll, &mut *o.last);
     let mut found = Vec::new();
-    let nbegan = pair_phase::add_spills(c.blocks, spill_of, bi, p.acc);
+    let nbegan = pair_phase::add_spills(c.blocks, spill_of, bi, acc);
     let k0 = c.blocks.range[bi].0;
     let len = fc.len();
     let (mass, radius) = (&c.mass[k0..k0 + len], &c.radius[k0..k0 + len]);
     // In passes over the block (in cache by now), each grain's additions in the same order
     // as one loop would make them: its sums plus gravity for all, which vectorises; then the
     // few wall contacts; then the checks and collision counters.
-    let mut finite = pair_phase::add_gravity(p.acc, fc, tc, (mass, radius, c.g));
+    let mut finite = pair_phase::add_gravity(acc, fc, tc, (mass, radius, c.g));
     for (cd, o) in cand.iter().zip(wall_out) {
         let l = cd.grain as usize - k0;
         let rk = radius[l];
