@@ -135,15 +135,26 @@ pub(crate) struct Blocks {
 impl Blocks {
     pub fn build(list: &HalfList, n: usize, block: usize) -> Self {
         use rayon::prelude::*;
-        // An even number of blocks of equal size, about `block` grains each: with the
-        // threads taking blocks in turn, two threads then get the same count (14 blocks of
-        // 3072 and one of 64 left one thread a whole block of work after the other's end).
+        // An even number of blocks of equal size, about `block` grains each, the last two
+        // split into quarters. The threads take blocks in turn, so they end at most a
+        // block apart: the small blocks at the end make that a quarter block. (14 blocks
+        // of 3072 and one of 64 had left one thread a whole block behind the other, and
+        // equal blocks half a block on average: 7 % of the phase on 2 threads.)
         let nb = n.div_ceil(block.max(1)).max(1);
         let nb = if nb > 1 { nb.next_multiple_of(2) } else { nb };
-        let range: Vec<(usize, usize)> = (0..nb)
-            .map(|k| (k * n / nb, (k + 1) * n / nb))
-            .filter(|&(g0, g1)| g1 > g0)
-            .collect();
+        let bounds = |k: usize, parts: usize| k * n / parts;
+        let mut range: Vec<(usize, usize)> = Vec::with_capacity(nb + 6);
+        for k in 0..nb {
+            let (g0, g1) = (bounds(k, nb), bounds(k + 1, nb));
+            if nb >= 4 && k + 2 >= nb {
+                for q in 0..4 {
+                    range.push((g0 + q * (g1 - g0) / 4, g0 + (q + 1) * (g1 - g0) / 4));
+                }
+            } else {
+                range.push((g0, g1));
+            }
+        }
+        range.retain(|&(g0, g1)| g1 > g0);
         // Per block: its distinct far partners, and each far slot's position among them.
         let per_block: Vec<(Vec<u32>, Vec<u32>)> = range
             .par_iter()
@@ -584,4 +595,56 @@ pub(crate) fn add_spills<'s>(
         }
     }
     nbegan
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A list where grain i pairs with i + 1 and i + 700 (where they exist).
+    fn chain(n: usize) -> HalfList {
+        let mut start = vec![0u32];
+        let mut nbr = Vec::new();
+        for i in 0..n {
+            for j in [i + 1, i + 700] {
+                if j < n {
+                    nbr.push(j as u32);
+                }
+            }
+            start.push(nbr.len() as u32);
+        }
+        HalfList { start, nbr }
+    }
+
+    #[test]
+    fn blocks_tile_the_grains_evenly_with_quarter_blocks_at_the_end() {
+        for (n, block, want) in [
+            (40000, 3072, 12 + 8),
+            (10000, 3072, 2 + 8),
+            (5000, 3072, 2),
+            (100, 3072, 1),
+            (64, 4, 14 + 8),
+            (7, 1, 7),
+        ] {
+            let b = Blocks::build(&chain(n), n, block);
+            assert_eq!(b.range.len(), want, "n {n} block {block}: {:?}", b.range);
+            assert_eq!(b.range[0].0, 0);
+            assert_eq!(b.range.last().unwrap().1, n);
+            for w in b.range.windows(2) {
+                assert_eq!(w[0].1, w[1].0, "contiguous");
+            }
+            assert!(b.range.iter().all(|&(g0, g1)| g1 > g0), "no empty block");
+            // Every slot whose partner lies beyond its block has a spill entry for it.
+            let l = chain(n);
+            for (bi, &(g0, g1)) in b.range.iter().enumerate() {
+                let tg = &b.target[b.spill_start[bi]..b.spill_start[bi + 1]];
+                for s in l.start[g0] as usize..l.start[g1] as usize {
+                    let j = l.nbr[s] as usize;
+                    if j >= g1 {
+                        assert_eq!(tg[b.spill_pos[s] as usize] as usize, j);
+                    }
+                }
+            }
+        }
+    }
 }
