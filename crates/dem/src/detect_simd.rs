@@ -219,10 +219,71 @@ pub(crate) unsafe fn load_batch(c: &Ctx, hot: &[Hot], b: &mut Batch, lanes: &Lan
             _mm512_storeu_pd(b.wsum[a].as_mut_ptr().add(k), ws);
             _mm512_storeu_pd(b.s[a].as_mut_ptr().add(k), s);
         }
+        let i4 = _mm256_add_epi32(s4, _mm256_set1_epi32(3));
+        _mm512_storeu_pd(
+            b.imp.as_mut_ptr().add(k),
+            _mm512_mask_i32gather_pd::<8>(z, m, i4, hp),
+        );
         _mm512_storeu_pd(b.ri.as_mut_ptr().add(k), ri);
         _mm512_storeu_pd(b.rj.as_mut_ptr().add(k), rj);
         _mm512_storeu_pd(b.mi.as_mut_ptr().add(k), mi);
         _mm512_storeu_pd(b.mj.as_mut_ptr().add(k), mj);
+        k += 8;
+    }
+}
+
+/// [`crate::pair_phase`]'s `store_hot` eight lanes at a time: the lanes' new s (three
+/// vectors) and impulse (the old one, read by [`load_batch`], plus fnorm dt) transposed
+/// into eight `Hot` rows of four f64, each stored to its slot with one store. Same
+/// operations per lane.
+///
+/// # Safety
+/// The CPU must have AVX-512 F; the batch was loaded by [`load_batch`] (its `imp` lanes
+/// are the slots' impulses). The stores are bounds-checked.
+#[target_feature(enable = "avx512f")]
+pub(crate) unsafe fn store_hot(hot: &mut [Hot], b: &Batch, lanes: &Lanes, dt: f64, update: bool) {
+    let n = b.n.min(BATCH);
+    // Rows (0, 2) and (4, 6) of the transpose, from the pairs (s0, s1) and (s2, impulse).
+    let idx_lo = _mm512_setr_epi64(0, 1, 8, 9, 2, 3, 10, 11);
+    let idx_hi = _mm512_setr_epi64(4, 5, 12, 13, 6, 7, 14, 15);
+    let dtv = _mm512_set1_pd(dt);
+    let mut k = 0;
+    while k < n {
+        let old = _mm512_loadu_pd(b.imp.as_ptr().add(k));
+        let imp = if update {
+            _mm512_add_pd(
+                old,
+                _mm512_mul_pd(_mm512_loadu_pd(b.fnorm.as_ptr().add(k)), dtv),
+            )
+        } else {
+            old
+        };
+        let ld = |a: &[f64; BATCH]| _mm512_loadu_pd(a.as_ptr().add(k));
+        let (s0, s1, s2) = (ld(&b.s[0]), ld(&b.s[1]), ld(&b.s[2]));
+        let t0 = _mm512_unpacklo_pd(s0, s1);
+        let t1 = _mm512_unpackhi_pd(s0, s1);
+        let t2 = _mm512_unpacklo_pd(s2, imp);
+        let t3 = _mm512_unpackhi_pd(s2, imp);
+        let r02 = _mm512_permutex2var_pd(t0, idx_lo, t2);
+        let r46 = _mm512_permutex2var_pd(t0, idx_hi, t2);
+        let r13 = _mm512_permutex2var_pd(t1, idx_lo, t3);
+        let r57 = _mm512_permutex2var_pd(t1, idx_hi, t3);
+        let lo = _mm512_castpd512_pd256;
+        let hi = |v: __m512d| _mm512_extractf64x4_pd::<1>(v);
+        let rows = [
+            lo(r02),
+            lo(r13),
+            hi(r02),
+            hi(r13),
+            lo(r46),
+            lo(r57),
+            hi(r46),
+            hi(r57),
+        ];
+        for (l, &row) in rows.iter().enumerate().take(n - k) {
+            let h = &mut hot[lanes.slot[k + l] as usize];
+            _mm256_storeu_pd(h as *mut Hot as *mut f64, row);
+        }
         k += 8;
     }
 }

@@ -40,6 +40,9 @@ pub struct Batch {
     pub wsum: [[f64; BATCH]; 3],
     /// Tangential history, read and written back.
     pub s: [[f64; BATCH]; 3],
+    /// The contact's impulse so far (read with s by the AVX-512 load of the pair phase, so
+    /// that its write-back need not read it again; the law does not use it).
+    pub imp: [f64; BATCH],
     // Outputs.
     /// R_i R_j / (R_i + R_j) and m_i m_j / (m_i + m_j) (inputs to
     /// [`Batch::evaluate_given`], which leaves them as they are).
@@ -94,6 +97,7 @@ impl Default for Batch {
             vr: [z; 3],
             wsum: [z; 3],
             s: [z; 3],
+            imp: z,
             r: z,
             delta: z,
             f: [z; 3],

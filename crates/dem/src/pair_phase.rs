@@ -29,7 +29,9 @@ use crate::vec3::{dot, is_finite, scale, sub, V3};
 
 /// The per-contact state read and written at every step: 32 bytes, two to a cache line.
 /// (The start step is read only when a contact begins or ends, and lives apart, so that the
-/// step streams a third less contact memory.)
+/// step streams a third less contact memory.) `repr(C)`: the vector paths read and write
+/// it as four f64 in this order.
+#[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub(crate) struct Hot {
     pub s: V3,
@@ -458,13 +460,7 @@ fn evaluate_and_apply(
         c.uniform,
         c.max_overlap * 2.0,
     );
-    for k in 0..b.n.min(BATCH) {
-        let h = &mut o.hot[lanes.slot[k] as usize];
-        h.s = [b.s[0][k], b.s[1][k], b.s[2][k]];
-        if c.update {
-            h.impulse += b.fnorm[k] * c.dt;
-        }
-    }
+    store_hot(c, o.hot, b, lanes);
     let (g0, g1) = (o.g0, o.g1);
     let n = b.n.min(BATCH);
     // The rare per-contact work first: checks of a contact's start, of overlaps, collision
@@ -512,6 +508,24 @@ fn evaluate_and_apply(
     }
     add_rows(o, b, lanes);
     b.n = 0;
+}
+
+/// Write each lane's new tangential history back to its slot, and add its normal impulse.
+fn store_hot(c: &Ctx, hot: &mut [Hot], b: &Batch, lanes: &Lanes) {
+    #[cfg(target_arch = "x86_64")]
+    if c.simd_ok && detect_simd::available() {
+        // SAFETY: the CPU has the features (checked on this line); the lanes' slots are the
+        // block's own, below `hot.len()` (as for `load_batch`).
+        unsafe { detect_simd::store_hot(hot, b, lanes, c.dt, c.update) };
+        return;
+    }
+    for k in 0..b.n.min(BATCH) {
+        let h = &mut hot[lanes.slot[k] as usize];
+        h.s = [b.s[0][k], b.s[1][k], b.s[2][k]];
+        if c.update {
+            h.impulse += b.fnorm[k] * c.dt;
+        }
+    }
 }
 
 /// Add each lane's force and n x F_t to its first grain's row, and its reaction to its
