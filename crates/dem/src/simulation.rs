@@ -79,7 +79,7 @@ const MIN_GRAINS_PER_THREAD: usize = 4000;
 /// blocks, smaller ones keep a block's sums in a faster cache and balance threads better:
 /// on the shared 40000-grain hopper 3072 measured about 3 % faster on 1 thread than 2048 and
 /// 4096, and no slower on 2. (The default of `set_block_grains`: blocks are about this size,
-/// an even number of equal ones.)
+/// an even number of equal ones, the last two split into quarters.)
 const BLOCK: usize = 3072;
 
 /// The speed limit of the candidates over the fastest grain not exempt from it: room for
@@ -573,7 +573,8 @@ impl Simulation {
     }
 
     /// About how many grains make a work block of the pair phase (default 3072; the grains
-    /// are split into an even number of equal blocks). Sums over a grain's contacts are
+    /// are split into an even number of equal blocks, the last two of them into quarters:
+    /// see `pair_phase::Blocks::build`). Sums over a grain's contacts are
     /// ordered by block, so results depend on it in the last bits, never on the thread
     /// count: a switch for tests (many small blocks exercise the schedule) and tuning. The
     /// next step rebuilds the lists.
