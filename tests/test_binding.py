@@ -482,6 +482,9 @@ def test_unstable_error_passes_the_engine_message() -> None:
 def test_ctrl_c_interrupts_a_long_run() -> None:
     sim = construct()
     sim.set_gravity([0.0, 0.0, 0.0])
+    # Python's own SIGINT handler for the test: a process started in the background by a
+    # non-interactive shell ignores SIGINT, and the run below would then never end.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGINT))
     timer.start()
     try:
@@ -489,6 +492,7 @@ def test_ctrl_c_interrupts_a_long_run() -> None:
             sim.run(10**10)
     finally:
         timer.cancel()
+        signal.signal(signal.SIGINT, previous)
     assert 0 < sim.step < 10**10
     assert sim.step % 1000 == 0, "interrupted between chunks, at a step boundary"
 
