@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 import threading
+import time
 from typing import Any
 
 import numpy as np
@@ -477,6 +478,23 @@ def test_unstable_error_passes_the_engine_message() -> None:
     assert msg.startswith("instability at step 0: grain id 1: overlaps grain id 2")
     assert "Reduce dt" in msg
     assert isinstance(e.value, RuntimeError)
+
+
+def test_timings_break_the_runs_down_by_phase() -> None:
+    sim, _ = make_pile(80, threads=2)
+    sim.set_min_grains_per_thread(0)
+    t0 = time.perf_counter()
+    sim.run(50)
+    sim.run(30)
+    wall = time.perf_counter() - t0
+    t = sim.timings
+    assert t["steps"] == 80
+    assert 0 <= t["builds"] < sim.n_builds  # (the builds of steps; n_builds counts setup too)
+    phases = ["integrate", "neighbor", "pairs", "gather", "walls"]
+    assert all(t[k] >= 0.0 for k in phases + ["force_idle"])
+    assert 0.0 < sum(t[k] for k in phases) <= wall
+    # Idle thread-seconds of 2 threads cannot exceed the force phase's thread-seconds.
+    assert t["force_idle"] <= 2.0 * (t["pairs"] + t["gather"] + t["walls"]) + 1e-9
 
 
 def test_ctrl_c_interrupts_a_long_run() -> None:

@@ -175,6 +175,11 @@ class Simulation:
     def n_builds(self) -> int:
         """Neighbor-list builds so far."""
     @property
+    def timings(self) -> dict[str, float]:
+        """Seconds per part of the step since construction (integrate, neighbor, pairs,
+        gather, walls, force_idle: idle thread-seconds in the force phase) and the counts
+        steps, builds, candidate_builds."""
+    @property
     def threads(self) -> int: ...
     @property
     def skin(self) -> float: ...

@@ -369,6 +369,34 @@ impl PySimulation {
         (p[0], p[1], p[2])
     }
 
+    /// Wall-clock seconds spent in each part of the step since the simulation was made, as
+    /// LAMMPS' timing breakdown (integrate, neighbor, pairs, gather, walls; force_idle is
+    /// the threads' idle thread-seconds in the force phase), and the counts steps, builds,
+    /// candidate_builds. For profiling: never affects results.
+    #[getter]
+    fn timings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let t = self.inner.timings();
+        let d = PyDict::new(py);
+        for (k, v) in [
+            ("integrate", t.integrate),
+            ("neighbor", t.neighbor),
+            ("pairs", t.pairs),
+            ("gather", t.gather),
+            ("walls", t.walls),
+            ("force_idle", t.force_idle),
+        ] {
+            d.set_item(k, v)?;
+        }
+        for (k, v) in [
+            ("steps", t.steps),
+            ("builds", t.builds),
+            ("candidate_builds", t.candidate_builds),
+        ] {
+            d.set_item(k, v)?;
+        }
+        Ok(d)
+    }
+
     /// The contact law (LAMMPS' parameterisation) as a dict kn, kt, gamma_n, gamma_t, mu.
     #[getter]
     fn law<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
