@@ -2,7 +2,8 @@
 //!
 //! [`run_in_turn`] runs a task on each item on the current rayon pool's threads. Each
 //! thread takes the next item from a shared counter (in item order), so threads that finish
-//! early take more; at the end the threads wait for each other spinning.
+//! early take more; at the end the threads wait for each other spinning. With more threads
+//! than cores, rayon's own split instead (waiting threads would hold cores others need).
 //!
 //! Why not a plain `par_iter`: rayon's split of an indexed iterator gave each thread a fixed
 //! half of the items, whose costs differ (the pair blocks by up to a block's time), and a
@@ -12,6 +13,16 @@
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
+
+/// Spins of a waiting worker before it yields its CPU at each look (a spin is one `pause`,
+/// some 40 ns on current x86 cores).
+const SPINS_BEFORE_YIELD: u32 = 2000;
+
+/// The CPUs this process may run on (looked up once).
+fn cores() -> usize {
+    static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |c| c.get()))
+}
 
 /// Adds one to its counter when dropped.
 struct CountOnDrop<'a>(&'a AtomicUsize);
@@ -36,6 +47,12 @@ where
     if workers == 1 {
         return items.into_iter().map(task).collect();
     }
+    // More threads than cores: threads waiting for each other would hold cores the others
+    // need (3 threads on this project's 2 cores measured 10 % slower taking items in turn
+    // than with rayon's own split), so rayon schedules.
+    if rayon::current_num_threads() > cores() {
+        return items.into_par_iter().map(&task).collect();
+    }
     let items: Vec<Mutex<Option<I>>> = items.into_iter().map(|i| Mutex::new(Some(i))).collect();
     // (Mutexes, not `OnceLock`s: those would need the results to be `Sync`.)
     let done: Vec<Mutex<Option<T>>> = (0..n).map(|_| Mutex::new(None)).collect();
@@ -58,8 +75,16 @@ where
             let r = task(item);
             *done[k].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
         }
+        // Spinning, for some tens of microseconds (about the wake-up it saves), then
+        // yielding the CPU at each look (another process may need the core).
+        let mut spins = 0u32;
         while finished.load(Ordering::Acquire) < n {
-            std::hint::spin_loop();
+            if spins < SPINS_BEFORE_YIELD {
+                spins += 1;
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
         }
     });
     done.into_iter()
@@ -77,21 +102,24 @@ mod tests {
 
     #[test]
     fn every_item_runs_once_and_results_keep_item_order() {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(3)
-            .build()
-            .unwrap();
-        let ran = AtomicUsize::new(0);
-        let out = pool.install(|| {
-            run_in_turn((0..100u64).collect(), |i| {
-                ran.fetch_add(1, Ordering::Relaxed);
-                i * i
-            })
-        });
-        assert_eq!(ran.load(Ordering::Relaxed), 100);
-        assert_eq!(out, (0..100u64).map(|i| i * i).collect::<Vec<_>>());
-        let none: Vec<u8> = pool.install(|| run_in_turn(Vec::<u8>::new(), |i| i));
-        assert!(none.is_empty());
+        // (Up to the cores, items in turn; beyond, rayon's split: both paths.)
+        for threads in [2, cores() + 1] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let ran = AtomicUsize::new(0);
+            let out = pool.install(|| {
+                run_in_turn((0..100u64).collect(), |i| {
+                    ran.fetch_add(1, Ordering::Relaxed);
+                    i * i
+                })
+            });
+            assert_eq!(ran.load(Ordering::Relaxed), 100);
+            assert_eq!(out, (0..100u64).map(|i| i * i).collect::<Vec<_>>());
+            let none: Vec<u8> = pool.install(|| run_in_turn(Vec::<u8>::new(), |i| i));
+            assert!(none.is_empty());
+        }
     }
 
     #[test]
