@@ -514,8 +514,9 @@ fn evaluate_and_apply(
 fn store_hot(c: &Ctx, hot: &mut [Hot], b: &Batch, lanes: &Lanes) {
     #[cfg(target_arch = "x86_64")]
     if c.simd_ok && detect_simd::available() {
-        // SAFETY: the CPU has the features (checked on this line); the lanes' slots are the
-        // block's own, below `hot.len()` (as for `load_batch`).
+        // SAFETY: the CPU has the features (checked on this line). Under the same test,
+        // `apply` loaded the batch with `detect_simd::load_batch`, which read the impulses
+        // this writes back; the stores are bounds-checked.
         unsafe { detect_simd::store_hot(hot, b, lanes, c.dt, c.update) };
         return;
     }

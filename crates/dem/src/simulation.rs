@@ -29,6 +29,7 @@ use crate::neighbor::{build_half_list, cell_order, HalfList};
 use crate::pair_phase::{self, Acc, Blocks, Hot, PairMem, Spill};
 use crate::space::SimBox;
 use crate::state::Particles;
+use crate::team::{lock, take};
 use crate::vec3::{add, dot, is_finite, scale, sub, V3};
 use crate::wall_phase;
 use crate::walls::Wall;
@@ -1816,23 +1817,20 @@ fn run_block_job<'a>(
         });
     }
     sc.rows = rows;
-    if !comb.fuse {
-        out.busy_secs = t_job.elapsed().as_secs_f64();
-        return out;
-    }
     // This block (unless combined above), and each later one its spill reaches, is combined
     // by the job that completes the last of what it waits for (its own job and its sources'
     // jobs: the count in `remaining`), right away, on the thread that finished it. (AcqRel:
-    // the combining thread sees every write of the jobs counted down before it.)
-    let own_count = (!now).then_some(bi);
-    for k in own_count
-        .into_iter()
-        .chain(comb.blocks.dependents[bi].iter().map(|&k| k as usize))
-    {
-        if sched.remaining[k].fetch_sub(1, Ordering::AcqRel) == 1 {
-            let mut p = take(&sched.pending[k])
-                .expect("a block stores its outputs before counting itself done");
-            sched.combine(comb, published, k, &mut p.acc, p.out);
+    // the combining thread sees every write of the jobs counted down before it.) Unfused,
+    // every block is combined after all jobs.
+    if comb.fuse {
+        let own_count = (!now).then_some(bi);
+        let dependents = comb.blocks.dependents[bi].iter().map(|&k| k as usize);
+        for k in own_count.into_iter().chain(dependents) {
+            if sched.remaining[k].fetch_sub(1, Ordering::AcqRel) == 1 {
+                let mut p = take(&sched.pending[k])
+                    .expect("a block stores its outputs before counting itself done");
+                sched.combine(comb, published, k, &mut p.acc, p.out);
+            }
         }
     }
     out.busy_secs = t_job.elapsed().as_secs_f64();
@@ -1875,16 +1873,6 @@ impl<'a> Schedule<'a> {
         let (found, bad) = combine_block(comb, k, acc, &mut out, published);
         *lock(&self.combined[k]) = Some((found, bad, tc.elapsed().as_secs_f64()));
     }
-}
-
-/// The lock of a slot of the schedule. (A thread that panicked while holding one is
-/// reported by rayon anyway; the slot's contents stay usable.)
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn take<T>(m: &Mutex<Option<T>>) -> Option<T> {
-    lock(m).take()
 }
 
 /// The combine of one block: each grain adds the spills of earlier blocks that reach it

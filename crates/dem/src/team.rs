@@ -24,6 +24,17 @@ fn cores() -> usize {
     *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |c| c.get()))
 }
 
+/// The lock of a slot shared by the workers. (A thread that panicked while holding one is
+/// reported by rayon anyway; the slot's contents stay usable.)
+pub(crate) fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Take the contents of a slot shared by the workers.
+pub(crate) fn take<T>(m: &Mutex<Option<T>>) -> Option<T> {
+    lock(m).take()
+}
+
 /// Adds one to its counter when dropped.
 struct CountOnDrop<'a>(&'a AtomicUsize);
 
@@ -67,13 +78,9 @@ where
             // Counted on drop: an item whose task panics still counts as finished, so
             // the other workers' wait below ends (and the panic propagates).
             let _count = CountOnDrop(&finished);
-            let item = items[k]
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .take()
-                .expect("each item is taken once");
+            let item = take(&items[k]).expect("each item is taken once");
             let r = task(item);
-            *done[k].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+            *lock(&done[k]) = Some(r);
         }
         // Spinning, for some tens of microseconds (about the wake-up it saves), then
         // yielding the CPU at each look (another process may need the core).
@@ -88,11 +95,7 @@ where
         }
     });
     done.into_iter()
-        .map(|r| {
-            r.into_inner()
-                .unwrap_or_else(|e| e.into_inner())
-                .expect("every item ran")
-        })
+        .map(|r| take(&r).expect("every item ran"))
         .collect()
 }
 
