@@ -83,6 +83,8 @@ impl LawParams {
 }
 
 /// Per-contact memory, kept for the contact's whole lifetime and keyed by stable ids.
+/// (`repr(C)`, 48 bytes: the AVX-512 wall path gathers `s` at f64 offsets 0-2 of six.)
+#[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ContactHist {
     /// Tangential elastic displacement s, in world frame (on the first body's side).
@@ -94,6 +96,8 @@ pub struct ContactHist {
     /// Whether the pair overlapped at the last force evaluation.
     pub touching: bool,
 }
+
+const _: () = assert!(std::mem::size_of::<ContactHist>() == 48);
 
 /// Geometry and kinematics of one contact, as seen from body i.
 #[derive(Debug, Clone, Copy)]

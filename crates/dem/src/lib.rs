@@ -17,7 +17,8 @@
 //! - [`history`]: carrying contact memory across rebuilds by stable ids;
 //! - [`walls`]: wall geometry and curvature convention;
 //! - `wall_phase`: a block's grain-wall contacts (geometry in vector lanes, the law in a
-//!   batch, corners and planes by `Wall::hit`);
+//!   batch, corners and planes by `Wall::hit`), with `wall_simd` (its AVX-512 gathers
+//!   and compression of the lanes);
 //! - [`integrate`]: velocity Verlet;
 //! - `pair_phase`: the grain-grain force pass by blocks (spills, deterministic sums), with
 //!   `detect_simd` (its AVX-512 overlap test and gathers);
@@ -41,6 +42,8 @@ mod team;
 mod test_rng;
 pub mod vec3;
 mod wall_phase;
+#[cfg(target_arch = "x86_64")]
+mod wall_simd;
 pub mod walls;
 
 pub use contact::{ContactHist, LawParams};

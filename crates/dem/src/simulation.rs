@@ -216,6 +216,8 @@ pub struct WallContact {
     pub f: V3,
 }
 
+/// `repr(C)`: the AVX-512 wall path gathers the three fields as u32 at offsets 0, 1, 2.
+#[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct WallCand {
     pub grain: u32,

@@ -1,9 +1,11 @@
 //! The grain-wall contacts of one block, candidate by candidate in candidate order.
 //!
-//! Two paths with bitwise the same results:
+//! Three paths with bitwise the same results:
 //! - [`wall_contacts_scalar`]: [`Wall::hit`] and [`hertz_history`] per candidate (the
 //!   reference, and the path of `Simulation::set_vector_overlap(false)`);
-//! - [`wall_contacts`]: the candidates in chunks of [`BATCH`]. The geometry of a candidate on
+//! - `wall_simd::wall_contacts` (CPUs with AVX-512, walls sharing one mu and curvature
+//!   convention): the chunked path below with its per-candidate work in vector lanes too;
+//! - [`wall_contacts_chunked`]: the candidates in chunks of [`BATCH`]. The geometry of a candidate on
 //!   a revolution wall (distance to its profile segment, the contact vector, R_eff) is
 //!   computed for the whole chunk in vector lanes; a candidate whose foot is a rim or lies
 //!   within a grain radius of a corner of the profile (where `Wall::hit`'s corner rules
@@ -52,6 +54,36 @@ struct Facet {
 pub(crate) struct FacetTable {
     first: Vec<usize>,
     facets: Vec<Facet>,
+    /// The same constants as arrays by global facet index (`first[slot] + facet`), for the
+    /// AVX-512 path's gathers (see `wall_simd`).
+    pub(crate) soa: FacetSoa,
+    /// `Some((mu, curvature code))` when every wall has the same friction coefficient and
+    /// every revolution wall the same curvature convention (0 flat, 1 Hertz, 2 LAMMPS'):
+    /// the AVX-512 path's law lanes then never need flushing for a change of mu, and its
+    /// geometry one convention.
+    pub(crate) shared: Option<(f64, u8)>,
+}
+
+/// [`Facet`]'s fields as arrays (see [`FacetTable::soa`]); `flags` holds bit 0 for a
+/// revolution facet, bit 1 for `lower`, bit 2 for `upper`.
+#[derive(Default)]
+pub(crate) struct FacetSoa {
+    pub first: Vec<i32>,
+    pub ax: Vec<f64>,
+    pub ay: Vec<f64>,
+    pub seg: [Vec<f64>; 4],
+    pub seglen: Vec<f64>,
+    pub cosphi: Vec<f64>,
+    pub flags: Vec<i32>,
+}
+
+/// The curvature code of a convention, as the `CURV` of [`geometry`].
+pub(crate) fn curvature_code(c: Curvature) -> u8 {
+    match c {
+        Curvature::Flat => 0,
+        Curvature::Hertz => 1,
+        Curvature::Lammps => 2,
+    }
 }
 
 impl FacetTable {
@@ -82,7 +114,41 @@ impl FacetTable {
                 }
             }
         }
-        Self { first, facets }
+        let mut soa = FacetSoa {
+            first: first.iter().map(|&f| f as i32).collect(),
+            ..FacetSoa::default()
+        };
+        for f in &facets {
+            soa.ax.push(f.ax);
+            soa.ay.push(f.ay);
+            for (q, &e) in f.a.iter().chain(&f.b).enumerate() {
+                soa.seg[q].push(e);
+            }
+            soa.seglen.push(f.seglen);
+            soa.cosphi.push(f.cosphi);
+            soa.flags
+                .push(f.revolution as i32 | (f.lower as i32) << 1 | (f.upper as i32) << 2);
+        }
+        let mu = walls.first().map(|(_, w)| w.mu);
+        let same_mu = walls
+            .iter()
+            .all(|(_, w)| Some(w.mu.to_bits()) == mu.map(f64::to_bits));
+        let mut curv = facets.iter().filter(|f| f.revolution).map(|f| f.curvature);
+        let first_curv = curv.next();
+        let same_curv = curv.all(|c| Some(c) == first_curv);
+        let fits = facets.len() < i32::MAX as usize;
+        let shared = match mu {
+            Some(mu) if same_mu && same_curv && fits => {
+                Some((mu, first_curv.map_or(0, curvature_code)))
+            }
+            _ => None,
+        };
+        Self {
+            first,
+            facets,
+            soa,
+            shared,
+        }
     }
 
     fn get(&self, slot: u32, facet: u32) -> &Facet {
@@ -92,30 +158,32 @@ impl FacetTable {
 
 /// Per-thread lanes of the geometry: inputs, then outputs.
 pub(crate) struct WallLanes {
-    px: [f64; BATCH],
-    py: [f64; BATCH],
-    pz: [f64; BATCH],
-    ri: [f64; BATCH],
-    ax: [f64; BATCH],
-    ay: [f64; BATCH],
+    pub(crate) px: [f64; BATCH],
+    pub(crate) py: [f64; BATCH],
+    pub(crate) pz: [f64; BATCH],
+    pub(crate) ri: [f64; BATCH],
+    pub(crate) ax: [f64; BATCH],
+    pub(crate) ay: [f64; BATCH],
     /// The segment's ends: r and z of a, r and z of b.
-    seg: [[f64; BATCH]; 4],
-    seglen: [f64; BATCH],
-    cosphi: [f64; BATCH],
-    lower: [bool; BATCH],
-    upper: [bool; BATCH],
+    pub(crate) seg: [[f64; BATCH]; 4],
+    pub(crate) seglen: [f64; BATCH],
+    pub(crate) cosphi: [f64; BATCH],
+    pub(crate) lower: [bool; BATCH],
+    pub(crate) upper: [bool; BATCH],
     /// Within reach of the segment (d < R), and within reach with an interior foot far from
     /// the segment's ends (the lanes whose contact the vector pass computes).
-    near: [bool; BATCH],
-    plain: [bool; BATCH],
-    del: [[f64; BATCH]; 3],
-    dist: [f64; BATCH],
-    reff: [f64; BATCH],
+    pub(crate) near: [bool; BATCH],
+    pub(crate) plain: [bool; BATCH],
+    pub(crate) del: [[f64; BATCH]; 3],
+    pub(crate) dist: [f64; BATCH],
+    pub(crate) reff: [f64; BATCH],
     /// Per law lane: the candidate (index in the block), whether it began, its signed
     /// distance.
-    cand: [u32; BATCH],
-    began: [bool; BATCH],
-    ldist: [f64; BATCH],
+    pub(crate) cand: [u32; BATCH],
+    pub(crate) began: [bool; BATCH],
+    pub(crate) ldist: [f64; BATCH],
+    /// Per law lane, its grain (the AVX-512 path's gathers).
+    pub(crate) grain: [u32; BATCH],
 }
 
 impl Default for WallLanes {
@@ -142,6 +210,7 @@ impl Default for WallLanes {
             cand: [0; BATCH],
             began: f,
             ldist: z,
+            grain: [0; BATCH],
         }
     }
 }
@@ -198,7 +267,7 @@ fn geometry_avx2<const CURV: u8>(g: &mut WallLanes, m: usize) {
     geometry_lanes::<CURV>(g, m);
 }
 
-fn geometry<const CURV: u8>(g: &mut WallLanes, m: usize) {
+pub(crate) fn geometry<const CURV: u8>(g: &mut WallLanes, m: usize) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
@@ -220,7 +289,7 @@ fn geometry<const CURV: u8>(g: &mut WallLanes, m: usize) {
 /// centre must be inside the wall (`dist > 0`) and the overlap `delta` within the limit.
 #[allow(clippy::too_many_arguments)]
 #[inline]
-fn check_wall_contact(
+pub(crate) fn check_wall_contact(
     c: &Ctx,
     rep: &mut PhaseReport,
     wid: u64,
@@ -248,7 +317,7 @@ fn check_wall_contact(
 
 /// A wall candidate in reach: a contact that begins now starts with no history. Returns
 /// whether it began.
-fn begin_wall_contact(h: &mut ContactHist, step: u64) -> bool {
+pub(crate) fn begin_wall_contact(h: &mut ContactHist, step: u64) -> bool {
     let began = !h.touching;
     if began {
         *h = ContactHist {
@@ -261,7 +330,7 @@ fn begin_wall_contact(h: &mut ContactHist, step: u64) -> bool {
 }
 
 /// A wall candidate out of reach: record the contact if it just ended, and clear it.
-fn clear_wall_contact(
+pub(crate) fn clear_wall_contact(
     c: &Ctx,
     rep: &mut PhaseReport,
     wid: u64,
@@ -284,8 +353,27 @@ fn clear_wall_contact(
     *o = ContactOut::default();
 }
 
-/// The block's wall contacts in chunks (see the module documentation).
+/// The block's wall contacts: by [`crate::wall_simd`] where it can run, else in chunks.
 pub(crate) fn wall_contacts(
+    c: &Ctx,
+    walls: &[(u64, Wall)],
+    table: &FacetTable,
+    cand: &[WallCand],
+    hist: &mut [ContactHist],
+    out: &mut [ContactOut],
+    sc: &mut Scratch,
+) -> PhaseReport {
+    #[cfg(target_arch = "x86_64")]
+    if out.len() == cand.len() && crate::wall_simd::usable(c, table, cand, hist) {
+        // SAFETY: `usable` holds and `out` has an entry per candidate (both checked on
+        // this line), which is what `wall_simd::wall_contacts` requires.
+        return unsafe { crate::wall_simd::wall_contacts(c, walls, table, cand, hist, out, sc) };
+    }
+    wall_contacts_chunked(c, walls, table, cand, hist, out, sc)
+}
+
+/// The block's wall contacts in chunks (see the module documentation).
+pub(crate) fn wall_contacts_chunked(
     c: &Ctx,
     walls: &[(u64, Wall)],
     table: &FacetTable,
@@ -508,25 +596,37 @@ mod tests {
     }
 
     #[test]
-    fn vector_path_is_bitwise_the_scalar_path() {
-        let plane = || Wall::plane([0.0, 0.0, -2.0], [0.0, 0.0, 1.0], 0.3).unwrap();
-        let cone = Wall::cone([0.0, 0.0], 3.0, 10.0, 0.0, 50.0, 0.4, Curvature::Hertz).unwrap();
-        for walls in [
-            vec![hopper(Curvature::Lammps)],
-            vec![hopper(Curvature::Hertz), plane()],
-            vec![hopper(Curvature::Flat), plane()],
-            vec![hopper(Curvature::Lammps), plane(), cone],
+    fn vector_paths_are_bitwise_the_scalar_path() {
+        let plane = |mu| Wall::plane([0.0, 0.0, -2.0], [0.0, 0.0, 1.0], mu).unwrap();
+        let cone = |mu| Wall::cone([0.0, 0.0], 3.0, 10.0, 0.0, 50.0, mu, Curvature::Hertz).unwrap();
+        // (Shared mu and curvature: the AVX-512 path runs where the CPU has it; otherwise
+        // only the chunked one.)
+        for (walls, shared) in [
+            (vec![hopper(Curvature::Lammps)], true),
+            (vec![hopper(Curvature::Hertz), plane(0.5)], true),
+            (vec![hopper(Curvature::Flat), plane(0.5)], true),
+            (vec![hopper(Curvature::Hertz), cone(0.5), plane(0.5)], true),
+            (vec![hopper(Curvature::Hertz), plane(0.3)], false),
+            (vec![hopper(Curvature::Flat), plane(0.3)], false),
+            (
+                vec![hopper(Curvature::Lammps), plane(0.3), cone(0.4)],
+                false,
+            ),
+            (vec![hopper(Curvature::Lammps), cone(0.5)], false),
         ] {
             let walls: Vec<(u64, Wall)> = walls
                 .into_iter()
                 .enumerate()
                 .map(|(i, w)| (i as u64 + 4, w))
                 .collect();
-            compare(&walls);
+            assert_eq!(FacetTable::new(&walls).shared.is_some(), shared);
+            for uniform in [false, true] {
+                compare(&walls, uniform);
+            }
         }
     }
 
-    fn compare(walls: &[(u64, Wall)]) {
+    fn compare(walls: &[(u64, Wall)], uniform: bool) {
         let mut g = Lcg(11);
         let n = 3000;
         let (mut x, mut v, mut w, mut radius, mut mass) = (vec![], vec![], vec![], vec![], vec![]);
@@ -544,14 +644,22 @@ mod tests {
             } else {
                 10.0
             };
-            let rr = 0.5 + 0.1 * (g.next() - 0.5);
+            let rr = if uniform {
+                0.5
+            } else {
+                0.5 + 0.1 * (g.next() - 0.5)
+            };
             let rho = rw - rr * (-0.2 + 1.7 * g.next());
             let phi = std::f64::consts::TAU * g.next();
             x.push([rho * phi.cos(), rho * phi.sin(), z]);
             v.push([g.next() - 0.5, g.next() - 0.5, g.next() - 0.5]);
             w.push([g.next() - 0.5, g.next() - 0.5, g.next() - 0.5]);
             radius.push(rr);
-            mass.push(0.52 * (1.0 + 0.1 * g.next()));
+            mass.push(if uniform {
+                0.52
+            } else {
+                0.52 * (1.0 + 0.1 * g.next())
+            });
             for (slot, (_, wall)) in walls.iter().enumerate() {
                 for facet in 0..wall.n_facets() {
                     if (k + slot) % 3 != 0 || slot == 0 {
@@ -580,7 +688,7 @@ mod tests {
                 omega: &w,
                 radius: &radius,
                 mass: &mass,
-                uniform: None,
+                uniform: uniform.then_some((0.5, 0.52)),
                 dt: 1e-4,
                 step: 7,
                 update,
@@ -599,33 +707,52 @@ mod tests {
                     h.start_step = 3;
                 }
             }
-            let (mut ha, mut hb) = (h0.clone(), h0);
-            let mut oa = vec![ContactOut::default(); cand.len()];
-            let mut ob = oa.clone();
             let table = FacetTable::new(walls);
             let mut sc = Scratch::default();
-            let ra = wall_contacts(&ctx, walls, &table, &cand, &mut ha, &mut oa, &mut sc);
+            let mut hb = h0.clone();
+            let mut ob = vec![ContactOut::default(); cand.len()];
             let rb = wall_contacts_scalar(&ctx, walls, &cand, &mut hb, &mut ob);
-            let mut touching = 0;
-            for q in 0..cand.len() {
-                assert_eq!(ha[q].touching, hb[q].touching, "candidate {q}");
-                touching += ha[q].touching as usize;
-                assert_eq!(bits3(ha[q].s), bits3(hb[q].s), "s of candidate {q}");
-                assert_eq!(ha[q].impulse.to_bits(), hb[q].impulse.to_bits());
-                assert_eq!(ha[q].start_step, hb[q].start_step);
-                assert_eq!(bits3(oa[q].f), bits3(ob[q].f), "f of candidate {q}");
-                assert_eq!(bits3(oa[q].tq), bits3(ob[q].tq), "tq of candidate {q}");
-                assert_eq!(oa[q].fnorm.to_bits(), ob[q].fnorm.to_bits());
+            // The dispatching path (AVX-512 where it can run), then the chunked one.
+            for chunked in [false, true] {
+                let mut ha = h0.clone();
+                let mut oa = vec![ContactOut::default(); cand.len()];
+                let ra = if chunked {
+                    wall_contacts_chunked(&ctx, walls, &table, &cand, &mut ha, &mut oa, &mut sc)
+                } else {
+                    wall_contacts(&ctx, walls, &table, &cand, &mut ha, &mut oa, &mut sc)
+                };
+                same(&cand, (&ha, &hb), (&oa, &ob), (&ra, &rb));
             }
-            assert!(touching > cand.len() / 8, "{touching} of {}", cand.len());
-            assert!(touching < cand.len(), "some candidates must miss");
-            assert_eq!(ra.ended.len(), rb.ended.len());
-            assert!(!ra.ended.is_empty());
-            assert_eq!(
-                ra.worst.as_ref().map(|w| (w.0.to_bits(), w.1, w.2.clone())),
-                rb.worst.as_ref().map(|w| (w.0.to_bits(), w.1, w.2.clone()))
-            );
-            assert!(ra.worst.is_some(), "some grains are beyond the wall");
         }
+    }
+
+    type Pair<'a, T> = (&'a T, &'a T);
+
+    fn same(
+        cand: &[WallCand],
+        (ha, hb): Pair<[ContactHist]>,
+        (oa, ob): Pair<[ContactOut]>,
+        (ra, rb): Pair<PhaseReport>,
+    ) {
+        let mut touching = 0;
+        for q in 0..cand.len() {
+            assert_eq!(ha[q].touching, hb[q].touching, "candidate {q}");
+            touching += ha[q].touching as usize;
+            assert_eq!(bits3(ha[q].s), bits3(hb[q].s), "s of candidate {q}");
+            assert_eq!(ha[q].impulse.to_bits(), hb[q].impulse.to_bits());
+            assert_eq!(ha[q].start_step, hb[q].start_step);
+            assert_eq!(bits3(oa[q].f), bits3(ob[q].f), "f of candidate {q}");
+            assert_eq!(bits3(oa[q].tq), bits3(ob[q].tq), "tq of candidate {q}");
+            assert_eq!(oa[q].fnorm.to_bits(), ob[q].fnorm.to_bits());
+        }
+        assert!(touching > cand.len() / 8, "{touching} of {}", cand.len());
+        assert!(touching < cand.len(), "some candidates must miss");
+        assert_eq!(ra.ended, rb.ended);
+        assert!(!ra.ended.is_empty());
+        assert_eq!(
+            ra.worst.as_ref().map(|w| (w.0.to_bits(), w.1, w.2.clone())),
+            rb.worst.as_ref().map(|w| (w.0.to_bits(), w.1, w.2.clone()))
+        );
+        assert!(ra.worst.is_some(), "some grains are beyond the wall");
     }
 }
