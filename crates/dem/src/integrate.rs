@@ -5,7 +5,6 @@
 use crate::state::{Particles, INERTIA_SPHERE};
 use crate::vec3::{dot, V3};
 use rayon::prelude::*;
-use std::iter::repeat;
 
 /// What the drift saw, for the step to act on.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -25,7 +24,7 @@ const CHUNK: usize = 4096;
 
 /// Constants of a drift pass.
 #[derive(Clone, Copy)]
-struct Drift {
+pub(crate) struct Drift {
     dt: f64,
     dtf: f64,
     dtfrot: f64,
@@ -72,30 +71,7 @@ pub fn initial_integrate_step(
     owed: bool,
     uniform: Option<(f64, f64)>,
 ) -> DriftReport {
-    let DriftChecks {
-        x_ref,
-        trigger,
-        vlim_sq,
-        plane,
-    } = checks;
-    let dtf = 0.5 * dt;
-    let dtfrot = dtf / INERTIA_SPHERE;
-    let k = Drift {
-        dt,
-        dtf,
-        dtfrot,
-        z0: plane.unwrap_or(f64::NEG_INFINITY),
-        trigger,
-        vlim_sq,
-        owed,
-        alike: uniform.map(|(r, m)| kick_coefficients(dtf, dtfrot, m, r)),
-    };
-    // Without reference positions for every grain, every grain counts as moved.
-    let (x_ref, unref) = match x_ref {
-        Some(r) if r.len() == p.x.len() => (Some(r), false),
-        Some(_) => (None, true),
-        None => (None, false),
-    };
+    let (k, x_ref, unref) = drift_constants(dt, &checks, owed, uniform, p.x.len());
     let mut passes = std::mem::take(&mut p.passes);
     // The chunks in turn (see `team`: this phase is short, and a thread left waiting at its
     // end fell asleep).
@@ -125,6 +101,55 @@ pub fn initial_integrate_step(
         moved: moved || unref,
         fast,
     }
+}
+
+/// The constants of a drift pass over `n` grains, the reference positions it tests against
+/// (if any), and whether every grain counts as moved (reference positions asked for, but
+/// not one per grain).
+pub(crate) fn drift_constants<'a>(
+    dt: f64,
+    checks: &DriftChecks<'a>,
+    owed: bool,
+    uniform: Option<(f64, f64)>,
+    n: usize,
+) -> (Drift, Option<&'a [V3]>, bool) {
+    let dtf = 0.5 * dt;
+    let dtfrot = dtf / INERTIA_SPHERE;
+    let k = Drift {
+        dt,
+        dtf,
+        dtfrot,
+        z0: checks.plane.unwrap_or(f64::NEG_INFINITY),
+        trigger: checks.trigger,
+        vlim_sq: checks.vlim_sq,
+        owed,
+        alike: uniform.map(|(r, m)| kick_coefficients(dtf, dtfrot, m, r)),
+    };
+    let (x_ref, unref) = match checks.x_ref {
+        Some(r) if r.len() == n => (Some(r), false),
+        Some(_) => (None, true),
+        None => (None, false),
+    };
+    (k, x_ref, unref)
+}
+
+/// The drift of one run of grains (`xr` their reference positions, if tested), as a
+/// pass's chunk: (crossings, moved, fast). The force phase runs it on each block's grains
+/// as soon as their forces are complete (see `simulation::combine_block`).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn drift_run(
+    k: Drift,
+    x: &mut [V3],
+    v: &mut [V3],
+    w: &mut [V3],
+    pass: &mut [u32],
+    f: &[V3],
+    t: &[V3],
+    m: &[f64],
+    r: &[f64],
+    xr: Option<&[V3]>,
+) -> (u64, bool, u64) {
+    drift_dispatch(k, x, v, w, pass, f, t, m, r, xr)
 }
 
 /// Run the drift of one chunk compiled for the widest vector unit the CPU has.
@@ -219,11 +244,75 @@ fn drift_chunk(
     let per_grain = per_grain.map(|(&m, &r)| kick_coefficients(k.dtf, k.dtfrot, m, r));
     let origin = std::iter::repeat(&ORIGIN);
     match (xr, k.alike) {
-        (Some(xr), Some(c)) => drift_grains::<true>(k, x, v, w, pass, (f, t), repeat(c), xr.iter()),
+        (Some(xr), Some(c)) => drift_alike::<true>(k, c, x, v, w, pass, (f, t), xr),
         (Some(xr), None) => drift_grains::<true>(k, x, v, w, pass, (f, t), per_grain, xr.iter()),
-        (None, Some(c)) => drift_grains::<false>(k, x, v, w, pass, (f, t), repeat(c), origin),
+        (None, Some(c)) => drift_alike::<false>(k, c, x, v, w, pass, (f, t), &[]),
         (None, None) => drift_grains::<false>(k, x, v, w, pass, (f, t), per_grain, origin),
     }
+}
+
+/// [`drift_grains`] for alike grains (kick coefficients `(dtfm, dtirot)` for all), with
+/// the same operations on each component in the same order: the kicks and the drift as
+/// loops over the components of a run of grains (the arrays flattened, so that each
+/// vector lane is a component), then the checks grain by grain (the heights before the
+/// drift kept aside for the crossing test). Grain by grain, the three-component updates
+/// had compiled to scalar code.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn drift_alike<const REF: bool>(
+    k: Drift,
+    (dtfm, dtirot): (f64, f64),
+    x: &mut [V3],
+    v: &mut [V3],
+    w: &mut [V3],
+    pass: &mut [u32],
+    (f, t): (&[V3], &[V3]),
+    xr: &[V3],
+) -> (u64, bool, u64) {
+    const RUN: usize = 256;
+    let n = x.len().min(v.len()).min(w.len()).min(pass.len());
+    let n = n.min(f.len()).min(t.len());
+    let n = if REF { n.min(xr.len()) } else { n };
+    let mut z_old = [0.0f64; RUN];
+    let (mut crossings, mut moved, mut fast) = (0u64, false, 0u64);
+    for a in (0..n).step_by(RUN) {
+        let b = (a + RUN).min(n);
+        let (x, v, w) = (&mut x[a..b], &mut v[a..b], &mut w[a..b]);
+        for (z, xg) in z_old.iter_mut().zip(x.iter()) {
+            *z = xg[2];
+        }
+        let (xf, vf) = (x.as_flattened_mut(), v.as_flattened_mut());
+        let ff = f[a..b].as_flattened();
+        for ((xq, vq), &fq) in xf.iter_mut().zip(vf.iter_mut()).zip(ff) {
+            let mut vv = *vq;
+            if k.owed {
+                vv += dtfm * fq;
+            }
+            vv += dtfm * fq;
+            *vq = vv;
+            *xq += k.dt * vv;
+        }
+        let (wf, tf) = (w.as_flattened_mut(), t[a..b].as_flattened());
+        for (wq, &tq) in wf.iter_mut().zip(tf) {
+            let mut ww = *wq;
+            if k.owed {
+                ww += dtirot * tq;
+            }
+            ww += dtirot * tq;
+            *wq = ww;
+        }
+        let it = x.iter().zip(v.iter()).zip(&mut pass[a..b]).zip(&z_old);
+        for (g, (((xg, vg), p), &zo)) in it.enumerate() {
+            let crossed = zo >= k.z0 && xg[2] < k.z0;
+            *p += crossed as u32;
+            crossings += crossed as u64;
+            if REF {
+                moved |= displaced_sq(xg, &xr[a + g]) > k.trigger;
+            }
+            fast += (dot(*vg, *vg) > k.vlim_sq) as u64;
+        }
+    }
+    (crossings, moved, fast)
 }
 
 const ORIGIN: V3 = [0.0; 3];

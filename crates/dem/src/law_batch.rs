@@ -9,8 +9,7 @@
 //! below and `tests/law_batch_props.rs` check it on random contacts, sliding ones included.
 
 use crate::contact::LawParams;
-use crate::pair_phase::Hot;
-use crate::vec3::{cross, V3};
+use crate::vec3::cross;
 
 /// Contacts per batch: enough to amortise the set-up of a batch, few enough that a batch
 /// (about 14 KiB) stays in the L1 cache between being filled and being applied.
@@ -163,83 +162,6 @@ impl Batch {
             }
         }
         evaluate_any(self, c);
-    }
-}
-
-/// Per-grain arrays that a batch reads its contacts' kinematics from.
-pub struct Grains<'a> {
-    pub v: &'a [V3],
-    pub omega: &'a [V3],
-    pub radius: &'a [f64],
-    pub mass: &'a [f64],
-    /// `Some((R, m))` when every grain has radius R and mass m (the radii and masses are
-    /// then not read per contact, and R_eff, m_eff not divided out per contact).
-    pub uniform: Option<(f64, f64)>,
-}
-
-impl Batch {
-    /// Fill the kinematic lanes (v_i - v_j, R_i w_i + R_j w_j, radii, masses) of the first
-    /// `n` contacts, grains `i[k]` and `j[k]`, and their history from `s[slot[k]]`.
-    pub(crate) fn load(
-        &mut self,
-        g: &Grains,
-        i: &[u32; BATCH],
-        j: &[u32; BATCH],
-        hist: &[Hot],
-        slot: &[u32; BATCH],
-    ) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                // SAFETY: compiled for AVX-512F, which the CPU has (checked on the line above).
-                unsafe { load_avx512(self, g, i, j, hist, slot) };
-                return;
-            }
-        }
-        load_lanes(self, g, i, j, hist, slot);
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn load_avx512(
-    b: &mut Batch,
-    g: &Grains,
-    i: &[u32; BATCH],
-    j: &[u32; BATCH],
-    hist: &[Hot],
-    slot: &[u32; BATCH],
-) {
-    load_lanes(b, g, i, j, hist, slot);
-}
-
-#[inline(always)]
-fn load_lanes(
-    b: &mut Batch,
-    g: &Grains,
-    i: &[u32; BATCH],
-    j: &[u32; BATCH],
-    hist: &[Hot],
-    slot: &[u32; BATCH],
-) {
-    let n = b.n.min(BATCH);
-    for k in 0..n {
-        let (i, j) = (i[k] as usize, j[k] as usize);
-        let (ri, rj, mi, mj) = match g.uniform {
-            Some((r, m)) => (r, r, m, m),
-            None => (g.radius[i], g.radius[j], g.mass[i], g.mass[j]),
-        };
-        let (vi, vj, wi, wj) = (g.v[i], g.v[j], g.omega[i], g.omega[j]);
-        let s = hist[slot[k] as usize].s;
-        for a in 0..3 {
-            b.vr[a][k] = vi[a] - vj[a];
-            b.wsum[a][k] = wi[a] * ri + wj[a] * rj;
-            b.s[a][k] = s[a];
-        }
-        b.ri[k] = ri;
-        b.rj[k] = rj;
-        b.mi[k] = mi;
-        b.mj[k] = mj;
     }
 }
 

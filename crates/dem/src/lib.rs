@@ -22,6 +22,8 @@
 //! - [`integrate`]: velocity Verlet;
 //! - `pair_phase`: the grain-grain force pass by blocks (spills, deterministic sums), with
 //!   `detect_simd` (its AVX-512 overlap test and gathers);
+//! - `shared`: the grain arrays the force pass reads everywhere while each block's
+//!   combine writes its own grains (the next step's drift);
 //! - [`simulation`]: one timestep, diagnostics, snapshots.
 
 pub mod contact;
@@ -34,6 +36,7 @@ pub mod integrate;
 pub mod law_batch;
 pub mod neighbor;
 mod pair_phase;
+mod shared;
 pub mod simulation;
 pub mod space;
 pub mod state;

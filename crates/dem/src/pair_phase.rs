@@ -21,8 +21,9 @@
 use crate::contact::{ContactHist, LawParams};
 #[cfg(target_arch = "x86_64")]
 use crate::detect_simd;
-use crate::law_batch::{Batch, Grains, BATCH};
+use crate::law_batch::{Batch, BATCH};
 use crate::neighbor::HalfList;
+use crate::shared::Shared;
 use crate::simulation::{EndedContact, PhaseReport};
 use crate::space::SimBox;
 use crate::vec3::{dot, is_finite, scale, sub, V3};
@@ -225,9 +226,11 @@ pub(crate) struct Ctx<'a> {
     /// The first grain of each slot of the list (`i` for the slots of grain i).
     pub owner: &'a [u32],
     pub id: &'a [u64],
-    pub x: &'a [V3],
-    pub v: &'a [V3],
-    pub omega: &'a [V3],
+    /// Positions, velocities and spins: read anywhere, written by the combines block by
+    /// block (see `shared`).
+    pub x: Shared<'a, V3>,
+    pub v: Shared<'a, V3>,
+    pub omega: Shared<'a, V3>,
     pub radius: &'a [f64],
     pub mass: &'a [f64],
     /// `Some((R, m))` when all grains have radius R and mass m.
@@ -335,14 +338,15 @@ fn run_block_scalar(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseReport
     let mut n = 0usize;
     // Local slices: the compiler then keeps their pointers in registers.
     let (start, nbr, x, radius) = (&list.start[..], &list.nbr[..], c.x, c.radius);
+    let x = |k: usize| x.get(k);
     let sbox = *c.sbox;
     for i in g0..g1 {
-        let xi = x[i];
+        let xi = x(i);
         let ri = radius[i];
         let (s0, s1) = (start[i] as usize, start[i + 1] as usize);
         for (slot, &j) in (s0..s1).zip(&nbr[s0..s1]) {
             let j = j as usize;
-            let del = sbox.delta(xi, x[j]);
+            let del = sbox.delta(xi, x(j));
             let rsq = dot(del, del);
             let radsum = ri + radius[j];
             let ls = slot - base;
@@ -406,7 +410,7 @@ pub(crate) fn transition(
                 impulse: o.hot[ls].impulse,
                 start_step: o.start[ls],
                 end_step: c.step,
-                position: sub(c.x[i], scale(del, 0.5)),
+                position: sub(c.x.get(i), scale(del, 0.5)),
             });
         }
         o.hot[ls] = Hot::default();
@@ -432,15 +436,31 @@ pub(crate) fn apply(
         unsafe { detect_simd::load_batch(c, o.hot, b, lanes) };
         return evaluate_and_apply(c, o, b, lanes, rep, kept);
     }
-    let g = Grains {
-        v: c.v,
-        omega: c.omega,
-        radius: c.radius,
-        mass: c.mass,
-        uniform: c.uniform,
-    };
-    b.load(&g, &lanes.i, &lanes.j, o.hot, &lanes.slot);
+    load_lanes(c, o.hot, b, lanes);
     evaluate_and_apply(c, o, b, lanes, rep, kept);
+}
+
+/// Fill the kinematic lanes of a batch, contact by contact (as `Batch::load`).
+fn load_lanes(c: &Ctx, hot: &[Hot], b: &mut Batch, lanes: &Lanes) {
+    for k in 0..b.n.min(BATCH) {
+        let (i, j) = (lanes.i[k] as usize, lanes.j[k] as usize);
+        let (ri, rj, mi, mj) = match c.uniform {
+            Some((r, m)) => (r, r, m, m),
+            None => (c.radius[i], c.radius[j], c.mass[i], c.mass[j]),
+        };
+        let (vi, vj, wi, wj) = (c.v.get(i), c.v.get(j), c.omega.get(i), c.omega.get(j));
+        let h = hot[lanes.slot[k] as usize];
+        for a in 0..3 {
+            b.vr[a][k] = vi[a] - vj[a];
+            b.wsum[a][k] = wi[a] * ri + wj[a] * rj;
+            b.s[a][k] = h.s[a];
+        }
+        b.imp[k] = h.impulse;
+        b.ri[k] = ri;
+        b.rj[k] = rj;
+        b.mi[k] = mi;
+        b.mj[k] = mj;
+    }
 }
 
 /// Evaluate a loaded batch and apply it in contact order.

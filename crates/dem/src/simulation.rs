@@ -15,7 +15,9 @@
 //!    and those of the earlier blocks that spill into it) (deterministic: no atomics in the
 //!    sums, no thread-dependent summation order);
 //! 4. half kick ([`integrate::final_integrate`]); inside a `run`, every step but the last
-//!    leaves it to the next step's pass 1, which applies it first (bitwise the same).
+//!    leaves it to the next step's pass 1, which applies it first (bitwise the same), and
+//!    which each block's combine runs on the block's grains right after their forces,
+//!    while they are in cache (no job left reads them then: see `shared`).
 //!
 //! Before the first step, forces are computed once without advancing the tangential history
 //! (LAMMPS' setup), so that both codes start alike from a data file.
@@ -25,8 +27,10 @@ use crate::contact_list;
 use crate::error::{out_of_range, DemError, Result};
 use crate::history::{PairRecord, WallRecord, WallStore};
 use crate::integrate;
+use crate::integrate::DriftReport;
 use crate::neighbor::{build_half_list, cell_order, HalfList};
 use crate::pair_phase::{self, Acc, Blocks, Hot, PairMem, Spill};
+use crate::shared::Shared;
 use crate::space::SimBox;
 use crate::state::Particles;
 use crate::team::{lock, take};
@@ -300,6 +304,18 @@ impl PhaseReport {
         self.ended.extend(other.ended);
         self
     }
+}
+
+/// The next step's drift as the force phase runs it (see `Simulation::compute_forces`):
+/// its checks, and once run, what it saw.
+#[derive(Debug, Clone, Copy)]
+struct NextDrift {
+    /// Test every grain's displacement from its place at the neighbor build.
+    test_all: bool,
+    trigger: f64,
+    vlim_sq: f64,
+    plane: Option<f64>,
+    report: DriftReport,
 }
 
 pub struct Simulation {
@@ -725,11 +741,13 @@ impl Simulation {
             if self.needs_setup {
                 self.setup()?;
             }
+            // Every step but the last runs the next one's drift in its force phase.
+            let mut drifted = None;
             for k in 0..nsteps {
                 let last = k + 1 == nsteps;
-                // A failed step returns before its closing kick either way: the state on
-                // error is the same as with unfused kicks (mid-step, as documented).
-                self.step_once(last, k > 0, !last)?;
+                // A failed step returns before its closing kick: the state on error is
+                // mid-step (as documented), some blocks' grains drifted a step further.
+                drifted = self.step_once(last, k > 0, !last, drifted)?;
             }
             Ok(())
         })
@@ -738,7 +756,7 @@ impl Simulation {
     /// Forces at the current state without advancing history (LAMMPS' setup).
     fn setup(&mut self) -> Result<()> {
         self.rebuild(true, true)?;
-        self.compute_forces(false, true)?;
+        self.compute_forces(false, true, None)?;
         self.needs_setup = false;
         Ok(())
     }
@@ -747,29 +765,37 @@ impl Simulation {
     /// `run`).
     /// `owed`: the previous step's closing half kick is still to be applied (it is fused
     /// into this step's drift); `defer`: leave this step's closing half kick to the next
-    /// step (every step of a `run` but its last, so that between runs the state is whole).
-    fn step_once(&mut self, keep: bool, owed: bool, defer: bool) -> Result<()> {
+    /// step (every step of a `run` but its last, so that between runs the state is whole):
+    /// the force phase then runs the next step's drift, returned for it as `drifted`.
+    fn step_once(
+        &mut self,
+        keep: bool,
+        owed: bool,
+        defer: bool,
+        drifted: Option<NextDrift>,
+    ) -> Result<Option<NextDrift>> {
         let dt = self.set.dt;
         let t0 = std::time::Instant::now();
         let trigger = 0.25 * self.set.skin * self.set.skin;
-        // Unless a grain breaks the speed limit in this drift, every grain but the exempt
-        // ones stays within `ref_gap + travel` of its place at the neighbor build. While that
-        // is well inside half the skin the drift need not read the reference positions:
-        // the exempt grains are tested here after it (all grains, if one broke the limit).
-        let bound = self.ref_gap + self.travel + self.vlim * dt;
-        let test_all = self.force_rebuild || bound.is_nan() || bound >= 0.49 * self.set.skin;
-        let drift = integrate::initial_integrate_step(
-            &mut self.p,
-            dt,
-            integrate::DriftChecks {
-                x_ref: test_all.then_some(&self.x_ref[..]),
-                trigger,
-                vlim_sq: self.vlim * self.vlim,
-                plane: self.flow_plane,
-            },
-            owed,
-            self.uniform,
-        );
+        let (drift, test_all) = match drifted {
+            Some(d) => (d.report, d.test_all),
+            None => {
+                let checks = self.next_drift(trigger);
+                let drift = integrate::initial_integrate_step(
+                    &mut self.p,
+                    dt,
+                    integrate::DriftChecks {
+                        x_ref: checks.test_all.then_some(&self.x_ref[..]),
+                        trigger,
+                        vlim_sq: checks.vlim_sq,
+                        plane: checks.plane,
+                    },
+                    owed,
+                    self.uniform,
+                );
+                (drift, checks.test_all)
+            }
+        };
         self.n_passed += drift.crossings;
         // Unless a grain broke the speed limit, none has moved farther than the limit times
         // the time since the candidates were built.
@@ -792,7 +818,8 @@ impl Simulation {
             self.timings.candidate_builds += 1;
         }
         let t2 = std::time::Instant::now();
-        self.compute_forces(true, keep)?;
+        let next = defer.then(|| self.next_drift(trigger));
+        let drifted = self.compute_forces(true, keep, next)?;
         let t3 = std::time::Instant::now();
         if !defer {
             integrate::final_integrate(&mut self.p, dt);
@@ -804,7 +831,24 @@ impl Simulation {
         tm.integrate += (t1 - t0).as_secs_f64() + (t4 - t3).as_secs_f64();
         tm.neighbor += (t2 - t1).as_secs_f64();
         tm.steps += 1;
-        Ok(())
+        Ok(drifted)
+    }
+
+    /// The checks of the next drift, as the state stands.
+    ///
+    /// Unless a grain breaks the speed limit in the drift, every grain but the exempt ones
+    /// stays within `ref_gap + travel` of its place at the neighbor build. While that is
+    /// well inside half the skin the drift need not read the reference positions: the
+    /// exempt grains are tested after it (all grains, if one broke the limit).
+    fn next_drift(&self, trigger: f64) -> NextDrift {
+        let bound = self.ref_gap + self.travel + self.vlim * self.set.dt;
+        NextDrift {
+            test_all: self.force_rebuild || bound.is_nan() || bound >= 0.49 * self.set.skin,
+            trigger,
+            vlim_sq: self.vlim * self.vlim,
+            plane: self.flow_plane,
+            report: DriftReport::default(),
+        }
     }
 
     /// The live contact memory as id-keyed records.
@@ -1122,7 +1166,16 @@ impl Simulation {
     }
 
     /// All forces and torques at the current positions and velocities.
-    fn compute_forces(&mut self, update: bool, keep: bool) -> Result<()> {
+    /// With `next`, each block's grains also take the next step's drift (the closing half
+    /// kick of this step, the opening one of the next, the drift, with these checks) as
+    /// soon as their forces are complete, while they are in cache; the drift's report is
+    /// returned.
+    fn compute_forces(
+        &mut self,
+        update: bool,
+        keep: bool,
+        next: Option<NextDrift>,
+    ) -> Result<Option<NextDrift>> {
         let dt = self.set.dt;
         let t_start = std::time::Instant::now();
         // The forces of a step belong to the step being completed; setup's to the current one.
@@ -1143,9 +1196,26 @@ impl Simulation {
             torque,
             collisions,
             last_collision,
+            passes,
             ..
         } = &mut self.p;
-        let (id, x, v, omega, radius, mass) = (&*id, &*x, &*v, &*omega, &*radius, &*mass);
+        let (id, radius, mass) = (&*id, &*radius, &*mass);
+        let n_x = x.len();
+        // (Written only by the combines, block by block: see `shared`.)
+        let (x, v, omega) = (
+            Shared::from_mut(x),
+            Shared::from_mut(v),
+            Shared::from_mut(omega),
+        );
+        let drift_next = next.map(|nd| {
+            let checks = integrate::DriftChecks {
+                x_ref: nd.test_all.then_some(&self.x_ref[..]),
+                trigger: nd.trigger,
+                vlim_sq: nd.vlim_sq,
+                plane: nd.plane,
+            };
+            integrate::drift_constants(dt, &checks, true, self.uniform, n_x)
+        });
 
         // Pair phase (see `pair_phase`): blocks of grains in parallel, each writing only its
         // own grains and its spill buffer.
@@ -1171,7 +1241,7 @@ impl Simulation {
             max_overlap,
             simd_ok: self.vector_overlap
                 && self.simd_ok
-                && x.len() == n_grains
+                && n_x == n_grains
                 && radius.len() == n_grains
                 && self.owner.len() == list.nbr.len(),
         };
@@ -1192,6 +1262,7 @@ impl Simulation {
             let mut c_rest: &mut [u32] = collisions;
             let mut b_rest: &mut [bool] = &mut self.began;
             let mut l_rest: &mut [u64] = last_collision;
+            let mut ps_rest: &mut [u32] = passes;
             let mut wh_rest: &mut [ContactHist] = &mut self.wall_hist;
             let mut wo_rest: &mut [ContactOut] = &mut self.wall_out;
             let mut a_rest: &mut [Acc] = &mut self.acc;
@@ -1208,6 +1279,8 @@ impl Simulation {
                 let (coll, cr) = std::mem::take(&mut c_rest).split_at_mut(g1 - g0);
                 let (began, br) = std::mem::take(&mut b_rest).split_at_mut(g1 - g0);
                 let (last, lr) = std::mem::take(&mut l_rest).split_at_mut(g1 - g0);
+                let (pass, psr) = std::mem::take(&mut ps_rest).split_at_mut(g1 - g0);
+                ps_rest = psr;
                 let (wh, whr) = std::mem::take(&mut wh_rest).split_at_mut(c1 - c0);
                 let (wo, wor) = std::mem::take(&mut wo_rest).split_at_mut(c1 - c0);
                 (
@@ -1235,6 +1308,7 @@ impl Simulation {
                         coll,
                         began,
                         last,
+                        pass,
                         cand: &cand[c0..c1],
                         wall_out: wo,
                     },
@@ -1252,6 +1326,13 @@ impl Simulation {
             step,
             want_intervals: self.record_intervals && update,
             fuse: self.fuse_combine,
+            drift: drift_next.map(|(k, x_ref, _)| BlockDrift {
+                k,
+                x,
+                v,
+                omega,
+                x_ref,
+            }),
         };
         let walls = &self.walls;
         // The walls' facet constants, once per evaluation (a few values per wall).
@@ -1301,9 +1382,18 @@ impl Simulation {
             wall_secs += r.wall_secs;
             busy_secs += r.busy_secs;
         }
+        let unref = drift_next.is_some_and(|d| d.2);
+        let mut drift = next.map(|nd| NextDrift {
+            report: DriftReport {
+                moved: unref,
+                ..DriftReport::default()
+            },
+            ..nd
+        });
+        let mut drift_secs = 0.0;
         for c in sched.combined {
             // In block order, as the blocks' grains: the first bad grain is the one reported.
-            let (f, bad, secs) = c
+            let (f, bad, secs, d) = c
                 .into_inner()
                 .unwrap_or_else(|e| e.into_inner())
                 .expect("every block was combined");
@@ -1312,6 +1402,13 @@ impl Simulation {
             }
             found.extend(f);
             nonfinite = nonfinite.or(bad);
+            if let (Some(nd), Some((crossings, moved, fast, secs))) = (drift.as_mut(), d) {
+                let r = &mut nd.report;
+                r.crossings += crossings;
+                r.moved |= moved;
+                r.fast += fast;
+                drift_secs += secs;
+            }
         }
         if comb.want_intervals {
             self.intervals.extend(found);
@@ -1326,7 +1423,10 @@ impl Simulation {
         if threads > 1.0 {
             self.timings.force_idle += (section * threads - busy_secs).max(0.0);
         }
-        self.timings.gather += (t_combine - t_pairs).as_secs_f64() + fused_secs / threads;
+        // (The drifts ran inside the combines: theirs is the integrator's time.)
+        self.timings.gather +=
+            ((t_combine - t_pairs).as_secs_f64() + (fused_secs - drift_secs) / threads).max(0.0);
+        self.timings.integrate += drift_secs / threads;
         let report = report.merge(wall_report);
         if record {
             self.ended.extend(report.ended);
@@ -1337,7 +1437,7 @@ impl Simulation {
         if let Some(k) = nonfinite {
             return Err(self.unstable(k, "its force or torque is not finite".into()));
         }
-        Ok(())
+        Ok(drift)
     }
 
     fn unstable(&self, k: usize, what: String) -> DemError {
@@ -1622,7 +1722,7 @@ impl Simulation {
         let saved_t = self.p.torque.clone();
         let saved_mem = self.pair_mem.clone();
         let saved_wall = self.wall_hist.clone();
-        let _ = self.compute_forces(false, true);
+        let _ = self.compute_forces(false, true, None);
         self.pair_mem = saved_mem;
         self.wall_hist = saved_wall;
         self.p.force = saved_f;
@@ -1686,6 +1786,19 @@ struct Combine<'a> {
     want_intervals: bool,
     /// Combine a block inside the jobs, once it and its sources are done (else all after).
     fuse: bool,
+    /// The next step's drift, run by each combine on its block's grains.
+    drift: Option<BlockDrift<'a>>,
+}
+
+/// What the combines need for the next step's drift: its constants, the grains' positions,
+/// velocities and spins (each combine writes its block's: see `Shared::block_mut`), and the
+/// positions to test the displacement against.
+struct BlockDrift<'a> {
+    k: integrate::Drift,
+    x: Shared<'a, V3>,
+    v: Shared<'a, V3>,
+    omega: Shared<'a, V3>,
+    x_ref: Option<&'a [V3]>,
 }
 
 /// One block's share of the step: its pair slots' memory, its rows of sums and spill
@@ -1712,6 +1825,8 @@ struct GrainsOut<'a> {
     coll: &'a mut [u32],
     began: &'a mut [bool],
     last: &'a mut [u64],
+    /// The flow-plane crossings of the block's grains (the drift counts them).
+    pass: &'a mut [u32],
     cand: &'a [WallCand],
     wall_out: &'a mut [ContactOut],
 }
@@ -1849,7 +1964,13 @@ struct Schedule<'a> {
 
 /// A block's combine's outcome: its collision intervals, its first non-finite grain, and
 /// the time it took.
-type Combined = (Vec<CollisionInterval>, Option<usize>, f64);
+/// and, with the next step's drift, its (crossings, moved, fast) and time.
+type Combined = (
+    Vec<CollisionInterval>,
+    Option<usize>,
+    f64,
+    Option<(u64, bool, u64, f64)>,
+);
 
 impl<'a> Schedule<'a> {
     fn new(blocks: &Blocks) -> Self {
@@ -1873,7 +1994,30 @@ impl<'a> Schedule<'a> {
     ) {
         let tc = std::time::Instant::now();
         let (found, bad) = combine_block(comb, k, acc, &mut out, published);
-        *lock(&self.combined[k]) = Some((found, bad, tc.elapsed().as_secs_f64()));
+        let drift = comb.drift.as_ref().map(|d| {
+            let td = std::time::Instant::now();
+            let (g0, g1) = comb.blocks.range[k];
+            // SAFETY: this is block k's combine, which runs once, after every job that reads
+            // its grains' positions, velocities or spins has finished: its own job and its
+            // sources' jobs (the blocks whose lists reach its grains; no later block's list
+            // does, partners being above their grain), all counted down in `remaining`
+            // (acquire-release) before the combine starts, or all jobs finished (unfused).
+            // No other combine touches these grains; `x`, `v`, `omega` come from
+            // `Shared::from_mut`.
+            let (x, v, w) = unsafe {
+                (
+                    d.x.block_mut(g0, g1),
+                    d.v.block_mut(g0, g1),
+                    d.omega.block_mut(g0, g1),
+                )
+            };
+            let xr = d.x_ref.map(|r| &r[g0..g1]);
+            let (m, r) = (&comb.mass[g0..g1], &comb.radius[g0..g1]);
+            let (c, moved, fast) =
+                integrate::drift_run(d.k, x, v, w, out.pass, out.f, out.t, m, r, xr);
+            (c, moved, fast, td.elapsed().as_secs_f64())
+        });
+        *lock(&self.combined[k]) = Some((found, bad, tc.elapsed().as_secs_f64(), drift));
     }
 }
 

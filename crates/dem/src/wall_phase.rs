@@ -346,7 +346,7 @@ pub(crate) fn clear_wall_contact(
             impulse: h.impulse,
             start_step: h.start_step,
             end_step: c.step,
-            position: c.x[k],
+            position: c.x.get(k),
         });
     }
     *h = ContactHist::default();
@@ -443,7 +443,7 @@ pub(crate) fn wall_contacts_chunked(
         let mut mixed = false;
         for (l, cd) in cand[c0..c1].iter().enumerate() {
             let k = cd.grain as usize;
-            let x = c.x[k];
+            let x = c.x.get(k);
             let fc = table.get(cd.slot, cd.facet);
             g.px[l] = x[0];
             g.py[l] = x[1];
@@ -476,7 +476,7 @@ pub(crate) fn wall_contacts_chunked(
             let ri = c.radius[k];
             let fc = table.get(cd.slot, cd.facet);
             let hit = if !fc.revolution || mixed || (g.near[l] && !g.plain[l]) {
-                wall.hit(cd.facet, c.x[k], ri, ri)
+                wall.hit(cd.facet, c.x.get(k), ri, ri)
             } else if g.plain[l] {
                 Some(WallHit {
                     facet: cd.facet,
@@ -499,7 +499,7 @@ pub(crate) fn wall_contacts_chunked(
                     mu = wall.mu;
                     let q = n;
                     let del = hit.del;
-                    let (v, w) = (c.v[k], scale(c.omega[k], ri));
+                    let (v, w) = (c.v.get(k), scale(c.omega.get(k), ri));
                     for a in 0..3 {
                         b.del[a][q] = del[a];
                         b.vr[a][q] = v[a];
@@ -545,7 +545,7 @@ pub(crate) fn wall_contacts_scalar(
         let k = cd.grain as usize;
         let (wid, wall) = &walls[cd.slot as usize];
         let ri = c.radius[k];
-        match wall.hit(cd.facet, c.x[k], ri, ri) {
+        match wall.hit(cd.facet, c.x.get(k), ri, ri) {
             Some(hit) => {
                 let began = begin_wall_contact(h, step);
                 let rsq = dot(hit.del, hit.del);
@@ -557,8 +557,8 @@ pub(crate) fn wall_contacts_scalar(
                     r,
                     delta,
                     reff: hit.reff,
-                    vr: c.v[k],
-                    wsum: scale(c.omega[k], ri),
+                    vr: c.v.get(k),
+                    wsum: scale(c.omega.get(k), ri),
                     meff: c.mass[k],
                     mu: wall.mu,
                 };
@@ -582,6 +582,7 @@ mod tests {
     use super::*;
     use crate::contact::LawParams;
     use crate::neighbor::HalfList;
+    use crate::shared::Shared;
     use crate::space::SimBox;
     use crate::vec3::V3;
 
@@ -683,9 +684,9 @@ mod tests {
                 list: &list,
                 owner: &[],
                 id: &id,
-                x: &x,
-                v: &v,
-                omega: &w,
+                x: Shared::from_ref(&x),
+                v: Shared::from_ref(&v),
+                omega: Shared::from_ref(&w),
                 radius: &radius,
                 mass: &mass,
                 uniform: uniform.then_some((0.5, 0.52)),

@@ -235,7 +235,7 @@ pub(crate) unsafe fn wall_contacts(
                     let is_rev = matches!(wall.shape, WallShape::Revolution { .. });
                     let lane = k + l;
                     let hit = if !sound[q] || !is_rev || (g.near[lane] && !g.plain[lane]) {
-                        wall.hit(cd.facet, c.x[kg], ri, ri)
+                        wall.hit(cd.facet, c.x.get(kg), ri, ri)
                     } else if g.plain[lane] {
                         Some(WallHit {
                             facet: cd.facet,

@@ -217,6 +217,10 @@ fn many_small_blocks_agree_bitwise_on_one_two_and_three_threads() {
 /// A periodic box of alike grains (the batch law's uniform path), dense enough for contacts
 /// across every periodic face.
 fn periodic_alike() -> Simulation {
+    periodic_alike_on(1)
+}
+
+fn periodic_alike_on(threads: usize) -> Simulation {
     let mut rng = SplitMix::new(77);
     let l = 9.0;
     let mut grains = Vec::new();
@@ -235,12 +239,13 @@ fn periodic_alike() -> Simulation {
         }
     }
     let sbox = SimBox::new([0.0; 3], [l; 3], [true; 3]).unwrap();
-    sim(
-        &grains,
-        sbox,
-        LawParams::default(),
-        settings(1e-4, 0.1, [0.0; 3]),
-    )
+    let set = dem::Settings {
+        threads,
+        ..settings(1e-4, 0.1, [0.0; 3])
+    };
+    let mut s = sim(&grains, sbox, LawParams::default(), set);
+    s.set_min_grains_per_thread(0);
+    s
 }
 
 #[test]
@@ -270,6 +275,46 @@ fn vector_and_scalar_overlap_tests_agree_bitwise() {
             bits(&fb),
             "{name}: vector and scalar paths differ"
         );
+    }
+}
+
+#[test]
+fn a_run_of_many_steps_is_bitwise_those_steps_run_one_by_one() {
+    // Within a run, each step's force phase also runs the next step's drift, block by
+    // block (a run's last step does not): 150 steps in one run must be 150 runs of one
+    // step, flow-plane crossings included, for alike grains (the drift by components) and
+    // polydisperse ones (grain by grain), on one and two threads.
+    for (name, make) in [
+        ("poured, polydisperse", poured as fn(usize) -> Simulation),
+        ("periodic, alike", periodic_alike_on),
+    ] {
+        // Just below the first grain: its layer's grains moving down cross.
+        let plane = make(1).particles().x[0][2] - 0.005;
+        let mut runs = Vec::new();
+        for (threads, one_by_one) in [(1, true), (1, false), (2, false)] {
+            let mut s = make(threads);
+            // (Small blocks: several per thread, combined by either thread.)
+            s.set_block_grains(100).unwrap();
+            s.set_flow_plane(Some(plane)).unwrap();
+            if one_by_one {
+                for _ in 0..150 {
+                    s.run(1).unwrap();
+                }
+            } else {
+                s.run(150).unwrap();
+            }
+            let p = s.particles();
+            runs.push((
+                bits(&fingerprint(&s)),
+                p.passes.clone(),
+                s.n_passed(),
+                p.collisions.clone(),
+            ));
+        }
+        eprintln!("{name}: {} crossings of the plane", runs[0].2);
+        assert!(runs[0].2 > 0, "{name}: grains must cross the plane");
+        assert_eq!(runs[0], runs[1], "{name}: one run and step by step differ");
+        assert_eq!(runs[1], runs[2], "{name}: one and two threads differ");
     }
 }
 
