@@ -88,13 +88,16 @@ pub fn initial_integrate_step(
                     .enumerate(),
             )
             .collect();
-    let (crossings, moved, fast) =
-        crate::team::run_in_turn(chunks, |((((x, v), w), pass), (c, ((f, t), (m, r))))| {
+    let (crossings, moved, fast) = crate::team::run_in_turn(
+        chunks,
+        |_| 1,
+        |((((x, v), w), pass), (c, ((f, t), (m, r))))| {
             let xr = x_ref.map(|r| &r[c * CHUNK..c * CHUNK + x.len()]);
             drift_dispatch(k, x, v, w, pass, f, t, m, r, xr)
-        })
-        .into_iter()
-        .fold((0, false, 0), |a, b| (a.0 + b.0, a.1 || b.1, a.2 + b.2));
+        },
+    )
+    .into_iter()
+    .fold((0, false, 0), |a, b| (a.0 + b.0, a.1 || b.1, a.2 + b.2));
     p.passes = passes;
     DriftReport {
         crossings,

@@ -1339,7 +1339,10 @@ impl Simulation {
         let table = &wall_phase::FacetTable::new(walls);
         let sched = Schedule::new(&self.blocks);
         // The threads take the jobs in block order, in turn (see `team`).
-        let results: Vec<BlockResult> = crate::team::run_in_turn(jobs, |j| {
+        // (Weighed by their grains: each thread's run of blocks about an equal share.)
+        let ranges = &self.blocks.range;
+        let weight = |k: usize| ranges[k].1 - ranges[k].0;
+        let results: Vec<BlockResult> = crate::team::run_in_turn(jobs, weight, |j| {
             // One scratch per worker thread for the life of the thread: made per job
             // batch, its allocation and zeroing were measurable, and on 2 threads they
             // contended in the allocator.
