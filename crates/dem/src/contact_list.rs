@@ -75,20 +75,25 @@ pub(crate) fn build(
     spare: Vec<Hot>,
 ) -> Candidates {
     let n = verlet.start.len().saturating_sub(1);
-    // The old candidates' Verlet slots (ascending), each job finding its own by a merge
-    // with the Verlet slots it walks (no map per Verlet slot to build first, one thread).
+    // Per Verlet slot: its old candidate slot, flagged if it touched (or NONE).
     let empty = PairMem::default();
-    let (old_vslot, old_mem) = match old {
-        Some((vslot, mem)) if vslot.len() == mem.len() && mem.touch.len() == mem.len() => {
+    let (map, old_mem) = match old {
+        Some((vslot, mem)) if vslot.len() == mem.len() => {
             assert!(
                 vslot.len() < NONE as usize,
                 "more than 2^31 contact candidates"
             );
-            (vslot, mem)
+            let mut map = vec![NONE; verlet.nbr.len()];
+            for (k, (&vs, &t)) in vslot.iter().zip(&mem.touch).enumerate() {
+                if let Some(m) = map.get_mut(vs as usize) {
+                    *m = k as u32 | if t { TOUCHED } else { 0 };
+                }
+            }
+            (map, mem)
         }
         _ => (Vec::new(), &empty),
     };
-    let ov = &old_vslot[..];
+    let carry = map.len() == verlet.nbr.len();
     let no_exempt = vec![false; if exempt.len() == n { 0 } else { n }];
     let exempt = if exempt.len() == n {
         exempt
@@ -111,24 +116,12 @@ pub(crate) fn build(
                 had: vec![NONE; v1 - v0 + 1],
             };
             let mut k = 0;
-            // The first old candidate at or after this job's first Verlet slot.
-            let mut cur = ov.partition_point(|&s| (s as usize) < v0);
             for i in g0..g1 {
                 let k_i = k;
                 let (s0, s1) = (verlet.start[i] as usize, verlet.start[i + 1] as usize);
                 let (xi, ri, ei) = (x[i], radius[i], exempt[i]);
                 for (vs, &j) in (s0..s1).zip(&verlet.nbr[s0..s1]) {
-                    // (Old slots are Verlet slots, ascending: the cursor meets each.)
-                    while ov.get(cur).is_some_and(|&s| (s as usize) < vs) {
-                        cur += 1;
-                    }
-                    let hit = ov.get(cur) == Some(&(vs as u32));
-                    let m = if hit {
-                        cur as u32 | if old_mem.touch[cur] { TOUCHED } else { 0 }
-                    } else {
-                        NONE
-                    };
-                    cur += hit as usize;
+                    let m = if carry { map[vs] } else { NONE };
                     let d = sbox.delta(xi, x[j as usize]);
                     let reach = ri + radius[j as usize] + margin;
                     let keep =
@@ -146,7 +139,7 @@ pub(crate) fn build(
             p
         })
         .collect();
-    drop(old_vslot);
+    drop(map);
     let mut start = Vec::with_capacity(n + 1);
     start.push(0u32);
     let mut at = 0u32;
@@ -155,10 +148,9 @@ pub(crate) fn build(
         start.push(at);
     }
     let total = at as usize;
-    // (Zeroed in parallel: a tenth of the build on one thread, in the spare buffer.)
     let mut hot = spare;
     hot.clear();
-    hot.par_extend(rayon::iter::repeat_n(Hot::default(), total));
+    hot.resize(total, Hot::default());
     let mut out = Candidates {
         list: HalfList {
             start,
