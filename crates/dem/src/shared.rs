@@ -47,7 +47,13 @@ impl<'a, T: Copy> Shared<'a, T> {
     }
 
     /// Reads, and writes by [`Shared::block_mut`]; the array is borrowed for `'a`.
-    pub(crate) fn from_mut(s: &'a mut [T]) -> Self {
+    ///
+    /// # Safety
+    /// While any copy of the result lives, no element may be read ([`Shared::get`], or
+    /// through [`Shared::as_ptr`]) while [`Shared::block_mut`]'s slice that holds it lives:
+    /// the caller's schedule must order every read of a block's elements before the write
+    /// of that block (the force phase: see `simulation::Schedule`).
+    pub(crate) unsafe fn from_mut(s: &'a mut [T]) -> Self {
         Self {
             ptr: s.as_mut_ptr(),
             len: s.len(),
@@ -69,8 +75,9 @@ impl<'a, T: Copy> Shared<'a, T> {
     pub(crate) fn get(&self, k: usize) -> T {
         assert!(k < self.len, "index {k} beyond {} grains", self.len);
         // SAFETY: in bounds (checked above); the pointer is valid for `'a` (made from a
-        // borrow of the array for `'a`). No write of element k runs at the same time: the
-        // schedule writes a block only once no job that reads it is left (`block_mut`).
+        // borrow of the array for `'a`). No write of element k runs at the same time: a
+        // writable `Shared` is made only under `from_mut`'s contract (the schedule writes
+        // a block only once no job that reads it is left).
         unsafe { self.ptr.add(k).read() }
     }
 

@@ -1202,11 +1202,17 @@ impl Simulation {
         let (id, radius, mass) = (&*id, &*radius, &*mass);
         let n_x = x.len();
         // (Written only by the combines, block by block: see `shared`.)
-        let (x, v, omega) = (
-            Shared::from_mut(x),
-            Shared::from_mut(v),
-            Shared::from_mut(omega),
-        );
+        // SAFETY: a block's grains are written only by its combine's drift, which runs
+        // after every job that reads them has finished (its own and its sources', counted
+        // down in `Schedule::remaining`, or all jobs when combines are not fused); the
+        // reads after the phase come after every combine.
+        let (x, v, omega) = unsafe {
+            (
+                Shared::from_mut(x),
+                Shared::from_mut(v),
+                Shared::from_mut(omega),
+            )
+        };
         let drift_next = next.map(|nd| {
             let checks = integrate::DriftChecks {
                 x_ref: nd.test_all.then_some(&self.x_ref[..]),
