@@ -73,8 +73,8 @@ pub fn initial_integrate_step(
 ) -> DriftReport {
     let (k, x_ref, unref) = drift_constants(dt, &checks, owed, uniform, p.x.len());
     let mut passes = std::mem::take(&mut p.passes);
-    // The chunks in turn (see `team`: this phase is short, and a thread left waiting at its
-    // end fell asleep).
+    // The chunks by `team` (this phase is short, and a thread left waiting at its end by
+    // rayon's split fell asleep).
     let chunks: Vec<_> =
         p.x.chunks_mut(CHUNK)
             .zip(p.v.chunks_mut(CHUNK))

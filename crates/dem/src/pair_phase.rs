@@ -139,8 +139,9 @@ impl Blocks {
     pub fn build(list: &HalfList, n: usize, block: usize) -> Self {
         use rayon::prelude::*;
         // An even number of blocks of equal size, about `block` grains each, the last two
-        // split into quarters. The threads take blocks in turn, so they end at most a
-        // block apart: the small blocks at the end make that a quarter block. (14 blocks
+        // split into quarters. The threads take blocks as they finish (see `team`), so
+        // they end at most a block apart: the small blocks at the end make that a quarter
+        // block. (14 blocks
         // of 3072 and one of 64 had left one thread a whole block behind the other, and
         // equal blocks half a block on average: 7 % of the phase on 2 threads.)
         let nb = n.div_ceil(block.max(1)).max(1);

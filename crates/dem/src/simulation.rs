@@ -1344,8 +1344,8 @@ impl Simulation {
         // The walls' facet constants, once per evaluation (a few values per wall).
         let table = &wall_phase::FacetTable::new(walls);
         let sched = Schedule::new(&self.blocks);
-        // The threads take the jobs in block order, in turn (see `team`).
-        // (Weighed by their grains: each thread's run of blocks about an equal share.)
+        // Each thread takes its own run of jobs in block order, then others' (see `team`);
+        // the runs are weighed by grains: each thread's about an equal share.
         let ranges = &self.blocks.range;
         let weight = |k: usize| ranges[k].1 - ranges[k].0;
         let results: Vec<BlockResult> = crate::team::run_in_turn(jobs, weight, |j| {

@@ -1,4 +1,5 @@
-//! The per-step parallel phases' schedule: items taken in turn, threads waiting spinning.
+//! The per-step parallel phases' schedule: each thread a run of items, then the others'
+//! left over; threads waiting spinning.
 //!
 //! [`run_in_turn`] runs a task on each item on the current rayon pool's threads. The items
 //! are split into one run per thread, of equal weight; each thread takes the items of its
@@ -112,8 +113,8 @@ where
         return items.into_iter().map(task).collect();
     }
     // More threads than cores: threads waiting for each other would hold cores the others
-    // need (3 threads on this project's 2 cores measured 10 % slower taking items in turn
-    // than with rayon's own split), so rayon schedules.
+    // need (3 threads on this project's 2 cores measured 10 % slower taking items from one
+    // counter than with rayon's own split), so rayon schedules.
     if rayon::current_num_threads() > cores() {
         return items.into_par_iter().map(&task).collect();
     }
@@ -173,7 +174,7 @@ mod tests {
 
     #[test]
     fn every_item_runs_once_and_results_keep_item_order() {
-        // (Up to the cores, items in turn; beyond, rayon's split: both paths.)
+        // (Up to the cores, runs of items; beyond, rayon's split: both paths.)
         for threads in [2, cores() + 1] {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
