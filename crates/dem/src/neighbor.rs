@@ -143,6 +143,12 @@ pub fn cell_order(b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> Vec<usize>
 
 /// Build the half list of all pairs with |x_i - x_j| < R_i + R_j + skin.
 pub fn build_half_list(b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> HalfList {
+    build_half_list_with(b, x, radius, skin, true)
+}
+
+/// [`build_half_list`], with the vector distance tests only if `vector` (and the CPU has
+/// them): the same list either way (the tests below compare them).
+fn build_half_list_with(b: &SimBox, x: &[V3], radius: &[f64], skin: f64, vector: bool) -> HalfList {
     let n = x.len();
     let rmax = radius.iter().cloned().fold(0.0, f64::max);
     let grid = Grid::new(b, 2.0 * rmax + skin);
@@ -163,7 +169,7 @@ pub fn build_half_list(b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> HalfL
         fill[c] += 1;
     }
     if cells.windows(2).all(|w| w[0] <= w[1]) {
-        return half_list_sorted(b, x, radius, skin, &grid, &cstart);
+        return half_list_sorted(b, x, radius, skin, &grid, &cstart, vector);
     }
     let lists: Vec<Vec<u32>> = (0..n)
         .into_par_iter()
@@ -222,9 +228,18 @@ fn half_list_sorted(
     skin: f64,
     grid: &Grid,
     cstart: &[u32],
+    vector: bool,
 ) -> HalfList {
     let nc = grid.n_cells();
     let [dx, dy, dz] = grid.dims;
+    // The distance tests eight at a time where the CPU can (the same list).
+    #[cfg(target_arch = "x86_64")]
+    let simd = vector
+        && is_x86_feature_detected!("avx512f")
+        && is_x86_feature_detected!("avx512vl")
+        && std::env::var_os("HOPPERFLOW_NO_SIMD").is_none()
+        && radius.len() == x.len()
+        && 3 * x.len() + 23 <= i32::MAX as usize;
     // (At least four cells along a periodic axis, three along any, for the inner path.)
     let inner_ok = (0..3).all(|a| grid.dims[a] >= if grid.periodic[a] { 4 } else { 3 });
     let chunks: Vec<(Vec<u32>, Vec<u32>)> = (0..nc)
@@ -267,6 +282,25 @@ fn half_list_sorted(
                     for (k, &(a, bb)) in ranges.iter().enumerate() {
                         let j0 = if k == 0 { i + 1 } else { cstart[a] as usize };
                         let j1 = cstart[bb] as usize;
+                        #[cfg(target_arch = "x86_64")]
+                        if simd {
+                            // SAFETY: the CPU has AVX-512 F and VL (`simd`), j1 <= n
+                            // (cell starts), and 3 n + 23 fits an i32 (`simd`).
+                            unsafe {
+                                push_close_avx512(
+                                    &mut nbr,
+                                    xi,
+                                    ri,
+                                    skin,
+                                    j0..j1,
+                                    x,
+                                    radius,
+                                    b,
+                                    inner,
+                                )
+                            };
+                            continue;
+                        }
                         if inner {
                             push_close(&mut nbr, xi, ri, skin, j0..j1, x, radius, |a, b| {
                                 [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
@@ -323,6 +357,80 @@ fn push_close(
     nbr.truncate(k);
 }
 
+/// [`push_close`] eight grains at a time: their positions gathered (three vectors of the
+/// eight consecutive grains' coordinates), the same separation (the plain difference with
+/// `inner`, else the minimum image, as `SimBox::delta`) and the same test, the close
+/// grains' indices compressed into the list's next places.
+///
+/// # Safety
+/// The CPU must have AVX-512 F and VL; `js.end <= x.len() == radius.len()` and
+/// 3 x.len() + 23 fits an i32 (the gathers then read only inside `x`: masked-off lanes
+/// read nothing).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn push_close_avx512(
+    nbr: &mut Vec<u32>,
+    xi: V3,
+    ri: f64,
+    skin: f64,
+    js: std::ops::Range<usize>,
+    x: &[V3],
+    radius: &[f64],
+    b: &SimBox,
+    inner: bool,
+) {
+    use std::arch::x86_64::*;
+    let (j0, j1) = (js.start, js.end.min(x.len()).min(radius.len()));
+    if j0 >= j1 {
+        return;
+    }
+    let mut k = nbr.len();
+    // (Eight spare places: each group stores eight lanes.)
+    nbr.resize(k + (j1 - j0) + 8, 0);
+    let off = _mm256_setr_epi32(0, 3, 6, 9, 12, 15, 18, 21);
+    let step8 = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let z = _mm512_setzero_pd();
+    let mut j = j0;
+    while j < j1 {
+        let m: __mmask8 = if j1 - j >= 8 {
+            0xFF
+        } else {
+            ((1u32 << (j1 - j)) - 1) as u8
+        };
+        let base = x.as_ptr().add(j) as *const f64;
+        let mut d = [z; 3];
+        for (a, da) in d.iter_mut().enumerate() {
+            let xj = _mm512_mask_i32gather_pd::<8>(z, m, off, base.add(a));
+            let mut v = _mm512_sub_pd(_mm512_set1_pd(xi[a]), xj);
+            if !inner && b.periodic[a] {
+                let l = b.length(a);
+                let gt = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(v, _mm512_set1_pd(0.5 * l));
+                let lt = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(v, _mm512_set1_pd(-0.5 * l)) & !gt;
+                let lv = _mm512_set1_pd(l);
+                v = _mm512_mask_sub_pd(v, gt, v, lv);
+                v = _mm512_mask_add_pd(v, lt, v, lv);
+            }
+            *da = v;
+        }
+        let rsq = _mm512_add_pd(
+            _mm512_add_pd(_mm512_mul_pd(d[0], d[0]), _mm512_mul_pd(d[1], d[1])),
+            _mm512_mul_pd(d[2], d[2]),
+        );
+        let rj = _mm512_maskz_loadu_pd(m, radius.as_ptr().add(j));
+        let cut = _mm512_add_pd(_mm512_add_pd(_mm512_set1_pd(ri), rj), _mm512_set1_pd(skin));
+        let close = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(rsq, _mm512_mul_pd(cut, cut)) & m;
+        let jv = _mm256_add_epi32(_mm256_set1_epi32(j as i32), step8);
+        _mm256_storeu_si256(
+            nbr.as_mut_ptr().add(k) as *mut __m256i,
+            _mm256_maskz_compress_epi32(close, jv),
+        );
+        k += close.count_ones() as usize;
+        j += 8;
+    }
+    nbr.truncate(k);
+}
+
 /// All pairs i < j within R_i + R_j + skin, by checking every pair: the test oracle.
 pub fn brute_force_pairs(b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> Vec<(u32, u32)> {
     let mut out = Vec::new();
@@ -341,6 +449,35 @@ pub fn brute_force_pairs(b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> Vec
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn vector_and_scalar_distance_tests_give_the_same_list() {
+        // A jittered lattice in cell order, periodic along x and z (inner and edge cells,
+        // minimum images), with grains of two sizes.
+        let b = SimBox::new([0.0; 3], [9.0, 7.0, 8.0], [true, false, true]).unwrap();
+        let mut rng = crate::test_rng::Lcg(5);
+        let mut x = Vec::new();
+        let mut r = Vec::new();
+        for iz in 0..8 {
+            for iy in 0..7 {
+                for ix in 0..9 {
+                    let j = |g: &mut crate::test_rng::Lcg| 0.15 * (g.next() - 0.5);
+                    x.push([
+                        ix as f64 + 0.5 + j(&mut rng),
+                        iy as f64 + 0.5 + j(&mut rng),
+                        iz as f64 + 0.5 + j(&mut rng),
+                    ]);
+                    r.push(if rng.next() < 0.5 { 0.5 } else { 0.45 });
+                }
+            }
+        }
+        let perm = cell_order(&b, &x, &r, 0.2);
+        let (x, r): (Vec<V3>, Vec<f64>) = perm.iter().map(|&k| (x[k], r[k])).unzip();
+        let vector = build_half_list_with(&b, &x, &r, 0.2, true);
+        let scalar = build_half_list_with(&b, &x, &r, 0.2, false);
+        assert!(vector.n_pairs() > 2 * x.len(), "{} pairs", vector.n_pairs());
+        assert_eq!(vector, scalar);
+    }
 
     #[test]
     fn cell_order_sorts_by_cell_with_z_slowest() {
