@@ -13,12 +13,28 @@ use std::arch::x86_64::*;
 
 /// The mask of the first `rem` of 8 lanes (all 8 if `rem >= 8`).
 #[inline(always)]
-fn lanes_below(rem: usize) -> __mmask8 {
+pub(crate) fn lanes_below(rem: usize) -> __mmask8 {
     if rem >= 8 {
         0xFF
     } else {
         ((1u32 << rem) - 1) as u8
     }
+}
+
+/// The minimum image of eight separations along an axis of length `l` (periodic), as
+/// `SimBox::delta`: if d > L/2 { d -= L } else if d < -L/2 { d += L }. `inline(always)`,
+/// so that it compiles with its caller's vector features.
+///
+/// # Safety
+/// The CPU must have AVX-512 F.
+#[inline(always)]
+pub(crate) unsafe fn min_image(v: __m512d, l: f64) -> __m512d {
+    let half = 0.5 * l;
+    let gt = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(v, _mm512_set1_pd(half));
+    let lt = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(v, _mm512_set1_pd(-half)) & !gt;
+    let lv = _mm512_set1_pd(l);
+    let v = _mm512_mask_sub_pd(v, gt, v, lv);
+    _mm512_mask_add_pd(v, lt, v, lv)
 }
 
 /// Whether this CPU can run [`run_block`] (checked once, then cached).
@@ -61,12 +77,7 @@ pub(crate) unsafe fn run_block(
     let owner = &c.owner[base..end];
     let xp = c.x.as_ptr() as *const f64;
     let rp = c.radius.as_ptr();
-    let mut half = [0.0; 3];
-    let mut len = [0.0; 3];
-    for a in 0..3 {
-        len[a] = c.sbox.length(a);
-        half[a] = 0.5 * len[a];
-    }
+    let len: [f64; 3] = std::array::from_fn(|a| c.sbox.length(a));
     let periodic = c.sbox.periodic;
     let step8 = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
     let mut n = 0usize;
@@ -82,16 +93,8 @@ pub(crate) unsafe fn run_block(
         for (a, da) in d.iter_mut().enumerate() {
             let xi = _mm512_i32gather_pd::<8>(i3, xp.add(a));
             let xj = _mm512_i32gather_pd::<8>(j3, xp.add(a));
-            let mut v = _mm512_sub_pd(xi, xj);
-            if periodic[a] {
-                // As SimBox::delta: if d > L/2 { d -= L } else if d < -L/2 { d += L }.
-                let gt = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(v, _mm512_set1_pd(half[a]));
-                let lt = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(v, _mm512_set1_pd(-half[a])) & !gt;
-                let l = _mm512_set1_pd(len[a]);
-                v = _mm512_mask_sub_pd(v, gt, v, l);
-                v = _mm512_mask_add_pd(v, lt, v, l);
-            }
-            *da = v;
+            let v = _mm512_sub_pd(xi, xj);
+            *da = if periodic[a] { min_image(v, len[a]) } else { v };
         }
         let rsq = _mm512_add_pd(
             _mm512_add_pd(_mm512_mul_pd(d[0], d[0]), _mm512_mul_pd(d[1], d[1])),

@@ -136,33 +136,17 @@ pub(crate) fn drift_constants<'a>(
     (k, x_ref, unref)
 }
 
-/// The drift of one run of grains (`xr` their reference positions, if tested), as a
-/// pass's chunk: (crossings, moved, fast). The force phase runs it on each block's grains
-/// as soon as their forces are complete (see `simulation::combine_block`).
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn drift_run(
-    k: Drift,
-    x: &mut [V3],
-    v: &mut [V3],
-    w: &mut [V3],
-    pass: &mut [u32],
-    f: &[V3],
-    t: &[V3],
-    m: &[f64],
-    r: &[f64],
-    xr: Option<&[V3]>,
-) -> (u64, bool, u64) {
-    drift_dispatch(k, x, v, w, pass, f, t, m, r, xr)
-}
-
-/// Run the drift of one chunk compiled for the widest vector unit the CPU has.
+/// Run the drift of one chunk (`xr` its grains' reference positions, if tested) compiled
+/// for the widest vector unit the CPU has: (crossings, moved, fast). The pass runs it per
+/// chunk, the force phase on each block's grains as soon as their forces are complete (see
+/// `simulation::combine_block`).
 ///
 /// The slices are separate arguments on purpose, here and in the kick: bundled into one
 /// struct they measured about 5 % slower for the pass (0.238 against 0.226 ms per step on the
 /// 40000-grain hopper), likely because the compiler then no longer knows that they do not
 /// alias (it knows it for reference arguments, not for references held in a struct).
 #[allow(clippy::too_many_arguments)]
-fn drift_dispatch(
+pub(crate) fn drift_dispatch(
     k: Drift,
     x: &mut [V3],
     v: &mut [V3],

@@ -393,25 +393,17 @@ unsafe fn push_close_avx512(
     let z = _mm512_setzero_pd();
     let mut j = j0;
     while j < j1 {
-        let m: __mmask8 = if j1 - j >= 8 {
-            0xFF
-        } else {
-            ((1u32 << (j1 - j)) - 1) as u8
-        };
+        let m = crate::detect_simd::lanes_below(j1 - j);
         let base = x.as_ptr().add(j) as *const f64;
         let mut d = [z; 3];
         for (a, da) in d.iter_mut().enumerate() {
             let xj = _mm512_mask_i32gather_pd::<8>(z, m, off, base.add(a));
-            let mut v = _mm512_sub_pd(_mm512_set1_pd(xi[a]), xj);
-            if !inner && b.periodic[a] {
-                let l = b.length(a);
-                let gt = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(v, _mm512_set1_pd(0.5 * l));
-                let lt = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(v, _mm512_set1_pd(-0.5 * l)) & !gt;
-                let lv = _mm512_set1_pd(l);
-                v = _mm512_mask_sub_pd(v, gt, v, lv);
-                v = _mm512_mask_add_pd(v, lt, v, lv);
-            }
-            *da = v;
+            let v = _mm512_sub_pd(_mm512_set1_pd(xi[a]), xj);
+            *da = if !inner && b.periodic[a] {
+                crate::detect_simd::min_image(v, b.length(a))
+            } else {
+                v
+            };
         }
         let rsq = _mm512_add_pd(
             _mm512_add_pd(_mm512_mul_pd(d[0], d[0]), _mm512_mul_pd(d[1], d[1])),

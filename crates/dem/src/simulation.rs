@@ -2023,7 +2023,7 @@ impl<'a> Schedule<'a> {
             let xr = d.x_ref.map(|r| &r[g0..g1]);
             let (m, r) = (&comb.mass[g0..g1], &comb.radius[g0..g1]);
             let (c, moved, fast) =
-                integrate::drift_run(d.k, x, v, w, out.pass, out.f, out.t, m, r, xr);
+                integrate::drift_dispatch(d.k, x, v, w, out.pass, out.f, out.t, m, r, xr);
             (c, moved, fast, td.elapsed().as_secs_f64())
         });
         *lock(&self.combined[k]) = Some((found, bad, tc.elapsed().as_secs_f64(), drift));

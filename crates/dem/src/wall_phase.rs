@@ -315,6 +315,55 @@ pub(crate) fn check_wall_contact(
     }
 }
 
+/// Law lane `q` of an evaluated batch back to its candidate: its history, impulse and
+/// force, then (if `check`, else only for a contact that begins or at setup) the checks of
+/// `check_wall_contact`. The AVX-512 path passes `check` only for the lanes whose checks a
+/// vector test found able to note something.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub(crate) fn store_lane(
+    c: &Ctx,
+    (walls, cand): (&[(u64, Wall)], &[WallCand]),
+    (b, g): (&Batch, &WallLanes),
+    q: usize,
+    (hist, out): (&mut [ContactHist], &mut [ContactOut]),
+    rep: &mut PhaseReport,
+    check: bool,
+) {
+    let ci = g.cand[q] as usize;
+    let h = &mut hist[ci];
+    h.s = [b.s[0][q], b.s[1][q], b.s[2][q]];
+    let o = ContactOut {
+        f: [b.f[0][q], b.f[1][q], b.f[2][q]],
+        tq: [b.tq[0][q], b.tq[1][q], b.tq[2][q]],
+        fnorm: b.fnorm[q],
+    };
+    out[ci] = o;
+    if c.update {
+        h.impulse += o.fnorm * c.dt;
+    }
+    let began = g.began[q] || !c.update;
+    if check || began {
+        let cd = cand[ci];
+        let impact = began.then(|| {
+            let del = [b.del[0][q], b.del[1][q], b.del[2][q]];
+            let vr = [b.vr[0][q], b.vr[1][q], b.vr[2][q]];
+            (b.reff[q], b.meff[q], -dot(vr, del) / b.r[q])
+        });
+        let wid = walls[cd.slot as usize].0;
+        check_wall_contact(
+            c,
+            rep,
+            wid,
+            &cd,
+            impact,
+            b.radsum[q],
+            b.delta[q],
+            g.ldist[q],
+        );
+    }
+}
+
 /// A wall candidate in reach: a contact that begins now starts with no history. Returns
 /// whether it began.
 pub(crate) fn begin_wall_contact(h: &mut ContactHist, step: u64) -> bool {
@@ -402,35 +451,7 @@ pub(crate) fn wall_contacts_chunked(
         b.n = n;
         b.evaluate_given(law, mu, dt, update);
         for q in 0..n.min(BATCH) {
-            let ci = g.cand[q] as usize;
-            let cd = cand[ci];
-            let h = &mut hist[ci];
-            h.s = [b.s[0][q], b.s[1][q], b.s[2][q]];
-            let o = ContactOut {
-                f: [b.f[0][q], b.f[1][q], b.f[2][q]],
-                tq: [b.tq[0][q], b.tq[1][q], b.tq[2][q]],
-                fnorm: b.fnorm[q],
-            };
-            out[ci] = o;
-            if update {
-                h.impulse += o.fnorm * dt;
-            }
-            let wid = walls[cd.slot as usize].0;
-            let impact = (g.began[q] || !update).then(|| {
-                let del = [b.del[0][q], b.del[1][q], b.del[2][q]];
-                let vr = [b.vr[0][q], b.vr[1][q], b.vr[2][q]];
-                (b.reff[q], b.meff[q], -dot(vr, del) / b.r[q])
-            });
-            check_wall_contact(
-                c,
-                rep,
-                wid,
-                &cd,
-                impact,
-                b.radsum[q],
-                b.delta[q],
-                g.ldist[q],
-            );
+            store_lane(c, (walls, cand), (b, g), q, (hist, out), rep, true);
         }
         b.n = 0;
     };

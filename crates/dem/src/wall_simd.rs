@@ -23,25 +23,15 @@
 //! [`wall_phase::wall_contacts_scalar`] (`wall_phase`'s tests compare the three paths).
 
 use crate::contact::{ContactHist, ContactOut};
+use crate::detect_simd::lanes_below;
 use crate::law_batch::{Batch, BATCH};
 use crate::pair_phase::{Ctx, Scratch};
 use crate::simulation::{PhaseReport, WallCand};
-use crate::vec3::dot;
 use crate::wall_phase::{
-    begin_wall_contact, check_wall_contact, clear_wall_contact, geometry, FacetTable, WallLanes,
+    begin_wall_contact, clear_wall_contact, geometry, store_lane, FacetTable, WallLanes,
 };
 use crate::walls::{Wall, WallHit, WallShape};
 use std::arch::x86_64::*;
-
-/// The mask of the first `rem` of 8 lanes (all 8 if `rem >= 8`).
-#[inline(always)]
-fn lanes_below(rem: usize) -> __mmask8 {
-    if rem >= 8 {
-        0xFF
-    } else {
-        ((1u32 << rem) - 1) as u8
-    }
-}
 
 /// Whether [`wall_contacts`] may run for this block: the CPU has the features, `c.simd_ok`
 /// holds (grain arrays of n grains, 3 n + 2 within an i32), every wall shares one mu and
@@ -359,38 +349,8 @@ unsafe fn flush(
         k += 8;
     }
     for q in 0..n {
-        let ci = g.cand[q] as usize;
-        let h = &mut hist[ci];
-        h.s = [b.s[0][q], b.s[1][q], b.s[2][q]];
-        let o = ContactOut {
-            f: [b.f[0][q], b.f[1][q], b.f[2][q]],
-            tq: [b.tq[0][q], b.tq[1][q], b.tq[2][q]],
-            fnorm: b.fnorm[q],
-        };
-        out[ci] = o;
-        if update {
-            h.impulse += o.fnorm * dt;
-        }
-        let impact = g.began[q] || !update;
-        if impact || flagged >> q & 1 == 1 {
-            let cd = cand[ci];
-            let impact = impact.then(|| {
-                let del = [b.del[0][q], b.del[1][q], b.del[2][q]];
-                let vr = [b.vr[0][q], b.vr[1][q], b.vr[2][q]];
-                (b.reff[q], b.meff[q], -dot(vr, del) / b.r[q])
-            });
-            let wid = walls[cd.slot as usize].0;
-            check_wall_contact(
-                c,
-                rep,
-                wid,
-                &cd,
-                impact,
-                b.radsum[q],
-                b.delta[q],
-                g.ldist[q],
-            );
-        }
+        let check = flagged >> q & 1 == 1;
+        store_lane(c, (walls, cand), (b, g), q, (hist, out), rep, check);
     }
     b.n = 0;
 }
