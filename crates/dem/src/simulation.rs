@@ -318,6 +318,18 @@ struct NextDrift {
     report: DriftReport,
 }
 
+impl NextDrift {
+    /// The drift's checks, `x_ref` the places at the neighbor build.
+    fn checks<'a>(&self, x_ref: &'a [V3]) -> integrate::DriftChecks<'a> {
+        integrate::DriftChecks {
+            x_ref: self.test_all.then_some(x_ref),
+            trigger: self.trigger,
+            vlim_sq: self.vlim_sq,
+            plane: self.plane,
+        }
+    }
+}
+
 pub struct Simulation {
     p: Particles,
     sbox: SimBox,
@@ -780,20 +792,11 @@ impl Simulation {
         let (drift, test_all) = match drifted {
             Some(d) => (d.report, d.test_all),
             None => {
-                let checks = self.next_drift(trigger);
-                let drift = integrate::initial_integrate_step(
-                    &mut self.p,
-                    dt,
-                    integrate::DriftChecks {
-                        x_ref: checks.test_all.then_some(&self.x_ref[..]),
-                        trigger,
-                        vlim_sq: checks.vlim_sq,
-                        plane: checks.plane,
-                    },
-                    owed,
-                    self.uniform,
-                );
-                (drift, checks.test_all)
+                let nd = self.next_drift(trigger);
+                let checks = nd.checks(&self.x_ref);
+                let drift =
+                    integrate::initial_integrate_step(&mut self.p, dt, checks, owed, self.uniform);
+                (drift, nd.test_all)
             }
         };
         self.n_passed += drift.crossings;
@@ -1214,13 +1217,7 @@ impl Simulation {
             )
         };
         let drift_next = next.map(|nd| {
-            let checks = integrate::DriftChecks {
-                x_ref: nd.test_all.then_some(&self.x_ref[..]),
-                trigger: nd.trigger,
-                vlim_sq: nd.vlim_sq,
-                plane: nd.plane,
-            };
-            integrate::drift_constants(dt, &checks, true, self.uniform, n_x)
+            integrate::drift_constants(dt, &nd.checks(&self.x_ref), true, self.uniform, n_x)
         });
 
         // Pair phase (see `pair_phase`): blocks of grains in parallel, each writing only its
@@ -1286,13 +1283,12 @@ impl Simulation {
                 let (began, br) = std::mem::take(&mut b_rest).split_at_mut(g1 - g0);
                 let (last, lr) = std::mem::take(&mut l_rest).split_at_mut(g1 - g0);
                 let (pass, psr) = std::mem::take(&mut ps_rest).split_at_mut(g1 - g0);
-                ps_rest = psr;
                 let (wh, whr) = std::mem::take(&mut wh_rest).split_at_mut(c1 - c0);
                 let (wo, wor) = std::mem::take(&mut wo_rest).split_at_mut(c1 - c0);
                 (
-                    h_rest, st_rest, p_rest, f_rest, t_rest, c_rest, b_rest, l_rest, wh_rest,
-                    wo_rest,
-                ) = (hr, str_, ptr, fr, tr, cr, br, lr, whr, wor);
+                    h_rest, st_rest, p_rest, f_rest, t_rest, c_rest, b_rest, l_rest, ps_rest,
+                    wh_rest, wo_rest,
+                ) = (hr, str_, ptr, fr, tr, cr, br, lr, psr, whr, wor);
                 let ns = self.blocks.spill_start[bi + 1] - self.blocks.spill_start[bi];
                 let (acc, ar) = std::mem::take(&mut a_rest).split_at_mut(ns);
                 let (spill_began, sbr) = std::mem::take(&mut sb_rest).split_at_mut(ns);
@@ -1971,9 +1967,9 @@ struct Schedule<'a> {
     combined: Vec<Mutex<Option<Combined>>>,
 }
 
-/// A block's combine's outcome: its collision intervals, its first non-finite grain, and
-/// the time it took.
-/// and, with the next step's drift, its (crossings, moved, fast) and time.
+/// A block's combine's outcome: its collision intervals, its first non-finite grain, the
+/// time it took and, with the next step's drift, the drift's (crossings, moved, fast) and
+/// time.
 type Combined = (
     Vec<CollisionInterval>,
     Option<usize>,
