@@ -234,10 +234,9 @@ fn half_list_sorted(
     let [dx, dy, dz] = grid.dims;
     // The distance tests eight at a time where the CPU can (the same list).
     #[cfg(target_arch = "x86_64")]
+    // (`available`: the CPU's AVX-512 F, VL and BW, unless `HOPPERFLOW_NO_SIMD`; cached.)
     let simd = vector
-        && is_x86_feature_detected!("avx512f")
-        && is_x86_feature_detected!("avx512vl")
-        && std::env::var_os("HOPPERFLOW_NO_SIMD").is_none()
+        && crate::detect_simd::available()
         && radius.len() == x.len()
         && 3 * x.len() + 23 <= i32::MAX as usize;
     // (At least four cells along a periodic axis, three along any, for the inner path.)
