@@ -749,20 +749,25 @@ impl Simulation {
         } else {
             std::sync::Arc::clone(&self.pool)
         };
-        pool.install(|| {
-            if self.needs_setup {
-                self.setup()?;
-            }
-            // Every step but the last runs the next one's drift in its force phase.
-            let mut drifted = None;
-            for k in 0..nsteps {
-                let last = k + 1 == nsteps;
-                // A failed step returns before its closing kick: the state on error is
-                // mid-step (as documented), some blocks' grains drifted a step further.
-                drifted = self.step_once(last, k > 0, !last, drifted)?;
-            }
-            Ok(())
-        })
+        // The pool's other threads wait for each step's parallel sections spinning (see
+        // `team::with_crew`).
+        pool.install(|| crate::team::with_crew(|| self.run_steps(nsteps)))
+    }
+
+    /// `run`'s steps, on the pool's threads.
+    fn run_steps(&mut self, nsteps: u64) -> Result<()> {
+        if self.needs_setup {
+            self.setup()?;
+        }
+        // Every step but the last runs the next one's drift in its force phase.
+        let mut drifted = None;
+        for k in 0..nsteps {
+            let last = k + 1 == nsteps;
+            // A failed step returns before its closing kick: the state on error is
+            // mid-step (as documented), some blocks' grains drifted a step further.
+            drifted = self.step_once(last, k > 0, !last, drifted)?;
+        }
+        Ok(())
     }
 
     /// Forces at the current state without advancing history (LAMMPS' setup).
