@@ -316,6 +316,9 @@ struct NextDrift {
     vlim_sq: f64,
     plane: Option<f64>,
     report: DriftReport,
+    /// Of the exempt grains, as the drift left them, if the combines tested them: how many
+    /// are above the speed limit, and whether one moved farther than `trigger` allows.
+    exempt: Option<(u64, bool)>,
 }
 
 impl NextDrift {
@@ -374,6 +377,9 @@ pub struct Simulation {
     /// build's old one (freed at a neighbor build, whose peak of memory it would raise).
     spare_hot: Vec<Hot>,
     blocks: Blocks,
+    /// Per block, its first candidate slot and its first wall candidate, and one past the
+    /// last block's (see `block_cuts`).
+    cuts: Vec<(usize, usize)>,
     /// The pair phase's spill rows: per block, a row per spill entry (`pair_phase::Acc`;
     /// its own grains' rows live in the scratch of the thread that runs it), and per spill
     /// entry the spilled contacts that began.
@@ -474,6 +480,7 @@ impl Simulation {
                 nbr: Vec::new(),
             },
             blocks: Blocks::default(),
+            cuts: Vec::new(),
             acc: Vec::new(),
             spill_began: Vec::new(),
             pair_mem: PairMem::default(),
@@ -729,6 +736,7 @@ impl Simulation {
                 }
             })
             .collect();
+        self.cuts = block_cuts(&self.blocks, &self.list, &self.wall_cand);
         self.force_rebuild = true;
         Ok(())
     }
@@ -794,14 +802,14 @@ impl Simulation {
         let dt = self.set.dt;
         let t0 = std::time::Instant::now();
         let trigger = 0.25 * self.set.skin * self.set.skin;
-        let (drift, test_all) = match drifted {
-            Some(d) => (d.report, d.test_all),
+        let (drift, test_all, exempt) = match drifted {
+            Some(d) => (d.report, d.test_all, d.exempt),
             None => {
                 let nd = self.next_drift(trigger);
                 let checks = nd.checks(&self.x_ref);
                 let drift =
                     integrate::initial_integrate_step(&mut self.p, dt, checks, owed, self.uniform);
-                (drift, nd.test_all)
+                (drift, nd.test_all, None)
             }
         };
         self.n_passed += drift.crossings;
@@ -809,11 +817,16 @@ impl Simulation {
         // the time since the candidates were built.
         self.travel += self.vlim * dt;
         // The drift counted every grain above the limit; the exempt ones may be.
-        let fast = drift.fast > 0 && drift.fast > self.exempt_fast();
+        // (The exempt grains' tests, run by the combines after their drift where they
+        // could be: there their grains were in cache, here the other threads would wait.)
+        let fast =
+            drift.fast > 0 && drift.fast > exempt.map_or_else(|| self.exempt_fast(), |e| e.0);
         let moved = if test_all {
             drift.moved
+        } else if fast {
+            self.any_moved(true, trigger)
         } else {
-            self.any_moved(fast, trigger)
+            exempt.map_or_else(|| self.any_moved(false, trigger), |e| e.1)
         };
         let rebuild = self.force_rebuild || moved;
         let t1 = std::time::Instant::now();
@@ -856,6 +869,7 @@ impl Simulation {
             vlim_sq: self.vlim * self.vlim,
             plane: self.flow_plane,
             report: DriftReport::default(),
+            exempt: None,
         }
     }
 
@@ -999,6 +1013,7 @@ impl Simulation {
         self.pair_mem = c.mem;
         self.cand_vslot = c.vslot;
         self.take_candidates(c.list, c.owner, c.spill_pos);
+        self.cuts = block_cuts(&self.blocks, &self.list, &self.wall_cand);
     }
 
     /// The contact candidates of the Verlet list at the current positions, carrying the
@@ -1169,6 +1184,7 @@ impl Simulation {
             .collect();
         self.wall_out = vec![ContactOut::default(); cands.len()];
         self.wall_cand = cands;
+        self.cuts = block_cuts(&self.blocks, &self.list, &self.wall_cand);
         self.force_rebuild = false;
         self.n_builds += 1;
     }
@@ -1275,10 +1291,18 @@ impl Simulation {
             let mut wo_rest: &mut [ContactOut] = &mut self.wall_out;
             let mut a_rest: &mut [Acc] = &mut self.acc;
             let mut sb_rest: &mut [u32] = &mut self.spill_began;
-            let mut c0 = 0;
+            // (Found afresh if the lists changed since their build: every build keeps them.)
+            let fresh;
+            let cuts = if self.cuts.len() == nb + 1 && self.cuts[nb] == (list.nbr.len(), cand.len())
+            {
+                &self.cuts
+            } else {
+                fresh = block_cuts(&self.blocks, list, cand);
+                &fresh
+            };
             for (bi, &(g0, g1)) in self.blocks.range.iter().enumerate() {
-                let len = (list.start[g1] - list.start[g0]) as usize;
-                let c1 = c0 + cand[c0..].partition_point(|c| (c.grain as usize) < g1);
+                let ((s0, c0), (s1, c1)) = (cuts[bi], cuts[bi + 1]);
+                let len = s1 - s0;
                 let (hot, hr) = std::mem::take(&mut h_rest).split_at_mut(len);
                 let (start, str_) = std::mem::take(&mut st_rest).split_at_mut(len);
                 let (touch, ptr) = std::mem::take(&mut p_rest).split_at_mut(len);
@@ -1298,8 +1322,7 @@ impl Simulation {
                 let (acc, ar) = std::mem::take(&mut a_rest).split_at_mut(ns);
                 let (spill_began, sbr) = std::mem::take(&mut sb_rest).split_at_mut(ns);
                 (a_rest, sb_rest) = (ar, sbr);
-                let spill_pos =
-                    &self.cand_spill_pos[list.start[g0] as usize..list.start[g1] as usize];
+                let spill_pos = &self.cand_spill_pos[s0..s1];
                 jobs.push(BlockJob {
                     bi,
                     hot,
@@ -1320,7 +1343,6 @@ impl Simulation {
                         wall_out: wo,
                     },
                 });
-                c0 = c1;
             }
         }
         let published: Vec<OnceLock<Spill>> = (0..nb).map(|_| OnceLock::new()).collect();
@@ -1339,6 +1361,9 @@ impl Simulation {
                 v,
                 omega,
                 x_ref,
+                exempt: next
+                    .filter(|_| self.x_ref.len() == n_x)
+                    .map(|nd| (&self.exempt[..], &self.x_ref[..], nd.trigger, nd.vlim_sq)),
             }),
         };
         let walls = &self.walls;
@@ -1393,11 +1418,13 @@ impl Simulation {
             busy_secs += r.busy_secs;
         }
         let unref = drift_next.is_some_and(|d| d.2);
+        let tested = comb.drift.as_ref().is_some_and(|d| d.exempt.is_some());
         let mut drift = next.map(|nd| NextDrift {
             report: DriftReport {
                 moved: unref,
                 ..DriftReport::default()
             },
+            exempt: tested.then_some((0, false)),
             ..nd
         });
         let mut drift_secs = 0.0;
@@ -1412,12 +1439,16 @@ impl Simulation {
             }
             found.extend(f);
             nonfinite = nonfinite.or(bad);
-            if let (Some(nd), Some((crossings, moved, fast, secs))) = (drift.as_mut(), d) {
+            if let (Some(nd), Some(d)) = (drift.as_mut(), d) {
                 let r = &mut nd.report;
-                r.crossings += crossings;
-                r.moved |= moved;
-                r.fast += fast;
-                drift_secs += secs;
+                r.crossings += d.crossings;
+                r.moved |= d.moved;
+                r.fast += d.fast;
+                drift_secs += d.secs;
+                if let Some((fast, moved)) = nd.exempt.as_mut() {
+                    *fast += d.exempt_fast;
+                    *moved |= d.exempt_moved;
+                }
             }
         }
         if comb.want_intervals {
@@ -1809,6 +1840,40 @@ struct BlockDrift<'a> {
     v: Shared<'a, V3>,
     omega: Shared<'a, V3>,
     x_ref: Option<&'a [V3]>,
+    /// The exempt grains (ascending), the places at the neighbor build, the trigger and the
+    /// speed limit (squared) of their tests after the drift (see `step_once`); none if the
+    /// places are not the grains'.
+    exempt: Option<(&'a [u32], &'a [V3], f64, f64)>,
+}
+
+/// A block's drift's outcome: its grains' crossings, whether one moved beyond the trigger
+/// (with every grain tested), how many were above the speed limit, its time, and of its
+/// exempt grains how many were above the limit and whether one moved beyond the trigger.
+struct BlockDriftOut {
+    crossings: u64,
+    moved: bool,
+    fast: u64,
+    secs: f64,
+    exempt_fast: u64,
+    exempt_moved: bool,
+}
+
+/// Per block, its first candidate slot and its first wall candidate (the wall candidates
+/// are sorted by grain), and one past the last block's. Kept from build to build: found
+/// afresh at every step, these were a few microseconds of cache misses before each pair
+/// phase, with the other threads waiting.
+fn block_cuts(blocks: &Blocks, list: &HalfList, cand: &[WallCand]) -> Vec<(usize, usize)> {
+    let mut c0 = 0;
+    let mut cuts: Vec<(usize, usize)> = blocks
+        .range
+        .iter()
+        .map(|&(g0, _)| {
+            c0 += cand[c0..].partition_point(|c| (c.grain as usize) < g0);
+            (list.start.get(g0).map_or(0, |&s| s as usize), c0)
+        })
+        .collect();
+    cuts.push((list.nbr.len(), cand.len()));
+    cuts
 }
 
 /// One block's share of the step: its pair slots' memory, its rows of sums and spill
@@ -1973,13 +2038,12 @@ struct Schedule<'a> {
 }
 
 /// A block's combine's outcome: its collision intervals, its first non-finite grain, the
-/// time it took and, with the next step's drift, the drift's (crossings, moved, fast) and
-/// time.
+/// time it took and, with the next step's drift, the drift's.
 type Combined = (
     Vec<CollisionInterval>,
     Option<usize>,
     f64,
-    Option<(u64, bool, u64, f64)>,
+    Option<BlockDriftOut>,
 );
 
 impl<'a> Schedule<'a> {
@@ -2023,9 +2087,27 @@ impl<'a> Schedule<'a> {
             };
             let xr = d.x_ref.map(|r| &r[g0..g1]);
             let (m, r) = (&comb.mass[g0..g1], &comb.radius[g0..g1]);
-            let (c, moved, fast) =
+            let (crossings, moved, fast) =
                 integrate::drift_dispatch(d.k, x, v, w, out.pass, out.f, out.t, m, r, xr);
-            (c, moved, fast, td.elapsed().as_secs_f64())
+            // The block's exempt grains, tested as `step_once` would test them all.
+            let (mut exempt_fast, mut exempt_moved) = (0, false);
+            if let Some((exempt, x_ref, trigger, vlim_sq)) = d.exempt {
+                let e0 = exempt.partition_point(|&g| (g as usize) < g0);
+                let e1 = e0 + exempt[e0..].partition_point(|&g| (g as usize) < g1);
+                for &g in &exempt[e0..e1] {
+                    let (g, l) = (g as usize, g as usize - g0);
+                    exempt_fast += (dot(v[l], v[l]) > vlim_sq) as u64;
+                    exempt_moved |= integrate::displaced_sq(&x[l], &x_ref[g]) > trigger;
+                }
+            }
+            BlockDriftOut {
+                crossings,
+                moved,
+                fast,
+                secs: td.elapsed().as_secs_f64(),
+                exempt_fast,
+                exempt_moved,
+            }
         });
         *lock(&self.combined[k]) = Some((found, bad, tc.elapsed().as_secs_f64(), drift));
     }
