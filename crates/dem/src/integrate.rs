@@ -91,6 +91,7 @@ pub fn initial_integrate_step(
     let (crossings, moved, fast) = crate::team::run_in_turn(
         chunks,
         |_| 1,
+        0,
         |((((x, v), w), pass), (c, ((f, t), (m, r))))| {
             let xr = x_ref.map(|r| &r[c * CHUNK..c * CHUNK + x.len()]);
             drift_dispatch(k, x, v, w, pass, f, t, m, r, xr)

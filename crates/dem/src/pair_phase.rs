@@ -133,15 +133,17 @@ pub(crate) struct Blocks {
     pub sources: Vec<Vec<u32>>,
     /// For each block, the later blocks its spill reaches into (the converse of `sources`).
     pub dependents: Vec<Vec<u32>>,
+    /// How many of the blocks, at the end, are small (quarters): the threads share them at
+    /// the end of the pair phase (see `team::run_in_turn`).
+    pub tail: usize,
 }
 
 impl Blocks {
     pub fn build(list: &HalfList, n: usize, block: usize) -> Self {
         use rayon::prelude::*;
         // An even number of blocks of equal size, about `block` grains each, the last two
-        // split into quarters. The threads take blocks as they finish (see `team`), so
-        // they end at most a block apart: the small blocks at the end make that a quarter
-        // block. (14 blocks
+        // split into quarters. The threads take blocks as they finish (see `team`), the
+        // quarters shared at the end, so they end about a quarter block apart. (14 blocks
         // of 3072 and one of 64 had left one thread a whole block behind the other, and
         // equal blocks half a block on average: 7 % of the phase on 2 threads.)
         let nb = n.div_ceil(block.max(1)).max(1);
@@ -159,6 +161,12 @@ impl Blocks {
             }
         }
         range.retain(|&(g0, g1)| g1 > g0);
+        let tail = if nb >= 4 {
+            let first_small = bounds(nb - 2, nb);
+            range.iter().filter(|r| r.0 >= first_small).count()
+        } else {
+            0
+        };
         // Per block: its distinct far partners, and each far slot's position among them.
         let per_block: Vec<(Vec<u32>, Vec<u32>)> = range
             .par_iter()
@@ -215,6 +223,7 @@ impl Blocks {
             spill_pos,
             sources,
             dependents,
+            tail,
         }
     }
 }

@@ -1374,23 +1374,24 @@ impl Simulation {
         // the runs are weighed by grains: each thread's about an equal share.
         let ranges = &self.blocks.range;
         let weight = |k: usize| ranges[k].1 - ranges[k].0;
-        let results: Vec<BlockResult> = crate::team::run_in_turn(jobs, weight, |j| {
-            // One scratch per worker thread for the life of the thread: made per job
-            // batch, its allocation and zeroing were measurable, and on 2 threads they
-            // contended in the allocator.
-            SCRATCH.with(|sc| {
-                run_block_job(
-                    &ctx,
-                    &comb,
-                    &sched,
-                    walls,
-                    table,
-                    &published,
-                    &mut sc.borrow_mut(),
-                    j,
-                )
-            })
-        });
+        let results: Vec<BlockResult> =
+            crate::team::run_in_turn(jobs, weight, self.blocks.tail, |j| {
+                // One scratch per worker thread for the life of the thread: made per job
+                // batch, its allocation and zeroing were measurable, and on 2 threads they
+                // contended in the allocator.
+                SCRATCH.with(|sc| {
+                    run_block_job(
+                        &ctx,
+                        &comb,
+                        &sched,
+                        walls,
+                        table,
+                        &published,
+                        &mut sc.borrow_mut(),
+                        j,
+                    )
+                })
+            });
         let t_pairs = std::time::Instant::now();
         // Unfused, every block is combined now, all spills published.
         if !comb.fuse {

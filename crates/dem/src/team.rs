@@ -2,10 +2,13 @@
 //! left over; threads waiting spinning, between the phases too.
 //!
 //! [`run_in_turn`] runs a task on each item on the current rayon pool's threads. The items
-//! are split into one run per thread, of equal weight; each thread takes the items of its
-//! own run in order from the front and, when it is done, the others' from their backs, so
-//! threads that finish early take more; at the end the threads wait for each other
-//! spinning. With more threads than cores, rayon's own split instead (waiting threads would
+//! but a shared tail are split into one run per thread, of equal weight; each thread takes
+//! the items of its own run in order from the front, then the tail's, then the others' from
+//! their backs, so threads that finish early take more; at the end the threads wait for
+//! each other spinning. (The pair phase's tail is its small blocks: with them at the end of
+//! the second thread's run, the first had to wait whenever the second, done, took its last
+//! whole block; shared, the threads ended 20 us apart at the median, not 30-42, in traces
+//! of 2000 steps.) With more threads than cores, rayon's own split instead (waiting threads would
 //! hold cores others need).
 //!
 //! Inside [`with_crew`] (a `Simulation::run`'s steps), the pool's other threads do not go
@@ -104,6 +107,7 @@ impl Run {
 pub(crate) fn run_in_turn<I, T, F>(
     items: Vec<I>,
     weight: impl Fn(usize) -> usize,
+    shared_tail: usize,
     task: F,
 ) -> Vec<T>
 where
@@ -135,26 +139,32 @@ where
     // (Mutexes, not `OnceLock`s: those would need the results to be `Sync`.)
     let done: Vec<Mutex<Option<T>>> = (0..n).map(|_| Mutex::new(None)).collect();
     assert!(n < u32::MAX as usize, "items fit a run's 32-bit ends");
-    // Run w starts at the first item whose weight before it reaches w / workers of all.
-    let mut cum = Vec::with_capacity(n + 1);
+    // Run w starts at the first item whose weight before it reaches w / workers of all but
+    // the shared tail's; the tail is a run of its own, the last.
+    let head = n - shared_tail.min(n);
+    let mut cum = Vec::with_capacity(head + 1);
     cum.push(0usize);
-    for k in 0..n {
+    for k in 0..head {
         cum.push(cum[k] + weight(k));
     }
-    let total = cum[n].max(1);
-    let bound = |w: usize| cum.partition_point(|&c| c * workers < w * total).min(n);
+    let total = cum[head].max(1);
+    let bound = |w: usize| cum.partition_point(|&c| c * workers < w * total).min(head);
     let runs: Vec<Run> = (0..workers)
-        .map(|w| Run::new(bound(w), if w + 1 == workers { n } else { bound(w + 1) }))
+        .map(|w| Run::new(bound(w), if w + 1 == workers { head } else { bound(w + 1) }))
+        .chain(std::iter::once(Run::new(head, n)))
         .collect();
     let finished = AtomicUsize::new(0);
-    // Worker w: its own run from the front, then the others' from their ends. (Called
-    // again, or by a worker that came late, it finds nothing left and returns.)
+    // Worker w: its own run from the front, then the shared tail's, then the others' from
+    // their ends. (Called again, or by a worker that came late, it finds nothing left and
+    // returns.)
     let work = |w: usize| {
         if w >= workers {
             return;
         }
         let others = (1..workers).map(|d| (w + d) % workers);
-        let mut order = std::iter::once((w, true)).chain(others.map(|o| (o, false)));
+        let mut order = [(w, true), (workers, true)]
+            .into_iter()
+            .chain(others.map(|o| (o, false)));
         let mut at = order.next();
         while let Some((r, front)) = at {
             let Some(k) = runs[r].take(front) else {
@@ -355,7 +365,7 @@ mod tests {
     #[test]
     fn every_item_runs_once_and_results_keep_item_order() {
         // (Up to the cores, runs of items; beyond, rayon's split: both paths.)
-        for threads in [2, cores() + 1] {
+        for (threads, tail) in [(2, 0), (2, 10), (2, 100), (2, 200), (cores() + 1, 0)] {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
                 .build()
@@ -365,6 +375,7 @@ mod tests {
                 run_in_turn(
                     (0..100u64).collect(),
                     |k| k % 7,
+                    tail,
                     |i| {
                         ran.fetch_add(1, Ordering::Relaxed);
                         i * i
@@ -373,7 +384,7 @@ mod tests {
             });
             assert_eq!(ran.load(Ordering::Relaxed), 100);
             assert_eq!(out, (0..100u64).map(|i| i * i).collect::<Vec<_>>());
-            let none: Vec<u8> = pool.install(|| run_in_turn(Vec::<u8>::new(), |_| 1, |i| i));
+            let none: Vec<u8> = pool.install(|| run_in_turn(Vec::<u8>::new(), |_| 1, tail, |i| i));
             assert!(none.is_empty());
         }
     }
@@ -389,6 +400,7 @@ mod tests {
                 run_in_turn(
                     (0..20).collect(),
                     |_| 1,
+                    3,
                     |i: i32| {
                         if i == 7 {
                             panic!("item 7");
@@ -409,6 +421,7 @@ mod tests {
                 run_in_turn(
                     (0..n).collect(),
                     |_| 1,
+                    3,
                     |_| {
                         std::thread::sleep(std::time::Duration::from_millis(1));
                         std::thread::current().id()
@@ -435,6 +448,7 @@ mod tests {
                     outs.push(run_in_turn(
                         (0..(round % 9) as usize).collect(),
                         |k| k + 1,
+                        (round % 4) as usize,
                         |i| i * 3,
                     ));
                     sums.push(
@@ -464,7 +478,8 @@ mod tests {
             );
         }
         // Nested, the inner call just runs.
-        let n = pool.install(|| with_crew(|| with_crew(|| run_in_turn(vec![1, 2], |_| 1, |i| i))));
+        let n =
+            pool.install(|| with_crew(|| with_crew(|| run_in_turn(vec![1, 2], |_| 1, 0, |i| i))));
         assert_eq!(n, vec![1, 2]);
     }
 
@@ -483,6 +498,7 @@ mod tests {
                         run_in_turn(
                             (0..20).collect(),
                             |_| 1,
+                            3,
                             |i: i32| {
                                 if i == bad {
                                     panic!("item {bad}");
