@@ -17,6 +17,7 @@ use crate::pair_phase::{Hot, PairMem};
 use crate::space::SimBox;
 use crate::vec3::{dot, V3};
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 /// The margin of the candidates as a fraction of the Verlet skin: thinner means fewer
 /// candidates but more frequent rebuilds (each a pass over the Verlet list). A quarter gave
@@ -31,9 +32,8 @@ pub const EXEMPT_PER: usize = 100;
 /// Grains per parallel job of a rebuild.
 const CHUNK: usize = 2048;
 
-/// No old slot; and the flag, on an old slot, of a pair that touched.
-const NONE: u32 = u32::MAX >> 1;
-const TOUCHED: u32 = 1 << 31;
+/// No old slot.
+const NONE: u32 = u32::MAX;
 
 /// One job's candidates: per grain their number, and per candidate its slot in the Verlet
 /// list and its slot among the old candidates (or `NONE`).
@@ -56,14 +56,38 @@ pub(crate) struct Candidates {
     pub vslot: Vec<u32>,
 }
 
+/// Buffers for a build's new arrays, their contents stale (reused, they need not be mapped
+/// and faulted in afresh): the previous build's hot memory, neighbors, owners and spill
+/// entries.
+#[derive(Debug, Default)]
+pub(crate) struct Spare {
+    pub hot: Vec<Hot>,
+    pub nbr: Vec<u32>,
+    pub owner: Vec<u32>,
+    pub spill_pos: Vec<u32>,
+}
+
+/// The first `len` places of a vector's spare capacity (reserved here), to be written
+/// in parallel and then declared initialised (see the end of `build`).
+fn places<T>(v: &mut Vec<T>, len: usize) -> &mut [MaybeUninit<T>] {
+    v.clear();
+    v.reserve(len);
+    &mut v.spare_capacity_mut()[..len]
+}
+
 /// The pairs of `verlet` within `margin` of touching at positions `x`, and every pair of a
 /// grain flagged in `exempt` (empty: none), with their memory:
 /// taken from `old` (the Verlet slots of the previous candidates of the same list, and their
 /// memory) where a pair was already a candidate, zero otherwise. A pair that touched at the
 /// last evaluation stays a candidate whatever its distance now, so that its end is seen and
 /// recorded by the force pass. Without `old` every pair starts from zero. `spill_pos` is the
-/// Verlet list's, per slot. `spare` is a buffer for the new memory's hot part (the largest
-/// array of a build; reused, it need not be mapped and faulted in afresh).
+/// Verlet list's, per slot. `spare` holds buffers for the new arrays.
+///
+/// Every part of a build but the prefix sum of the counts runs in parallel: the old
+/// candidates are found by merging their (ascending) Verlet slots with the list's, not
+/// through a map of every Verlet slot (a serial scatter), and the new arrays are written
+/// once, by the jobs, not first zeroed (serially, by the allocator: 0.2 and 0.7 ms of the
+/// 2.4 ms a build took on 2 threads on the shared hopper).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn build(
     verlet: &HalfList,
@@ -72,28 +96,21 @@ pub(crate) fn build(
     (x, radius, exempt): (&[V3], &[f64], &[bool]),
     margin: f64,
     old: Option<(Vec<u32>, &PairMem)>,
-    spare: Vec<Hot>,
+    spare: Spare,
 ) -> Candidates {
     let n = verlet.start.len().saturating_sub(1);
-    // Per Verlet slot: its old candidate slot, flagged if it touched (or NONE).
+    // The old candidates' Verlet slots (ascending) and memory.
     let empty = PairMem::default();
-    let (map, old_mem) = match old {
+    let (old_vslot, old_mem): (&[u32], &PairMem) = match &old {
         Some((vslot, mem)) if vslot.len() == mem.len() => {
             assert!(
                 vslot.len() < NONE as usize,
-                "more than 2^31 contact candidates"
+                "more than 2^32 - 1 contact candidates"
             );
-            let mut map = vec![NONE; verlet.nbr.len()];
-            for (k, (&vs, &t)) in vslot.iter().zip(&mem.touch).enumerate() {
-                if let Some(m) = map.get_mut(vs as usize) {
-                    *m = k as u32 | if t { TOUCHED } else { 0 };
-                }
-            }
-            (map, mem)
+            (vslot, mem)
         }
-        _ => (Vec::new(), &empty),
+        _ => (&[], &empty),
     };
-    let carry = map.len() == verlet.nbr.len();
     let no_exempt = vec![false; if exempt.len() == n { 0 } else { n }];
     let exempt = if exempt.len() == n {
         exempt
@@ -115,20 +132,24 @@ pub(crate) fn build(
                 vslot: vec![0; v1 - v0 + 1],
                 had: vec![NONE; v1 - v0 + 1],
             };
+            // The next old candidate at or after this Verlet slot, in step with the slots.
+            let mut o = old_vslot.partition_point(|&s| (s as usize) < v0);
             let mut k = 0;
             for i in g0..g1 {
                 let k_i = k;
                 let (s0, s1) = (verlet.start[i] as usize, verlet.start[i + 1] as usize);
                 let (xi, ri, ei) = (x[i], radius[i], exempt[i]);
                 for (vs, &j) in (s0..s1).zip(&verlet.nbr[s0..s1]) {
-                    let m = if carry { map[vs] } else { NONE };
+                    // (`&`, not `&&`: no branch.)
+                    let hit = old_vslot.get(o).is_some_and(|&s| s as usize == vs);
+                    let touched = hit & old_mem.touch.get(o).copied().unwrap_or(false);
                     let d = sbox.delta(xi, x[j as usize]);
                     let reach = ri + radius[j as usize] + margin;
-                    let keep =
-                        (dot(d, d) < reach * reach) | (m & TOUCHED != 0) | ei | exempt[j as usize];
+                    let keep = (dot(d, d) < reach * reach) | touched | ei | exempt[j as usize];
                     p.vslot[k] = vs as u32;
-                    p.had[k] = m & !TOUCHED;
+                    p.had[k] = if hit { o as u32 } else { NONE };
                     k += keep as usize;
+                    o += hit as usize;
                 }
                 p.count.push((k - k_i) as u32);
             }
@@ -139,7 +160,6 @@ pub(crate) fn build(
             p
         })
         .collect();
-    drop(map);
     let mut start = Vec::with_capacity(n + 1);
     start.push(0u32);
     let mut at = 0u32;
@@ -148,43 +168,24 @@ pub(crate) fn build(
         start.push(at);
     }
     let total = at as usize;
-    let mut hot = spare;
-    hot.clear();
-    hot.resize(total, Hot::default());
-    let mut out = Candidates {
-        list: HalfList {
-            start,
-            nbr: vec![0; total],
-        },
-        mem: PairMem {
-            hot,
-            start: vec![0; total],
-            touch: vec![false; total],
-        },
-        owner: vec![0; total],
-        spill_pos: vec![0; total],
-        vslot: Vec::with_capacity(total),
-    };
-    for p in &parts {
-        out.vslot.extend_from_slice(&p.vslot);
-    }
-    // Each job's candidates fill one run of slots.
+    let Spare {
+        mut hot,
+        mut nbr,
+        mut owner,
+        spill_pos: mut sp,
+    } = spare;
+    let (mut mstart, mut touch, mut vslot) = (Vec::new(), Vec::new(), Vec::new());
+    // Each job's candidates fill one run of slots of each array.
     let mut jobs = Vec::with_capacity(parts.len());
     {
-        let Candidates {
-            list,
-            mem,
-            owner,
-            spill_pos: sp,
-            ..
-        } = &mut out;
-        let (mut nb, mut ho, mut st, mut to, mut ow, mut sp) = (
-            &mut list.nbr[..],
-            &mut mem.hot[..],
-            &mut mem.start[..],
-            &mut mem.touch[..],
-            &mut owner[..],
-            &mut sp[..],
+        let (mut nb, mut ho, mut st, mut to, mut ow, mut spr, mut vsl) = (
+            places(&mut nbr, total),
+            places(&mut hot, total),
+            places(&mut mstart, total),
+            places(&mut touch, total),
+            places(&mut owner, total),
+            places(&mut sp, total),
+            places(&mut vslot, total),
         );
         for (c, p) in parts.iter().enumerate() {
             let len = p.vslot.len();
@@ -193,30 +194,73 @@ pub(crate) fn build(
             let (cc, sr) = std::mem::take(&mut st).split_at_mut(len);
             let (d, tr) = std::mem::take(&mut to).split_at_mut(len);
             let (e, or) = std::mem::take(&mut ow).split_at_mut(len);
-            let (f, pr) = std::mem::take(&mut sp).split_at_mut(len);
-            (nb, ho, st, to, ow, sp) = (nr, hr, sr, tr, or, pr);
-            jobs.push((c * CHUNK, p, a, b, cc, d, e, f));
+            let (f, pr) = std::mem::take(&mut spr).split_at_mut(len);
+            let (g, vr) = std::mem::take(&mut vsl).split_at_mut(len);
+            (nb, ho, st, to, ow, spr, vsl) = (nr, hr, sr, tr, or, pr, vr);
+            jobs.push((c * CHUNK, p, a, b, cc, d, e, f, g));
         }
     }
     jobs.into_par_iter()
-        .for_each(|(g0, p, nb, ho, st, to, ow, sp)| {
+        .for_each(|(g0, p, nb, ho, st, to, ow, sp, vsl)| {
+            // Every place of the job's runs is written below (what makes the `set_len`s
+            // after sound): the owners run by run, the counts summing to the runs' length
+            // (checked), and the rest slot by slot, all runs of the one length (checked).
             let mut k = 0;
             for (i, &c) in (g0..).zip(&p.count) {
-                ow[k..k + c as usize].fill(i as u32);
+                for place in &mut ow[k..k + c as usize] {
+                    place.write(i as u32);
+                }
                 k += c as usize;
             }
+            let len = ow.len();
+            assert!(
+                k == len
+                    && [nb.len(), ho.len(), st.len(), to.len(), sp.len(), vsl.len()]
+                        .iter()
+                        .all(|&l| l == len)
+                    && p.vslot.len() == len
+                    && p.had.len() == len,
+                "a candidate build's job covers its runs"
+            );
             for (k, (&vs, &o)) in p.vslot.iter().zip(&p.had).enumerate() {
-                nb[k] = verlet.nbr[vs as usize];
-                sp[k] = spill_pos.get(vs as usize).copied().unwrap_or(0);
-                if o != NONE {
+                nb[k].write(verlet.nbr[vs as usize]);
+                sp[k].write(spill_pos.get(vs as usize).copied().unwrap_or(0));
+                vsl[k].write(vs);
+                let (h, s, t) = if o != NONE {
                     let o = o as usize;
-                    ho[k] = old_mem.hot[o];
-                    st[k] = old_mem.start[o];
-                    to[k] = old_mem.touch[o];
-                }
+                    (old_mem.hot[o], old_mem.start[o], old_mem.touch[o])
+                } else {
+                    (Hot::default(), 0, false)
+                };
+                ho[k].write(h);
+                st[k].write(s);
+                to[k].write(t);
             }
         });
-    out
+    // SAFETY: the jobs' runs partition the first `total` places of each array (split one
+    // after another above, of the parts' lengths, which sum to `total`), and each job wrote
+    // every place of its runs (see the job); the capacity of each is at least `total`
+    // (`places`). Had a job panicked, the panic would have propagated before this point.
+    unsafe {
+        nbr.set_len(total);
+        hot.set_len(total);
+        mstart.set_len(total);
+        touch.set_len(total);
+        owner.set_len(total);
+        sp.set_len(total);
+        vslot.set_len(total);
+    }
+    Candidates {
+        list: HalfList { start, nbr },
+        mem: PairMem {
+            hot,
+            start: mstart,
+            touch,
+        },
+        owner,
+        spill_pos: sp,
+        vslot,
+    }
 }
 
 #[cfg(test)]
@@ -237,7 +281,13 @@ mod tests {
             s: [1.0; 3],
             impulse: 2.0,
         };
-        build(verlet, &sp, &sbox, grains, 0.05, old, vec![stale; 3])
+        let spare = Spare {
+            hot: vec![stale; 3],
+            nbr: vec![7; 3],
+            owner: vec![7; 5],
+            spill_pos: vec![7; 9],
+        };
+        build(verlet, &sp, &sbox, grains, 0.05, old, spare)
     }
 
     #[test]

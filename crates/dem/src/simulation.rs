@@ -997,16 +997,19 @@ impl Simulation {
     /// Rebuild the contact candidates from the Verlet list at the current positions,
     /// carrying their memory.
     fn rebuild_candidates(&mut self) {
-        // Of the old candidates only their memory and Verlet slots are read: the rest is
-        // freed first, for a lower peak of memory.
+        // Of the old candidates only their memory and Verlet slots are read: the rest are
+        // the new ones' buffers (not held beside them: no higher peak of memory).
+        let spare = contact_list::Spare {
+            hot: std::mem::take(&mut self.spare_hot),
+            nbr: std::mem::take(&mut self.list.nbr),
+            owner: std::mem::take(&mut self.owner),
+            spill_pos: std::mem::take(&mut self.cand_spill_pos),
+        };
         self.list = HalfList::default();
-        self.owner = Vec::new();
-        self.cand_spill_pos = Vec::new();
         self.simd_ok = false;
         let vslot = std::mem::take(&mut self.cand_vslot);
         let mem = std::mem::take(&mut self.pair_mem);
         let exempt = self.set_speed_limit();
-        let spare = std::mem::take(&mut self.spare_hot);
         let c = self.build_candidates(Some((vslot, &mem)), &exempt, spare);
         // The old memory's hot part is the next build's buffer (this build held both).
         self.spare_hot = mem.hot;
@@ -1022,7 +1025,7 @@ impl Simulation {
         &self,
         old: Option<(Vec<u32>, &PairMem)>,
         exempt: &[bool],
-        spare: Vec<Hot>,
+        spare: contact_list::Spare,
     ) -> contact_list::Candidates {
         contact_list::build(
             &self.verlet,
@@ -1063,16 +1066,16 @@ impl Simulation {
         let n = speed_sq.len();
         // The speed (squared) of the fastest grain that is not exempt. (`total_cmp` orders
         // NaN above every number: a NaN limit means more than a percent of NaN speeds.)
-        let cut_sq = {
-            let mut s = speed_sq.clone();
-            match s.len().checked_sub(1 + n / contact_list::EXEMPT_PER) {
-                Some(k) => *s.select_nth_unstable_by(k, f64::total_cmp).1,
-                None => 0.0,
-            }
-        };
+        let cut_sq = largest(&speed_sq, 1 + n / contact_list::EXEMPT_PER).unwrap_or(0.0);
         // (A grain of NaN speed is exempt.)
-        let flags: Vec<bool> = speed_sq.iter().map(|&s| s.is_nan() || s > cut_sq).collect();
-        self.exempt = (0..n as u32).filter(|&g| flags[g as usize]).collect();
+        let flags: Vec<bool> = speed_sq
+            .par_iter()
+            .map(|&s| s.is_nan() || s > cut_sq)
+            .collect();
+        self.exempt = (0..n as u32)
+            .into_par_iter()
+            .filter(|&g| flags[g as usize])
+            .collect();
         self.travel = 0.0;
         // (`f64::max` passes over NaN, as the drift's test does: `NaN > trigger` is false.)
         self.ref_gap = if self.x_ref.len() == n {
@@ -1138,7 +1141,7 @@ impl Simulation {
             && 3 * n + 2 <= i32::MAX as usize
             && self.verlet.nbr.par_iter().all(|&j| (j as usize) < n);
         let exempt = self.set_speed_limit();
-        let c = self.build_candidates(None, &exempt, Vec::new());
+        let c = self.build_candidates(None, &exempt, contact_list::Spare::default());
         drop(exempt);
         self.cand_vslot = c.vslot;
         let c_mem = c.mem;
@@ -1859,6 +1862,28 @@ struct BlockDriftOut {
     exempt_moved: bool,
 }
 
+/// The m-th largest of `values` (by `f64::total_cmp`), if there are m. It is the m-th
+/// largest of each chunk's m largest, found in parallel (serially, the selection among all
+/// grains was a tenth of a candidates' build on 2 threads).
+fn largest(values: &[f64], m: usize) -> Option<f64> {
+    if m == 0 || values.len() < m {
+        return None;
+    }
+    let mut top: Vec<f64> = values
+        .par_chunks(8192)
+        .flat_map_iter(|c| {
+            let mut c = c.to_vec();
+            if let Some(k) = c.len().checked_sub(m).filter(|&k| k > 0) {
+                c.select_nth_unstable_by(k, f64::total_cmp);
+                c.drain(..k);
+            }
+            c
+        })
+        .collect();
+    let k = top.len() - m;
+    Some(*top.select_nth_unstable_by(k, f64::total_cmp).1)
+}
+
 /// Per block, its first candidate slot and its first wall candidate (the wall candidates
 /// are sorted by grain), and one past the last block's. Kept from build to build: found
 /// afresh at every step, these were a few microseconds of cache misses before each pair
@@ -2235,6 +2260,29 @@ fn attach_pairs(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_m_th_largest_is_that_of_a_full_sort() {
+        // Several chunks of 8192, ties, NaN and infinities; m within a chunk and beyond.
+        let mut rng = crate::test_rng::Lcg(5);
+        for n in [0, 1, 100, 8192, 8193, 40_000, 70_001] {
+            let values: Vec<f64> = (0..n)
+                .map(|k| match k % 97 {
+                    0 => f64::NAN,
+                    1 => f64::INFINITY,
+                    2..=20 => 1.5,
+                    _ => rng.next() * 10.0,
+                })
+                .collect();
+            let mut sorted = values.clone();
+            sorted.sort_by(f64::total_cmp);
+            for m in [0, 1, 2, 1 + n / 100, 9000, n, n + 1] {
+                let want = (m >= 1 && m <= n).then(|| sorted[n - m]);
+                let got = largest(&values, m);
+                assert_eq!(got.map(f64::to_bits), want.map(f64::to_bits), "n {n} m {m}");
+            }
+        }
+    }
 
     #[test]
     fn attached_history_is_oriented_for_the_first_grain() {
