@@ -1182,7 +1182,7 @@ impl Simulation {
             })
             .collect();
         self.wall_hist = cands
-            .iter()
+            .par_iter()
             .map(|c| walls.get(id[c.grain as usize], self.walls[c.slot as usize].0, c.facet))
             .collect();
         self.wall_out = vec![ContactOut::default(); cands.len()];
