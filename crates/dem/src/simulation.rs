@@ -1884,6 +1884,9 @@ fn largest(values: &[f64], m: usize) -> Option<f64> {
     Some(*top.select_nth_unstable_by(k, f64::total_cmp).1)
 }
 
+/// Grains per chunk of a block's combine (see `combine_block`).
+const COMBINE_CHUNK: usize = 512;
+
 /// Per block, its first candidate slot and its first wall candidate (the wall candidates
 /// are sorted by grain), and one past the last block's. Kept from build to build: found
 /// afresh at every step, these were a few microseconds of cache misses before each pair
@@ -2093,28 +2096,48 @@ impl<'a> Schedule<'a> {
         mut out: GrainsOut,
     ) {
         let tc = std::time::Instant::now();
-        let (found, bad) = combine_block(comb, k, acc, &mut out, published);
-        let drift = comb.drift.as_ref().map(|d| {
-            let td = std::time::Instant::now();
-            let (g0, g1) = comb.blocks.range[k];
-            // SAFETY: this is block k's combine, which runs once, after every job that reads
-            // its grains' positions, velocities or spins has finished: its own job and its
-            // sources' jobs (the blocks whose lists reach its grains; no later block's list
-            // does, partners being above their grain), all counted down in `remaining`
-            // (acquire-release) before the combine starts, or all jobs finished (unfused).
-            // No other combine touches these grains; `x`, `v`, `omega` come from
-            // `Shared::from_mut`.
-            let (x, v, w) = unsafe {
-                (
-                    d.x.block_mut(g0, g1),
-                    d.v.block_mut(g0, g1),
-                    d.omega.block_mut(g0, g1),
-                )
-            };
-            let xr = d.x_ref.map(|r| &r[g0..g1]);
-            let (m, r) = (&comb.mass[g0..g1], &comb.radius[g0..g1]);
-            let (crossings, moved, fast) =
-                integrate::drift_dispatch(d.k, x, v, w, out.pass, out.f, out.t, m, r, xr);
+        let (g0, g1) = comb.blocks.range[k];
+        // SAFETY: this is block k's combine, which runs once, after every job that reads its
+        // grains' positions, velocities or spins has finished: its own job and its sources'
+        // jobs (the blocks whose lists reach its grains; no later block's list does,
+        // partners being above their grain), all counted down in `remaining`
+        // (acquire-release) before the combine starts, or all jobs finished (unfused). No
+        // other combine touches these grains; `x`, `v`, `omega` come from
+        // `Shared::from_mut`. (`combine_block` reads none of them.)
+        let mut grains = comb.drift.as_ref().map(|d| unsafe {
+            (
+                d,
+                d.x.block_mut(g0, g1),
+                d.v.block_mut(g0, g1),
+                d.omega.block_mut(g0, g1),
+            )
+        });
+        let (mass, radius) = (&comb.mass[g0..g1], &comb.radius[g0..g1]);
+        let (mut crossings, mut moved, mut fast, mut drift_secs) = (0, false, 0, 0.0);
+        // The drift chunk by chunk, right after each chunk's forces are complete.
+        let (found, bad) = combine_block(comb, k, acc, &mut out, published, |c, f, t, pass| {
+            if let Some((d, x, v, w)) = grains.as_mut() {
+                let td = std::time::Instant::now();
+                let xr = d.x_ref.map(|r| &r[g0 + c.start..g0 + c.end]);
+                let (cr, mv, fa) = integrate::drift_dispatch(
+                    d.k,
+                    &mut x[c.clone()],
+                    &mut v[c.clone()],
+                    &mut w[c.clone()],
+                    pass,
+                    f,
+                    t,
+                    &mass[c.clone()],
+                    &radius[c],
+                    xr,
+                );
+                crossings += cr;
+                moved |= mv;
+                fast += fa;
+                drift_secs += td.elapsed().as_secs_f64();
+            }
+        });
+        let drift = grains.map(|(d, x, v, _)| {
             // The block's exempt grains, tested as `step_once` would test them all.
             let (mut exempt_fast, mut exempt_moved) = (0, false);
             if let Some((exempt, x_ref, trigger, vlim_sq)) = d.exempt {
@@ -2130,7 +2153,7 @@ impl<'a> Schedule<'a> {
                 crossings,
                 moved,
                 fast,
-                secs: td.elapsed().as_secs_f64(),
+                secs: drift_secs,
                 exempt_fast,
                 exempt_moved,
             }
@@ -2150,6 +2173,7 @@ fn combine_block<'a>(
     acc: &mut [Acc],
     o: &mut GrainsOut,
     published: &[OnceLock<Spill<'a>>],
+    mut after: impl FnMut(std::ops::Range<usize>, &[V3], &[V3], &mut [u32]),
 ) -> (Vec<CollisionInterval>, Option<usize>) {
     // Called only once every block whose spill reaches this one has published it.
     let spill_of = |b: usize| {
@@ -2159,26 +2183,44 @@ fn combine_block<'a>(
     };
     let (cand, wall_out, began) = (o.cand, &*o.wall_out, &*o.began);
     let (fc, tc, cc, lc) = (&mut *o.f, &mut *o.t, &mut *o.coll, &mut *o.last);
+    let pass = &mut *o.pass;
     let mut found = Vec::new();
     let nbegan = pair_phase::add_spills(c.blocks, spill_of, bi, acc);
     let k0 = c.blocks.range[bi].0;
     let len = fc.len();
     let (mass, radius) = (&c.mass[k0..k0 + len], &c.radius[k0..k0 + len]);
-    // In passes over the block (in cache by now), each grain's additions in the same order
-    // as one loop would make them: its sums plus gravity for all, which vectorises; then the
-    // few wall contacts; then the checks and collision counters.
-    let mut finite = pair_phase::add_gravity(acc, fc, tc, (mass, radius, c.g));
-    for (cd, o) in cand.iter().zip(wall_out) {
-        let l = cd.grain as usize - k0;
-        let rk = radius[l];
-        fc[l] = add(fc[l], o.f);
-        let t = tc[l];
-        tc[l] = [
-            t[0] - rk * o.tq[0],
-            t[1] - rk * o.tq[1],
-            t[2] - rk * o.tq[2],
-        ];
-        finite &= is_finite(fc[l]) & is_finite(tc[l]);
+    // In passes over chunks of the block (in cache by now), each grain's additions in the
+    // same order as one loop would make them: its sums plus gravity for all, which
+    // vectorises; then the few wall contacts; then `after` on the chunk (the drift, while
+    // the chunk is in the nearest cache: over the whole block, passes one after the other
+    // read it back from farther); then the checks and collision counters.
+    let mut finite = true;
+    let mut w = 0;
+    for c0 in (0..len).step_by(COMBINE_CHUNK) {
+        let c1 = (c0 + COMBINE_CHUNK).min(len);
+        finite &= pair_phase::add_gravity(
+            &acc[c0..c1],
+            &mut fc[c0..c1],
+            &mut tc[c0..c1],
+            (&mass[c0..c1], &radius[c0..c1], c.g),
+        );
+        while let Some((cd, o)) = cand.get(w).zip(wall_out.get(w)) {
+            let l = cd.grain as usize - k0;
+            if l >= c1 {
+                break;
+            }
+            let rk = radius[l];
+            fc[l] = add(fc[l], o.f);
+            let t = tc[l];
+            tc[l] = [
+                t[0] - rk * o.tq[0],
+                t[1] - rk * o.tq[1],
+                t[2] - rk * o.tq[2],
+            ];
+            finite &= is_finite(fc[l]) & is_finite(tc[l]);
+            w += 1;
+        }
+        after(c0..c1, &fc[c0..c1], &tc[c0..c1], &mut pass[c0..c1]);
     }
     let bad = if finite {
         None
