@@ -219,7 +219,14 @@ struct Section<'a> {
 ///
 /// Why: between the steps' parallel sections the pool's idle threads went to sleep, and
 /// the second thread started each step's pair phase 10 us late at the median, 26 us on
-/// average (up to 1.5 ms on a busy VM), its wake-up.
+/// average (35-39 us at the median on a busier day of the VM, up to 1.5 ms), its wake-up;
+/// held, it starts 0.6 us late at the median (traces of 2000 steps).
+///
+/// Why no deadlock: the helpers' jobs are the oldest of this thread's, and the pool's
+/// threads steal the oldest first, so this thread never finds one of them left in its own
+/// queue while it waits inside `f` for a stolen job of its own (it would run the helper's
+/// loop, which ends only when `f` has); the helpers take the pool's jobs only once every
+/// helper has started.
 struct Crew {
     /// The number of helpers (the pool's threads but the one that runs the steps).
     helpers: usize,
