@@ -380,6 +380,10 @@ pub struct Simulation {
     /// Per block, its first candidate slot and its first wall candidate, and one past the
     /// last block's (see `block_cuts`).
     cuts: Vec<(usize, usize)>,
+    /// Per block, its recent cost in seconds (pairs, walls and its combine; a moving
+    /// average, see `compute_forces`): the weights of the threads' runs. Empty after a
+    /// neighbor build (the runs are then weighed by grains).
+    block_cost: Vec<f64>,
     /// The pair phase's spill rows: per block, a row per spill entry (`pair_phase::Acc`;
     /// its own grains' rows live in the scratch of the thread that runs it), and per spill
     /// entry the spilled contacts that began.
@@ -481,6 +485,7 @@ impl Simulation {
             },
             blocks: Blocks::default(),
             cuts: Vec::new(),
+            block_cost: Vec::new(),
             acc: Vec::new(),
             spill_began: Vec::new(),
             pair_mem: PairMem::default(),
@@ -1132,6 +1137,7 @@ impl Simulation {
         // Blocks and spills are the Verlet list's: a candidate's spill entry is its Verlet
         // slot's, so they need no rebuild with the candidates.
         self.blocks = Blocks::build(&self.verlet, n, self.block_grains);
+        self.block_cost.clear();
         let spills = self.blocks.spill_start.last().copied().unwrap_or(0);
         self.acc = vec![Acc::default(); spills];
         self.spill_began = vec![0; spills];
@@ -1374,9 +1380,14 @@ impl Simulation {
         let table = &wall_phase::FacetTable::new(walls);
         let sched = Schedule::new(&self.blocks);
         // Each thread takes its own run of jobs in block order, then others' (see `team`);
-        // the runs are weighed by grains: each thread's about an equal share.
+        // the runs are weighed by the blocks' recent costs (by grains until there are
+        // some): each thread's about an equal share of the time.
         let ranges = &self.blocks.range;
-        let weight = |k: usize| ranges[k].1 - ranges[k].0;
+        let cost = (self.block_cost.len() == nb).then_some(&self.block_cost);
+        let weight = |k: usize| match cost {
+            Some(c) => (c[k] * 1e9) as usize,
+            None => ranges[k].1 - ranges[k].0,
+        };
         let results: Vec<BlockResult> =
             crate::team::run_in_turn(jobs, weight, self.blocks.tail, |j| {
                 // One scratch per worker thread for the life of the thread: made per job
@@ -1412,7 +1423,9 @@ impl Simulation {
         let (mut wall_secs, mut fused_secs, mut busy_secs) = (0.0, 0.0, 0.0);
         let mut nonfinite = None;
         let mut found = Vec::new();
+        let mut costs = Vec::with_capacity(nb);
         for r in results {
+            costs.push(r.own_secs);
             report = report.merge(r.pairs);
             wall_report = wall_report.merge(r.walls);
             if keep {
@@ -1432,7 +1445,7 @@ impl Simulation {
             ..nd
         });
         let mut drift_secs = 0.0;
-        for c in sched.combined {
+        for (k, c) in sched.combined.into_iter().enumerate() {
             // In block order, as the blocks' grains: the first bad grain is the one reported.
             let (f, bad, secs, d) = c
                 .into_inner()
@@ -1441,6 +1454,7 @@ impl Simulation {
             if comb.fuse {
                 fused_secs += secs;
             }
+            costs[k] += secs;
             found.extend(f);
             nonfinite = nonfinite.or(bad);
             if let (Some(nd), Some(d)) = (drift.as_mut(), d) {
@@ -1457,6 +1471,15 @@ impl Simulation {
         }
         if comb.want_intervals {
             self.intervals.extend(found);
+        }
+        // The moving average of each block's cost; a sample above twice the average (a
+        // thread stalled by the machine) counts as twice it.
+        if self.block_cost.len() == nb {
+            for (a, &c) in self.block_cost.iter_mut().zip(&costs) {
+                *a = 0.75 * *a + 0.25 * c.min(2.0 * *a);
+            }
+        } else {
+            self.block_cost = costs;
         }
         // The walls and the fused combines ran inside the blocks: their summed times, shared
         // out over the threads, are reported as theirs, and the pairs get the rest.
@@ -1952,6 +1975,8 @@ struct BlockResult {
     wall_secs: f64,
     /// The job's whole time (pairs, walls, combines).
     busy_secs: f64,
+    /// Its pairs' and walls' time (its block's own part of the job).
+    own_secs: f64,
 }
 
 /// A block's job (see `compute_forces`): its pairs and wall contacts; it publishes its
@@ -2010,6 +2035,7 @@ fn run_block_job<'a>(
         wall_phase::wall_contacts_scalar(ctx, walls, j.out.cand, j.wall_hist, j.out.wall_out)
     };
     let wall_secs = tw.elapsed().as_secs_f64();
+    let own_secs = t_job.elapsed().as_secs_f64();
     let (own_rows, spill_rows) = rows_b.split_at_mut(len);
     j.acc.copy_from_slice(spill_rows);
     // Each block publishes once; a second `set` cannot happen (one job per block).
@@ -2023,6 +2049,7 @@ fn run_block_job<'a>(
         kept,
         wall_secs,
         busy_secs: 0.0,
+        own_secs,
     };
     // Every block that spills into this one done already (only this job's own count is
     // left; AcqRel below, Acquire here: their writes are seen): no other job will combine
