@@ -821,17 +821,17 @@ impl Simulation {
         // Unless a grain broke the speed limit, none has moved farther than the limit times
         // the time since the candidates were built.
         self.travel += self.vlim * dt;
-        // The drift counted every grain above the limit; the exempt ones may be.
-        // (The exempt grains' tests, run by the combines after their drift where they
-        // could be: there their grains were in cache, here the other threads would wait.)
-        let fast =
-            drift.fast > 0 && drift.fast > exempt.map_or_else(|| self.exempt_fast(), |e| e.0);
+        // The drift counted every grain above the limit; the exempt ones may be. (The
+        // exempt grains' tests, run by the combines after their drift where they could be:
+        // there their grains were in cache, here the other threads would wait.)
+        let exempt = exempt.unwrap_or_else(|| self.exempt_tests(trigger));
+        let fast = drift.fast > 0 && drift.fast > exempt.0;
         let moved = if test_all {
             drift.moved
         } else if fast {
-            self.any_moved(true, trigger)
+            self.any_moved(trigger)
         } else {
-            exempt.map_or_else(|| self.any_moved(false, trigger), |e| e.1)
+            exempt.1
         };
         let rebuild = self.force_rebuild || moved;
         let t1 = std::time::Instant::now();
@@ -1106,27 +1106,26 @@ impl Simulation {
         flags
     }
 
-    /// Whether some grain (`all`), or some exempt grain, is farther than the root of
-    /// `trigger` from its place at the neighbor build (by the drift's test).
-    fn any_moved(&self, all: bool, trigger: f64) -> bool {
+    /// Whether some grain is farther than the root of `trigger` from its place at the
+    /// neighbor build (by the drift's test).
+    fn any_moved(&self, trigger: f64) -> bool {
         let (x, x_ref) = (&self.p.x, &self.x_ref);
         if x_ref.len() != x.len() {
             return true;
         }
         let far = |g: usize| integrate::displaced_sq(&x[g], &x_ref[g]) > trigger;
-        if all {
-            (0..x.len()).into_par_iter().with_min_len(4096).any(far)
-        } else {
-            self.exempt.iter().any(|&g| far(g as usize))
-        }
+        (0..x.len()).into_par_iter().with_min_len(4096).any(far)
     }
 
-    /// How many exempt grains are above the speed limit (by the drift's test).
-    fn exempt_fast(&self) -> u64 {
+    /// The exempt grains' tests ([`exempt_tests`]) on all grains as they stand; with no
+    /// places of a neighbor build to test against, a grain counts as moved.
+    fn exempt_tests(&self, trigger: f64) -> (u64, bool) {
+        let x = &self.p.x;
+        let unref = self.x_ref.len() != x.len();
+        let x_ref = if unref { x } else { &self.x_ref };
         let vlim_sq = self.vlim * self.vlim;
-        let v = &self.p.v;
-        let fast = |g: &&u32| dot(v[**g as usize], v[**g as usize]) > vlim_sq;
-        self.exempt.iter().filter(fast).count() as u64
+        let (fast, moved) = exempt_tests(&self.exempt, 0, x, &self.p.v, x_ref, trigger, vlim_sq);
+        (fast, moved || unref)
     }
 
     /// Build the lists (the Verlet list from `x_ref`, the candidates from the current
@@ -1907,6 +1906,31 @@ fn largest(values: &[f64], m: usize) -> Option<f64> {
     Some(*top.select_nth_unstable_by(k, f64::total_cmp).1)
 }
 
+/// Of the exempt grains `exempt` (ascending) those held in `x` and `v` (grains `g0` on):
+/// how many are faster than the root of `vlim_sq`, and whether one is farther than the root
+/// of `trigger` from its place in `x_ref` (the drift's tests). The step's rebuild decision
+/// runs them on all grains, or each block's combine on its own (see `step_once`).
+fn exempt_tests(
+    exempt: &[u32],
+    g0: usize,
+    x: &[V3],
+    v: &[V3],
+    x_ref: &[V3],
+    trigger: f64,
+    vlim_sq: f64,
+) -> (u64, bool) {
+    let g1 = g0 + x.len().min(v.len());
+    let e0 = exempt.partition_point(|&g| (g as usize) < g0);
+    let e1 = e0 + exempt[e0..].partition_point(|&g| (g as usize) < g1);
+    let (mut fast, mut moved) = (0, false);
+    for &g in &exempt[e0..e1] {
+        let (g, l) = (g as usize, g as usize - g0);
+        fast += (dot(v[l], v[l]) > vlim_sq) as u64;
+        moved |= integrate::displaced_sq(&x[l], &x_ref[g]) > trigger;
+    }
+    (fast, moved)
+}
+
 /// Grains per chunk of a block's combine (see `combine_block`).
 const COMBINE_CHUNK: usize = 512;
 
@@ -2166,16 +2190,9 @@ impl<'a> Schedule<'a> {
         });
         let drift = grains.map(|(d, x, v, _)| {
             // The block's exempt grains, tested as `step_once` would test them all.
-            let (mut exempt_fast, mut exempt_moved) = (0, false);
-            if let Some((exempt, x_ref, trigger, vlim_sq)) = d.exempt {
-                let e0 = exempt.partition_point(|&g| (g as usize) < g0);
-                let e1 = e0 + exempt[e0..].partition_point(|&g| (g as usize) < g1);
-                for &g in &exempt[e0..e1] {
-                    let (g, l) = (g as usize, g as usize - g0);
-                    exempt_fast += (dot(v[l], v[l]) > vlim_sq) as u64;
-                    exempt_moved |= integrate::displaced_sq(&x[l], &x_ref[g]) > trigger;
-                }
-            }
+            let (exempt_fast, exempt_moved) = d.exempt.map_or((0, false), |(e, x_ref, tr, vl)| {
+                exempt_tests(e, g0, x, v, x_ref, tr, vl)
+            });
             BlockDriftOut {
                 crossings,
                 moved,
