@@ -184,11 +184,19 @@ pub fn hertz_history(
     }
 
     let mgt = c.meff * p.gamma_t;
-    let mut fs = [
-        -h * (p.kt * s[0] + mgt * vtr[0]),
-        -h * (p.kt * s[1] + mgt * vtr[1]),
-        -h * (p.kt * s[2] + mgt * vtr[2]),
-    ];
+    // Without tangential damping (G_t = 0, the paper's and the shared input's case) its
+    // term m_eff G_t v_tr is zero and is left out: two multiplies and an add per component
+    // fewer in the vector law, 4 % of its time. (LAMMPS adds the zero: the results can
+    // differ only in the sign of a component that is exactly zero.)
+    let mut fs = if p.gamma_t == 0.0 && p.kt > 0.0 {
+        [-h * (p.kt * s[0]), -h * (p.kt * s[1]), -h * (p.kt * s[2])]
+    } else {
+        [
+            -h * (p.kt * s[0] + mgt * vtr[0]),
+            -h * (p.kt * s[1] + mgt * vtr[1]),
+            -h * (p.kt * s[2] + mgt * vtr[2]),
+        ]
+    };
 
     // Coulomb limit on |F_t| with |F_n| including damping; s set back to match the force.
     let fssq = dot(fs, fs);

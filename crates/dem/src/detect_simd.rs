@@ -6,7 +6,7 @@
 //! bitwise identical whichever runs (`tests/determinism.rs` compares them).
 
 use crate::law_batch::{Batch, BATCH};
-use crate::pair_phase::{apply, transition, BlockOut, Ctx, Hot, Lanes, Scratch};
+use crate::pair_phase::{apply, transition, Acc, BlockOut, Ctx, Hot, Lanes, Scratch};
 use crate::simulation::PhaseReport;
 use crate::vec3::V3;
 use std::arch::x86_64::*;
@@ -339,6 +339,52 @@ pub(crate) unsafe fn add_rows(o: &mut BlockOut, b: &Batch, lanes: &Lanes) {
         }
         k += 8;
     }
+}
+
+/// `pair_phase::add_gravity` grain by grain in vector registers: the row's force half plus
+/// m g (a multiply and an add per component, as the plain pass) and its n x F_t half times
+/// -R. Each result is stored as four f64, the fourth landing on the next grain's first,
+/// which the next grain's store then writes (the last grain's is a masked store of three):
+/// the compiler's version of the plain pass gathered each component across eight rows, and
+/// masked stores of three measured slower than these. Non-finite results are found by
+/// x - x, NaN exactly when x is infinite or NaN, OR-ed into a mask.
+///
+/// # Safety
+/// The CPU must have AVX-512 F and VL. Every access is within the slices: the loop runs
+/// over the shortest of them, a row is 64-byte aligned (`Acc`), and the four-f64 stores at
+/// grain k < n - 1 end within grain k + 1.
+#[target_feature(enable = "avx512f,avx512vl")]
+pub(crate) unsafe fn add_gravity(
+    rows: &[Acc],
+    f: &mut [V3],
+    t: &mut [V3],
+    (mass, radius, g): crate::pair_phase::BlockGrains,
+) -> bool {
+    let n = rows
+        .len()
+        .min(f.len())
+        .min(t.len())
+        .min(mass.len())
+        .min(radius.len());
+    let g4 = _mm256_setr_pd(g[0], g[1], g[2], 0.0);
+    let (fp, tp) = (f.as_mut_ptr() as *mut f64, t.as_mut_ptr() as *mut f64);
+    let mut bad: __mmask8 = 0;
+    for k in 0..n {
+        let a = rows.as_ptr().add(k) as *const f64;
+        let (lo, hi) = (_mm256_load_pd(a), _mm256_load_pd(a.add(4)));
+        let fv = _mm256_add_pd(lo, _mm256_mul_pd(_mm256_set1_pd(mass[k]), g4));
+        let tv = _mm256_mul_pd(hi, _mm256_set1_pd(-radius[k]));
+        if k + 1 < n {
+            _mm256_storeu_pd(fp.add(3 * k), fv);
+            _mm256_storeu_pd(tp.add(3 * k), tv);
+        } else {
+            _mm256_mask_storeu_pd(fp.add(3 * k), 0x7, fv);
+            _mm256_mask_storeu_pd(tp.add(3 * k), 0x7, tv);
+        }
+        let (df, dt) = (_mm256_sub_pd(fv, fv), _mm256_sub_pd(tv, tv));
+        bad |= _mm256_cmp_pd_mask::<_CMP_UNORD_Q>(df, dt);
+    }
+    bad & 0x7 == 0
 }
 
 /// The 8 x 8 transpose of eight vectors of f64: row l of the result holds lane l of each.

@@ -303,11 +303,16 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
             s[2] -= rsht * del[2];
         }
         let mgt = meff * gt;
-        let fs = [
-            -h * (kt * s[0] + mgt * vtr[0]),
-            -h * (kt * s[1] + mgt * vtr[1]),
-            -h * (kt * s[2] + mgt * vtr[2]),
-        ];
+        // (Without tangential damping its term, zero, is left out, as in `hertz_history`.)
+        let fs = if NO_GT {
+            [-h * (kt * s[0]), -h * (kt * s[1]), -h * (kt * s[2])]
+        } else {
+            [
+                -h * (kt * s[0] + mgt * vtr[0]),
+                -h * (kt * s[1] + mgt * vtr[1]),
+                -h * (kt * s[2] + mgt * vtr[2]),
+            ]
+        };
         let fssq = fs[0] * fs[0] + fs[1] * fs[1] + fs[2] * fs[2];
         let fnmax = mu * (ccel * r).abs();
         // Written as if no lane slides; the sliding ones are redone below.

@@ -73,8 +73,7 @@ pub(crate) struct Acc(pub [f64; 8]);
 /// The combine's pass over a block's grains: each grain's force is its row's force plus
 /// m g, its torque -R times its row's sum of n x F_t. Returns whether every result is finite
 /// (a non-finite value stays so through the additions after, so the caller then need test
-/// only the grains it adds to). Compiled for the widest vector unit the CPU has (the pass
-/// runs per grain per step; built for the baseline it uses two-lane vectors).
+/// only the grains it adds to). With AVX-512, see `detect_simd::add_gravity`.
 pub(crate) fn add_gravity(rows: &[Acc], f: &mut [V3], t: &mut [V3], grains: BlockGrains) -> bool {
     #[inline(always)]
     fn pass(rows: &[Acc], f: &mut [V3], t: &mut [V3], (mass, radius, g): BlockGrains) -> bool {
@@ -89,14 +88,9 @@ pub(crate) fn add_gravity(rows: &[Acc], f: &mut [V3], t: &mut [V3], grains: Bloc
         ok
     }
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    fn pass_avx512(rows: &[Acc], f: &mut [V3], t: &mut [V3], grains: BlockGrains) -> bool {
-        pass(rows, f, t, grains)
-    }
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the same code compiled for AVX-512F, which the CPU has (checked above).
-        return unsafe { pass_avx512(rows, f, t, grains) };
+    if detect_simd::available() {
+        // SAFETY: the CPU has AVX-512 F and VL (checked on this line).
+        return unsafe { detect_simd::add_gravity(rows, f, t, grains) };
     }
     pass(rows, f, t, grains)
 }
@@ -689,6 +683,68 @@ mod tests {
                         assert_eq!(tg[b.spill_pos[s] as usize] as usize, j);
                     }
                 }
+            }
+        }
+    }
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod gravity_tests {
+    use super::*;
+
+    /// The vector pass writes what the plain pass writes, bit for bit, and flags the same
+    /// non-finite rows.
+    #[test]
+    fn vector_gravity_is_the_plain_pass() {
+        if !detect_simd::available() {
+            return;
+        }
+        let mut g = crate::test_rng::Lcg(11);
+        for n in [0usize, 1, 2, 7, 8, 9, 33] {
+            for bad in [None, Some(0), Some(n / 2), Some(n.saturating_sub(1))] {
+                let mut rows: Vec<Acc> = (0..n)
+                    .map(|_| {
+                        let mut a = [0.0; 8];
+                        for q in [0, 1, 2, 4, 5, 6] {
+                            a[q] = g.centred();
+                        }
+                        Acc(a)
+                    })
+                    .collect();
+                if let Some(k) = bad.filter(|&k| k < n) {
+                    rows[k].0[5] = f64::INFINITY;
+                }
+                let mass: Vec<f64> = (0..n).map(|_| 0.5 + g.centred().abs()).collect();
+                let radius: Vec<f64> = (0..n).map(|_| 0.5 + g.centred().abs()).collect();
+                let gv = [0.1, -0.2, -1.0];
+                // One grain beyond the slices on each side, which the pass must not touch.
+                let mut f1 = vec![[7.0; 3]; n + 1];
+                let mut t1 = vec![[7.0; 3]; n + 1];
+                let (mut f2, mut t2) = (f1.clone(), t1.clone());
+                // SAFETY: the CPU has the features (checked above).
+                let ok1 = unsafe {
+                    detect_simd::add_gravity(
+                        &rows,
+                        &mut f1[..n],
+                        &mut t1[..n],
+                        (&mass, &radius, gv),
+                    )
+                };
+                let mut ok2 = true;
+                for k in 0..n {
+                    let a = &rows[k].0;
+                    f2[k] = [
+                        a[0] + mass[k] * gv[0],
+                        a[1] + mass[k] * gv[1],
+                        a[2] + mass[k] * gv[2],
+                    ];
+                    t2[k] = scale([a[4], a[5], a[6]], -radius[k]);
+                    ok2 &= is_finite(f2[k]) & is_finite(t2[k]);
+                }
+                assert_eq!(ok1, ok2, "n {n} bad {bad:?}");
+                let bits = |v: &[V3]| v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&f1), bits(&f2), "n {n}");
+                assert_eq!(bits(&t1), bits(&t2), "n {n}");
             }
         }
     }
