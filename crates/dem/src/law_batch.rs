@@ -375,14 +375,29 @@ fn slide_lanes_any<const NO_GT: bool>(b: &mut Batch, c: &Consts) {
     for k in 0..b.n.min(BATCH) {
         mask |= ((sl.fssq[k] > sl.fnmax[k] * sl.fnmax[k]) as u64) << k;
     }
+    // The sliding lanes' ratios |F_n| mu / |F_t|, packed and computed a vector at a time
+    // (one lane's square root and division, one after the other, were the longest chain
+    // of this pass), in whole vectors: the lanes past the last sliding one compute on ones.
+    let mut lane = [0u8; BATCH];
+    let mut ratio = [1.0f64; BATCH];
+    let mut fssq = [1.0f64; BATCH];
+    let mut m = 0;
     while mask != 0 {
         let k = mask.trailing_zeros() as usize;
         mask &= mask - 1;
-        let (fssq, fnmax) = (sl.fssq[k], sl.fnmax[k]);
+        lane[m & (BATCH - 1)] = k as u8;
+        ratio[m & (BATCH - 1)] = sl.fnmax[k];
+        fssq[m & (BATCH - 1)] = sl.fssq[k];
+        m += 1;
+    }
+    for q in 0..m.div_ceil(8) * 8 {
+        ratio[q] /= fssq[q].sqrt();
+    }
+    for (&k, &ratio) in lane.iter().zip(&ratio).take(m) {
+        let k = k as usize;
         let fs = [sl.fs[0][k], sl.fs[1][k], sl.fs[2][k]];
         let del = [b.del[0][k], b.del[1][k], b.del[2][k]];
         let fs = if sl.shrsq[k] != 0.0 {
-            let ratio = fnmax / fssq.sqrt();
             if c.kt > 0.0 {
                 let g = if NO_GT { 0.0 } else { b.meff[k] * c.gt / c.kt };
                 for a in 0..3 {
