@@ -123,7 +123,9 @@ pub(crate) unsafe fn run_block(
         _mm512_storeu_pd(b.del[1].as_mut_ptr().add(at), cp(d[1]));
         _mm512_storeu_pd(b.del[2].as_mut_ptr().add(at), cp(d[2]));
         _mm512_storeu_pd(b.rsq.as_mut_ptr().add(at), cp(rsq));
-        _mm512_storeu_pd(b.radsum.as_mut_ptr().add(at), cp(radsum));
+        if c.uniform.is_none() {
+            _mm512_storeu_pd(b.radsum.as_mut_ptr().add(at), cp(radsum));
+        }
         _mm256_storeu_si256(lanes.i.as_mut_ptr().add(at) as *mut __m256i, ci(iv));
         _mm256_storeu_si256(lanes.j.as_mut_ptr().add(at) as *mut __m256i, ci(jv));
         let sv = _mm256_add_epi32(_mm256_set1_epi32(q as i32), step8);
@@ -227,10 +229,13 @@ pub(crate) unsafe fn load_batch(c: &Ctx, hot: &[Hot], b: &mut Batch, lanes: &Lan
             b.imp.as_mut_ptr().add(k),
             _mm512_mask_i32gather_pd::<8>(z, m, i4, hp),
         );
-        _mm512_storeu_pd(b.ri.as_mut_ptr().add(k), ri);
-        _mm512_storeu_pd(b.rj.as_mut_ptr().add(k), rj);
-        _mm512_storeu_pd(b.mi.as_mut_ptr().add(k), mi);
-        _mm512_storeu_pd(b.mj.as_mut_ptr().add(k), mj);
+        // (Alike grains: the law reads none of these; see `Batch::evaluate`.)
+        if c.uniform.is_none() {
+            _mm512_storeu_pd(b.ri.as_mut_ptr().add(k), ri);
+            _mm512_storeu_pd(b.rj.as_mut_ptr().add(k), rj);
+            _mm512_storeu_pd(b.mi.as_mut_ptr().add(k), mi);
+            _mm512_storeu_pd(b.mj.as_mut_ptr().add(k), mj);
+        }
         k += 8;
     }
 }

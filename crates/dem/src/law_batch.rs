@@ -121,7 +121,11 @@ impl Batch {
     /// is the friction coefficient of every contact in the batch).
     ///
     /// With `uniform = Some((R, m))` (every lane's grains of radius R and mass m), R_eff and
-    /// m_eff are computed once for the batch, by the same operations as per lane.
+    /// m_eff are computed once for the batch, by the same operations as per lane, and the
+    /// lanes' `ri`, `rj`, `mi`, `mj`, `radsum`, `reff` and `meff` are neither read nor
+    /// written (the callers skip them too): seven arrays of the batch less in the L1 cache,
+    /// which the grains' rows and velocities share (a batch of 128 lanes instead of 64 made
+    /// a step 16 % slower).
     pub fn evaluate(
         &mut self,
         p: &LawParams,
@@ -132,7 +136,7 @@ impl Batch {
         overlap_limit: f64,
     ) {
         let eff = match uniform {
-            Some((r, m)) => Eff::Uniform(r * r / (r + r), m * m / (m + m)),
+            Some((r, m)) => Eff::Uniform(uniform_eff(r, m), r),
             None => Eff::Lanes,
         };
         self.run(&Consts::new(p, mu, dt, update, eff, overlap_limit));
@@ -165,13 +169,20 @@ impl Batch {
     }
 }
 
+/// R_eff and m_eff of two grains of radius `r` and mass `m`, as a lane computes them.
+pub fn uniform_eff(r: f64, m: f64) -> (f64, f64) {
+    (r * r / (r + r), m * m / (m + m))
+}
+
 /// Where a lane's R_eff and m_eff come from.
 #[derive(Clone, Copy)]
 enum Eff {
     /// From the lane's radii and masses.
     Lanes,
-    /// The same (R_eff, m_eff) for every lane (all grains alike).
-    Uniform(f64, f64),
+    /// The same (R_eff, m_eff) and radius R for every lane (all grains alike): the lanes'
+    /// radii, masses, R_i + R_j, R_eff and m_eff are then neither read nor written (see
+    /// [`Batch::evaluate`]).
+    Uniform((f64, f64), f64),
     /// Given in `reff` and `meff` by the caller (the wall contacts).
     Given,
 }
@@ -248,10 +259,12 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
     let n = b.n.div_ceil(8) * 8;
     let n = n.min(BATCH);
     let (kn, kt, gn, gt, mu, dt, update) = (c.kn, c.kt, c.gn, c.gt, c.mu, c.dt, c.update);
-    let (reff0, meff0) = match c.eff {
-        Eff::Uniform(r, m) => (r, m),
-        _ => (0.0, 0.0),
+    let ((reff0, meff0), rad0) = match c.eff {
+        Eff::Uniform(e, r) => (e, r),
+        _ => ((0.0, 0.0), 0.0),
     };
+    // R_i + R_j of alike grains (as the overlap test computes it).
+    let radsum0 = rad0 + rad0;
     let real = b.n;
     let mut over = false;
     let mut slides = false;
@@ -270,7 +283,8 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
             }
         };
         let r = rsq.sqrt();
-        let delta = b.radsum[k] - r;
+        let radsum = if EFF == UNIFORM { radsum0 } else { b.radsum[k] };
+        let delta = radsum - r;
         let rinv = 1.0 / r;
         let rsqinv = rinv * rinv;
 
@@ -331,11 +345,15 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
         sl.shrsq[k] = shrsq;
         sl.ccel[k] = ccel;
         sl.rinv[k] = rinv;
-        if EFF != GIVEN {
+        if EFF == UNIFORM {
+            over |= (k < real) & (delta > c.olim * rad0);
+        } else if EFF != GIVEN {
             over |= (k < real) & (delta > c.olim * b.ri[k].min(b.rj[k]));
         }
-        b.reff[k] = reff;
-        b.meff[k] = meff;
+        if EFF != UNIFORM {
+            b.reff[k] = reff;
+            b.meff[k] = meff;
+        }
         b.r[k] = r;
         b.delta[k] = delta;
         b.fnorm[k] = ccel * r;
@@ -399,7 +417,11 @@ fn slide_lanes_any<const NO_GT: bool>(b: &mut Batch, c: &Consts) {
         let del = [b.del[0][k], b.del[1][k], b.del[2][k]];
         let fs = if sl.shrsq[k] != 0.0 {
             if c.kt > 0.0 {
-                let g = if NO_GT { 0.0 } else { b.meff[k] * c.gt / c.kt };
+                let meff = match c.eff {
+                    Eff::Uniform((_, m), _) => m,
+                    _ => b.meff[k],
+                };
+                let g = if NO_GT { 0.0 } else { meff * c.gt / c.kt };
                 for a in 0..3 {
                     let vtr = sl.vtr[a][k];
                     b.s[a][k] = ratio * (b.s[a][k] + g * vtr) - g * vtr;

@@ -496,7 +496,10 @@ fn evaluate_and_apply(
             if began || !c.update {
                 check_contact_time(c, b, k, i, j, rep);
             }
-            let (ri, rj) = (b.ri[k], b.rj[k]);
+            let (ri, rj) = match c.uniform {
+                Some((r, _)) => (r, r),
+                None => (b.ri[k], b.rj[k]),
+            };
             let delta = b.delta[k];
             // (`overlapping` says whether any lane of the batch passes this test.)
             if b.overlapping && delta > c.max_overlap * 2.0 * ri.min(rj) {
@@ -588,7 +591,11 @@ fn check_contact_time(c: &Ctx, b: &Batch, k: usize, i: usize, j: usize, rep: &mu
     // Approach speed along the normal (vnnr < 0 when closing).
     let v_in = -dot(vr, del) / b.r[k];
     let idj = c.id[j];
-    rep.note_impact(c.law, b.reff[k], b.meff[k], v_in, c.dt, i, || {
+    let (reff, meff) = match c.uniform {
+        Some((r, m)) => crate::law_batch::uniform_eff(r, m),
+        None => (b.reff[k], b.meff[k]),
+    };
+    rep.note_impact(c.law, reff, meff, v_in, c.dt, i, || {
         format!("grain id {idj}")
     });
 }
