@@ -35,7 +35,9 @@ pub struct Batch {
     pub mj: [f64; BATCH],
     /// v_i - v_j.
     pub vr: [[f64; BATCH]; 3],
-    /// R_i w_i + R_j w_j.
+    /// R_i w_i + R_j w_j; [`Batch::evaluate`] leaves there each lane's tangential relative
+    /// velocity at the contact point (the batch's arrays share the L1 cache with the grains'
+    /// data: every array less counts).
     pub wsum: [[f64; BATCH]; 3],
     /// Tangential history, read and written back.
     pub s: [[f64; BATCH]; 3],
@@ -47,8 +49,8 @@ pub struct Batch {
     /// [`Batch::evaluate_given`], which leaves them as they are).
     pub reff: [f64; BATCH],
     pub meff: [f64; BATCH],
+    /// |x_i - x_j| (the overlap is `radsum - r`, as the law computes it).
     pub r: [f64; BATCH],
-    pub delta: [f64; BATCH],
     /// Force on i.
     pub f: [[f64; BATCH]; 3],
     /// n x F_t (the torque on body k is -R_k times this).
@@ -72,8 +74,6 @@ struct Slip {
     fnmax: [f64; BATCH],
     /// |s|^2 before the normal part was projected out (as in LAMMPS).
     shrsq: [f64; BATCH],
-    /// Tangential relative velocity at the contact point.
-    vtr: [[f64; BATCH]; 3],
     /// The normal force over r, and 1 / r.
     ccel: [f64; BATCH],
     rinv: [f64; BATCH],
@@ -98,7 +98,6 @@ impl Default for Batch {
             s: [z; 3],
             imp: z,
             r: z,
-            delta: z,
             f: [z; 3],
             tq: [z; 3],
             fnorm: z,
@@ -108,7 +107,6 @@ impl Default for Batch {
                 fssq: z,
                 fnmax: z,
                 shrsq: z,
-                vtr: [z; 3],
                 ccel: z,
                 rinv: z,
             },
@@ -338,7 +336,9 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
             b.f[a][k] = del[a] * ccel + fs[a];
             b.tq[a][k] = tq[a] * rinv;
             sl.fs[a][k] = fs[a];
-            sl.vtr[a][k] = vtr[a];
+            // The tangential relative velocity at the contact point, for the Coulomb
+            // limit, in the place of R_i w_i + R_j w_j (read above, and by nothing after).
+            b.wsum[a][k] = vtr[a];
         }
         sl.fssq[k] = fssq;
         sl.fnmax[k] = fnmax;
@@ -355,7 +355,6 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
             b.meff[k] = meff;
         }
         b.r[k] = r;
-        b.delta[k] = delta;
         b.fnorm[k] = ccel * r;
     }
     if slides {
@@ -423,7 +422,7 @@ fn slide_lanes_any<const NO_GT: bool>(b: &mut Batch, c: &Consts) {
                 };
                 let g = if NO_GT { 0.0 } else { meff * c.gt / c.kt };
                 for a in 0..3 {
-                    let vtr = sl.vtr[a][k];
+                    let vtr = b.wsum[a][k];
                     b.s[a][k] = ratio * (b.s[a][k] + g * vtr) - g * vtr;
                 }
             }

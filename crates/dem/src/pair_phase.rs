@@ -496,11 +496,12 @@ fn evaluate_and_apply(
             if began || !c.update {
                 check_contact_time(c, b, k, i, j, rep);
             }
-            let (ri, rj) = match c.uniform {
-                Some((r, _)) => (r, r),
-                None => (b.ri[k], b.rj[k]),
+            let (ri, rj, radsum) = match c.uniform {
+                Some((r, _)) => (r, r, r + r),
+                None => (b.ri[k], b.rj[k], b.radsum[k]),
             };
-            let delta = b.delta[k];
+            // (As the law computes it.)
+            let delta = radsum - b.r[k];
             // (`overlapping` says whether any lane of the batch passes this test.)
             if b.overlapping && delta > c.max_overlap * 2.0 * ri.min(rj) {
                 let ratio = delta / (2.0 * ri.min(rj));

@@ -358,7 +358,8 @@ pub(crate) fn store_lane(
             &cd,
             impact,
             b.radsum[q],
-            b.delta[q],
+            // (The overlap as the law computes it.)
+            b.radsum[q] - b.r[q],
             g.ldist[q],
         );
     }

@@ -340,7 +340,7 @@ unsafe fn flush(
         let m = lanes_below(n - k);
         let ld = |a: &[f64; BATCH]| _mm512_loadu_pd(a.as_ptr().add(k));
         let ratio = _mm512_div_pd(
-            ld(&b.delta),
+            _mm512_sub_pd(ld(&b.radsum), ld(&b.r)),
             _mm512_mul_pd(_mm512_set1_pd(2.0), ld(&b.radsum)),
         );
         let over = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(ratio, _mm512_set1_pd(c.max_overlap));
