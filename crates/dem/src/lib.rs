@@ -29,6 +29,8 @@
 pub mod contact;
 pub mod contact_list;
 #[cfg(target_arch = "x86_64")]
+mod detect_avx2;
+#[cfg(target_arch = "x86_64")]
 mod detect_simd;
 pub mod error;
 pub mod history;

@@ -20,6 +20,8 @@
 
 use crate::contact::{ContactHist, LawParams};
 #[cfg(target_arch = "x86_64")]
+use crate::detect_avx2;
+#[cfg(target_arch = "x86_64")]
 use crate::detect_simd;
 use crate::law_batch::{Batch, BATCH};
 use crate::neighbor::HalfList;
@@ -91,6 +93,11 @@ pub(crate) fn add_gravity(rows: &[Acc], f: &mut [V3], t: &mut [V3], grains: Bloc
     if detect_simd::available() {
         // SAFETY: the CPU has AVX-512 F and VL (checked on this line).
         return unsafe { detect_simd::add_gravity(rows, f, t, grains) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if detect_avx2::available() {
+        // SAFETY: the CPU has AVX2 (checked on this line).
+        return unsafe { detect_avx2::add_gravity(rows, f, t, grains) };
     }
     pass(rows, f, t, grains)
 }
@@ -324,6 +331,11 @@ pub(crate) fn run_block(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseRe
         // `Ctx::simd_ok`); the CPU has the features (checked on this line).
         return unsafe { detect_simd::run_block(c, o, sc) };
     }
+    #[cfg(target_arch = "x86_64")]
+    if c.simd_ok && detect_avx2::available() {
+        // SAFETY: as above (`simd_ok`); the CPU has AVX2 (checked on this line).
+        return unsafe { detect_avx2::run_block(c, o, sc) };
+    }
     run_block_scalar(c, o, sc)
 }
 
@@ -440,6 +452,12 @@ pub(crate) fn apply(
         unsafe { detect_simd::load_batch(c, o.hot, b, lanes) };
         return evaluate_and_apply(c, o, b, lanes, rep, kept);
     }
+    #[cfg(target_arch = "x86_64")]
+    if c.simd_ok && detect_avx2::available() {
+        // SAFETY: as above; the CPU has AVX2 (checked on this line).
+        unsafe { detect_avx2::load_batch(c, o.hot, b, lanes) };
+        return evaluate_and_apply(c, o, b, lanes, rep, kept);
+    }
     load_lanes(c, o.hot, b, lanes);
     evaluate_and_apply(c, o, b, lanes, rep, kept);
 }
@@ -534,6 +552,13 @@ fn evaluate_and_apply(
         b.n = 0;
         return;
     }
+    #[cfg(target_arch = "x86_64")]
+    if c.simd_ok && detect_avx2::available() {
+        // SAFETY: the CPU has AVX2 (checked on this line); bounds-checked rows, as above.
+        unsafe { detect_avx2::add_rows(o, b, lanes) };
+        b.n = 0;
+        return;
+    }
     add_rows(o, b, lanes);
     b.n = 0;
 }
@@ -546,6 +571,12 @@ fn store_hot(c: &Ctx, hot: &mut [Hot], b: &Batch, lanes: &Lanes) {
         // `apply` loaded the batch with `detect_simd::load_batch`, which read the impulses
         // this writes back; the stores are bounds-checked.
         unsafe { detect_simd::store_hot(hot, b, lanes, c.dt, c.update) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if c.simd_ok && detect_avx2::available() {
+        // SAFETY: as above, for AVX2 and `detect_avx2::load_batch`.
+        unsafe { detect_avx2::store_hot(hot, b, lanes, c.dt, c.update) };
         return;
     }
     for k in 0..b.n.min(BATCH) {
