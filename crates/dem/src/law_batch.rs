@@ -266,24 +266,43 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
     let real = b.n;
     let mut over = false;
     let mut slides = false;
+    // First the square roots and divisions of every lane, in a loop of their own: they are
+    // each lane's longest chain (|r|, then 1 / |r|, then sqrt(delta R_eff)), and in the
+    // one loop of the law a lane's chain outlasted what the core could overlap of the next
+    // lanes (AVX2, on an AMD Zen 2 core: 3 % of the law in the bench of one batch). The
+    // values wait in the
+    // lanes of `r`, `rinv` and `ccel` (which the law overwrites with the normal force
+    // later), R_eff and m_eff in `reff` and `meff` (computed per lane: written anyway).
+    for k in 0..n {
+        let reff = match EFF {
+            UNIFORM => reff0,
+            GIVEN => b.reff[k],
+            _ => {
+                let (ri, rj, mi, mj) = (b.ri[k], b.rj[k], b.mi[k], b.mj[k]);
+                b.meff[k] = mi * mj / (mi + mj);
+                let reff = ri * rj / b.radsum[k];
+                b.reff[k] = reff;
+                reff
+            }
+        };
+        let r = b.rsq[k].sqrt();
+        let radsum = if EFF == UNIFORM { radsum0 } else { b.radsum[k] };
+        let delta = radsum - r;
+        b.r[k] = r;
+        b.slip.rinv[k] = 1.0 / r;
+        b.slip.ccel[k] = (delta * reff).sqrt();
+    }
     for k in 0..n {
         let del = [b.del[0][k], b.del[1][k], b.del[2][k]];
         let vr = [b.vr[0][k], b.vr[1][k], b.vr[2][k]];
         let wsum = [b.wsum[0][k], b.wsum[1][k], b.wsum[2][k]];
         let mut s = [b.s[0][k], b.s[1][k], b.s[2][k]];
-        let rsq = b.rsq[k];
-        let (reff, meff) = match EFF {
-            UNIFORM => (reff0, meff0),
-            GIVEN => (b.reff[k], b.meff[k]),
-            _ => {
-                let (ri, rj, mi, mj) = (b.ri[k], b.rj[k], b.mi[k], b.mj[k]);
-                (ri * rj / b.radsum[k], mi * mj / (mi + mj))
-            }
-        };
-        let r = rsq.sqrt();
+        let meff = if EFF == UNIFORM { meff0 } else { b.meff[k] };
+        let r = b.r[k];
         let radsum = if EFF == UNIFORM { radsum0 } else { b.radsum[k] };
         let delta = radsum - r;
-        let rinv = 1.0 / r;
+        let rinv = b.slip.rinv[k];
+        let h = b.slip.ccel[k];
         let rsqinv = rinv * rinv;
 
         let vnnr = vr[0] * del[0] + vr[1] * del[1] + vr[2] * del[2];
@@ -295,7 +314,6 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
         ];
         let wr = [wsum[0] * rinv, wsum[1] * rinv, wsum[2] * rinv];
         let damp = meff * gn * vns;
-        let h = (delta * reff).sqrt();
         let ccel = (kn * delta * rinv - damp) * h;
         let vtr = [
             vt[0] - (del[2] * wr[1] - del[1] * wr[2]),
@@ -350,11 +368,6 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
         } else if EFF != GIVEN {
             over |= (k < real) & (delta > c.olim * b.ri[k].min(b.rj[k]));
         }
-        if EFF != UNIFORM {
-            b.reff[k] = reff;
-            b.meff[k] = meff;
-        }
-        b.r[k] = r;
         b.fnorm[k] = ccel * r;
     }
     if slides {
