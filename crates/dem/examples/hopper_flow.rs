@@ -5,7 +5,8 @@
 //! Also prints the time per phase and a hash of the final state's bits (two builds that must
 //! agree bitwise print the same). Environment: `HOPPERFLOW_CHUNK=k` times runs of k steps and
 //! prints the median one; `HOPPERFLOW_MARGIN_OF_SKIN=f` sets the contact candidates' margin
-//! (`Simulation::set_candidate_margin`); `HOPPERFLOW_NO_SIMD` turns the AVX-512 paths off.
+//! (`Simulation::set_candidate_margin`); `HOPPERFLOW_NO_SIMD` turns the
+//! hand-written AVX-512 and AVX2 paths off (the compiler's vector loops stay).
 
 use dem::{Curvature, LawParams, Particles, Settings, SimBox, Simulation, Wall};
 use std::time::Instant;

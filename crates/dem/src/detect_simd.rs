@@ -37,12 +37,15 @@ pub(crate) unsafe fn min_image(v: __m512d, l: f64) -> __m512d {
     _mm512_mask_add_pd(v, lt, v, lv)
 }
 
-/// Whether this CPU can run [`run_block`] (checked once, then cached).
+/// Whether this CPU can run [`run_block`] (checked once, then cached). Off with
+/// `HOPPERFLOW_NO_SIMD` (every hand-written vector path) or `HOPPERFLOW_NO_AVX512` (these
+/// paths only, so that the AVX2 ones of `detect_avx2` run: `make test` tests them so).
 pub(crate) fn available() -> bool {
     use std::sync::OnceLock;
     static OK: OnceLock<bool> = OnceLock::new();
     *OK.get_or_init(|| {
         std::env::var_os("HOPPERFLOW_NO_SIMD").is_none()
+            && std::env::var_os("HOPPERFLOW_NO_AVX512").is_none()
             && is_x86_feature_detected!("avx512f")
             && is_x86_feature_detected!("avx512vl")
             && is_x86_feature_detected!("avx512bw")

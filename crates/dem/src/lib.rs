@@ -21,7 +21,8 @@
 //!   and compression of the lanes);
 //! - [`integrate`]: velocity Verlet;
 //! - `pair_phase`: the grain-grain force pass by blocks (spills, deterministic sums), with
-//!   `detect_simd` (its AVX-512 overlap test and gathers);
+//!   `detect_simd` (its AVX-512 overlap test and gathers) and `detect_avx2` (the same on
+//!   CPUs with AVX2 but not AVX-512);
 //! - `shared`: the grain arrays the force pass reads everywhere while each block's
 //!   combine writes its own grains (the next step's drift);
 //! - [`simulation`]: one timestep, diagnostics, snapshots.
