@@ -11,38 +11,48 @@
 //! grains, one load per grain (gathers are slow on the AMD cores this path is for).
 
 use crate::law_batch::{Batch, BATCH};
-use crate::pair_phase::{apply, transition, Acc, BlockOut, Ctx, Hot, Lanes, Scratch};
+use crate::pair_phase::{
+    apply, block_slots, group_transitions, Acc, BlockOut, Ctx, Hot, Lanes, Scratch,
+};
 use crate::simulation::PhaseReport;
 use crate::vec3::V3;
 use std::arch::x86_64::*;
 
-/// Whether this CPU runs these paths: AVX2 without the AVX-512 of `detect_simd` (which is
-/// then preferred), and `HOPPERFLOW_NO_SIMD` unset. Checked once, then cached.
-pub(crate) fn available() -> bool {
+/// Whether this CPU has AVX2 and `HOPPERFLOW_NO_SIMD` is unset: [`add_gravity`] may run
+/// (on CPUs with AVX-512 too: it needs nothing wider). Checked once, then cached.
+pub(crate) fn usable() -> bool {
     use std::sync::OnceLock;
     static OK: OnceLock<bool> = OnceLock::new();
     *OK.get_or_init(|| {
-        std::env::var_os("HOPPERFLOW_NO_SIMD").is_none()
-            && is_x86_feature_detected!("avx2")
-            && !crate::detect_simd::available()
+        std::env::var_os("HOPPERFLOW_NO_SIMD").is_none() && is_x86_feature_detected!("avx2")
     })
+}
+
+/// Whether the pair phase takes these paths: [`usable`], and no AVX-512 for the paths of
+/// `detect_simd` (which are then preferred).
+pub(crate) fn available() -> bool {
+    usable() && !crate::detect_simd::available()
 }
 
 /// Lanes per vector of f64.
 const W: usize = 4;
 
-/// Per touch mask of four lanes, the `vpermps` indices that move the touching lanes (two
-/// 32-bit halves each) to the front, in lane order (the rest: lane 0, never read).
-const PERM_F64: [[i32; 8]; 16] = {
-    let mut t = [[0i32; 8]; 16];
+/// Per touch mask of four lanes, the permutation indices that move the touching lanes to
+/// the front, in lane order (the rest: lane 0, never read), for lanes of `H` 32-bit halves
+/// (`H` = 2: f64 lanes by `vpermps`; `H` = 1: u32 lanes by `vpermilps`).
+const fn compress_table<const N: usize, const H: usize>() -> [[i32; N]; 16] {
+    let mut t = [[0i32; N]; 16];
     let mut m = 0;
     while m < 16 {
         let mut p = 0;
         let mut l: usize = 0;
         while l < 4 {
             if m >> l & 1 == 1 {
-                t[m][2 * p] = 2 * l as i32;
-                t[m][2 * p + 1] = 2 * l as i32 + 1;
+                let mut h = 0;
+                while h < H {
+                    t[m][H * p + h] = (H * l + h) as i32;
+                    h += 1;
+                }
                 p += 1;
             }
             l += 1;
@@ -50,26 +60,10 @@ const PERM_F64: [[i32; 8]; 16] = {
         m += 1;
     }
     t
-};
+}
 
-/// The same for four 32-bit lanes (`vpermilps`).
-const PERM_U32: [[i32; 4]; 16] = {
-    let mut t = [[0i32; 4]; 16];
-    let mut m = 0;
-    while m < 16 {
-        let mut p = 0;
-        let mut l: usize = 0;
-        while l < 4 {
-            if m >> l & 1 == 1 {
-                t[m][p] = l as i32;
-                p += 1;
-            }
-            l += 1;
-        }
-        m += 1;
-    }
-    t
-};
+const PERM_F64: [[i32; 8]; 16] = compress_table::<8, 2>();
+const PERM_U32: [[i32; 4]; 16] = compress_table::<4, 1>();
 
 /// Rows into columns (and back): element a of row l becomes element l of row a.
 #[inline(always)]
@@ -135,16 +129,11 @@ pub(crate) unsafe fn run_block(
 ) -> (PhaseReport, Vec<V3>) {
     let mut rep = PhaseReport::default();
     let mut kept = Vec::new();
-    let list = c.list;
-    let (g0, g1) = (o.g0, o.g1);
-    let base = list.start[g0] as usize;
-    let end = list.start[g1] as usize;
-    let m = end - base;
+    let (owner, nbr) = block_slots(c, o);
+    let m = nbr.len();
     let Scratch {
         batch: b, lanes, ..
     } = sc;
-    let nbr = &list.nbr[base..end];
-    let owner = &c.owner[base..end];
     let xp = c.x.as_ptr() as *const f64;
     let (vp, wp) = (c.v.as_ptr() as *const f64, c.omega.as_ptr() as *const f64);
     let radius = c.radius;
@@ -226,28 +215,18 @@ pub(crate) unsafe fn run_block(
             for a in 0..3 {
                 _mm256_storeu_pd(dd[a].as_mut_ptr(), d[a]);
             }
-            #[allow(clippy::needless_range_loop)]
-            // l is a lane: it indexes three arrays and two masks
-            for l in 0..W {
-                if changed >> l & 1 == 1 {
-                    let now = touching >> l & 1 == 1;
-                    let del = [dd[0][l], dd[1][l], dd[2][l]];
-                    transition(
-                        c,
-                        o,
-                        &mut rep,
-                        now,
-                        ii[l] as usize,
-                        jj[l] as usize,
-                        q + l,
-                        del,
-                    );
-                    if now {
-                        let below = touching & ((1u32 << l) - 1);
-                        lanes.began[at + below.count_ones() as usize] = true;
-                    }
-                }
-            }
+            let ends = (owner, nbr);
+            let pos = (q, at);
+            group_transitions(
+                c,
+                o,
+                &mut rep,
+                &mut lanes.began,
+                ends,
+                pos,
+                (changed, touching),
+                &dd,
+            );
         }
         n += touching.count_ones() as usize;
         if n > BATCH - W {
@@ -407,11 +386,14 @@ pub(crate) unsafe fn add_rows(o: &mut BlockOut, b: &Batch, lanes: &Lanes) {
     }
 }
 
-/// `pair_phase::add_gravity` grain by grain in vector registers, as
-/// `detect_simd::add_gravity`: each result stored as four f64, the fourth landing on the
-/// next grain's first (which the next grain's store then writes), the last grain's with a
-/// masked store of three. Non-finite results are found by x - x, NaN exactly when x is
-/// infinite or NaN.
+/// `pair_phase::add_gravity` grain by grain in vector registers: the row's force half plus
+/// m g (a multiply and an add per component, as the plain pass) and its n x F_t half times
+/// -R. Each result is stored as four f64, the fourth landing on the next grain's first
+/// (which the next grain's store then writes), the last grain's with a masked store of
+/// three: the compiler's version of the plain pass gathered each component across eight
+/// rows (with AVX-512: 2.13 against 1.85 ns a grain), and masked stores of three for every
+/// grain measured slower than these. Non-finite results are found by x - x, NaN exactly
+/// when x is infinite or NaN. (Also the pass on CPUs with AVX-512: it needs nothing wider.)
 ///
 /// # Safety
 /// The CPU must have AVX2. Every access is within the slices: the loop runs over the

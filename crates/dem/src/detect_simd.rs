@@ -6,7 +6,9 @@
 //! bitwise identical whichever runs (`tests/determinism.rs` compares them).
 
 use crate::law_batch::{Batch, BATCH};
-use crate::pair_phase::{apply, transition, Acc, BlockOut, Ctx, Hot, Lanes, Scratch};
+use crate::pair_phase::{
+    apply, block_slots, group_transitions, BlockOut, Ctx, Hot, Lanes, Scratch,
+};
 use crate::simulation::PhaseReport;
 use crate::vec3::V3;
 use std::arch::x86_64::*;
@@ -68,16 +70,11 @@ pub(crate) unsafe fn run_block(
 ) -> (PhaseReport, Vec<V3>) {
     let mut rep = PhaseReport::default();
     let mut kept = Vec::new();
-    let list = c.list;
-    let (g0, g1) = (o.g0, o.g1);
-    let base = list.start[g0] as usize;
-    let end = list.start[g1] as usize;
-    let m = end - base;
+    let (owner, nbr) = block_slots(c, o);
+    let m = nbr.len();
     let Scratch {
         batch: b, lanes, ..
     } = sc;
-    let nbr = &list.nbr[base..end];
-    let owner = &c.owner[base..end];
     let xp = c.x.as_ptr() as *const f64;
     let rp = c.radius.as_ptr();
     let len: [f64; 3] = std::array::from_fn(|a| c.sbox.length(a));
@@ -139,29 +136,19 @@ pub(crate) unsafe fn run_block(
             for a in 0..3 {
                 _mm512_storeu_pd(dd[a].as_mut_ptr(), d[a]);
             }
-            #[allow(clippy::needless_range_loop)]
-            // l is a lane: it indexes three arrays and two masks
-            for l in 0..8 {
-                if changed >> l & 1 == 1 {
-                    let now = touching >> l & 1 == 1;
-                    let ls = q + l;
-                    let del = [dd[0][l], dd[1][l], dd[2][l]];
-                    transition(
-                        c,
-                        o,
-                        &mut rep,
-                        now,
-                        owner[ls] as usize,
-                        nbr[ls] as usize,
-                        ls,
-                        del,
-                    );
-                    if now {
-                        let below = (touching as u32) & ((1u32 << l) - 1);
-                        lanes.began[at + below.count_ones() as usize] = true;
-                    }
-                }
-            }
+            let ends = (owner, nbr);
+            let (touching, changed) = (touching as u32, changed as u32);
+            let pos = (q, at);
+            group_transitions(
+                c,
+                o,
+                &mut rep,
+                &mut lanes.began,
+                ends,
+                pos,
+                (changed, touching),
+                &dd,
+            );
         }
         n += touching.count_ones() as usize;
         if n > BATCH - 8 {
@@ -347,52 +334,6 @@ pub(crate) unsafe fn add_rows(o: &mut BlockOut, b: &Batch, lanes: &Lanes) {
         }
         k += 8;
     }
-}
-
-/// `pair_phase::add_gravity` grain by grain in vector registers: the row's force half plus
-/// m g (a multiply and an add per component, as the plain pass) and its n x F_t half times
-/// -R. Each result is stored as four f64, the fourth landing on the next grain's first,
-/// which the next grain's store then writes (the last grain's is a masked store of three):
-/// the compiler's version of the plain pass gathered each component across eight rows, and
-/// masked stores of three measured slower than these. Non-finite results are found by
-/// x - x, NaN exactly when x is infinite or NaN, OR-ed into a mask.
-///
-/// # Safety
-/// The CPU must have AVX-512 F and VL. Every access is within the slices: the loop runs
-/// over the shortest of them, a row is 64-byte aligned (`Acc`), and the four-f64 stores at
-/// grain k < n - 1 end within grain k + 1.
-#[target_feature(enable = "avx512f,avx512vl")]
-pub(crate) unsafe fn add_gravity(
-    rows: &[Acc],
-    f: &mut [V3],
-    t: &mut [V3],
-    (mass, radius, g): crate::pair_phase::BlockGrains,
-) -> bool {
-    let n = rows
-        .len()
-        .min(f.len())
-        .min(t.len())
-        .min(mass.len())
-        .min(radius.len());
-    let g4 = _mm256_setr_pd(g[0], g[1], g[2], 0.0);
-    let (fp, tp) = (f.as_mut_ptr() as *mut f64, t.as_mut_ptr() as *mut f64);
-    let mut bad: __mmask8 = 0;
-    for k in 0..n {
-        let a = rows.as_ptr().add(k) as *const f64;
-        let (lo, hi) = (_mm256_load_pd(a), _mm256_load_pd(a.add(4)));
-        let fv = _mm256_add_pd(lo, _mm256_mul_pd(_mm256_set1_pd(mass[k]), g4));
-        let tv = _mm256_mul_pd(hi, _mm256_set1_pd(-radius[k]));
-        if k + 1 < n {
-            _mm256_storeu_pd(fp.add(3 * k), fv);
-            _mm256_storeu_pd(tp.add(3 * k), tv);
-        } else {
-            _mm256_mask_storeu_pd(fp.add(3 * k), 0x7, fv);
-            _mm256_mask_storeu_pd(tp.add(3 * k), 0x7, tv);
-        }
-        let (df, dt) = (_mm256_sub_pd(fv, fv), _mm256_sub_pd(tv, tv));
-        bad |= _mm256_cmp_pd_mask::<_CMP_UNORD_Q>(df, dt);
-    }
-    bad & 0x7 == 0
 }
 
 /// The 8 x 8 transpose of eight vectors of f64: row l of the result holds lane l of each.

@@ -75,7 +75,7 @@ pub(crate) struct Acc(pub [f64; 8]);
 /// The combine's pass over a block's grains: each grain's force is its row's force plus
 /// m g, its torque -R times its row's sum of n x F_t. Returns whether every result is finite
 /// (a non-finite value stays so through the additions after, so the caller then need test
-/// only the grains it adds to). With AVX-512, see `detect_simd::add_gravity`.
+/// only the grains it adds to). With AVX2, see `detect_avx2::add_gravity`.
 pub(crate) fn add_gravity(rows: &[Acc], f: &mut [V3], t: &mut [V3], grains: BlockGrains) -> bool {
     #[inline(always)]
     fn pass(rows: &[Acc], f: &mut [V3], t: &mut [V3], (mass, radius, g): BlockGrains) -> bool {
@@ -90,12 +90,7 @@ pub(crate) fn add_gravity(rows: &[Acc], f: &mut [V3], t: &mut [V3], grains: Bloc
         ok
     }
     #[cfg(target_arch = "x86_64")]
-    if detect_simd::available() {
-        // SAFETY: the CPU has AVX-512 F and VL (checked on this line).
-        return unsafe { detect_simd::add_gravity(rows, f, t, grains) };
-    }
-    #[cfg(target_arch = "x86_64")]
-    if detect_avx2::available() {
+    if detect_avx2::usable() {
         // SAFETY: the CPU has AVX2 (checked on this line).
         return unsafe { detect_avx2::add_gravity(rows, f, t, grains) };
     }
@@ -398,6 +393,44 @@ fn run_block_scalar(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseReport
         apply(c, o, b, lanes, &mut rep, &mut kept);
     }
     (rep, kept)
+}
+
+/// The owners and partners of a block's list slots (the vector paths' view of its list).
+pub(crate) fn block_slots<'a>(c: &Ctx<'a>, o: &BlockOut) -> (&'a [u32], &'a [u32]) {
+    let (base, end) = (c.list.start[o.g0] as usize, c.list.start[o.g1] as usize);
+    (&c.owner[base..end], &c.list.nbr[base..end])
+}
+
+/// The lanes of one vector group of the overlap test (slots `base + l` of the block's
+/// `owner` and `nbr`, separations `del`) whose touching state `changed`: each one's
+/// [`transition`], and a contact that begins marked in the batch's lane it was compressed
+/// into (`at` plus the touching lanes below it). The vector paths' shared rare branch.
+#[cold]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn group_transitions<const W: usize>(
+    c: &Ctx,
+    o: &mut BlockOut,
+    rep: &mut PhaseReport,
+    began: &mut [bool],
+    (owner, nbr): (&[u32], &[u32]),
+    (base, at): (usize, usize),
+    (changed, touching): (u32, u32),
+    del: &[[f64; W]; 3],
+) {
+    #[allow(clippy::needless_range_loop)]
+    // l is a lane: it indexes three arrays and two masks
+    for l in 0..W {
+        if changed >> l & 1 == 1 {
+            let now = touching >> l & 1 == 1;
+            let ls = base + l;
+            let d = [del[0][l], del[1][l], del[2][l]];
+            transition(c, o, rep, now, owner[ls] as usize, nbr[ls] as usize, ls, d);
+            if now {
+                let below = touching & ((1u32 << l) - 1);
+                began[at + below.count_ones() as usize] = true;
+            }
+        }
+    }
 }
 
 /// A pair starts or stops touching: reset its memory, or record the contact that ended.
@@ -735,7 +768,7 @@ mod gravity_tests {
     /// non-finite rows.
     #[test]
     fn vector_gravity_is_the_plain_pass() {
-        if !detect_simd::available() {
+        if !detect_avx2::usable() {
             return;
         }
         let mut g = crate::test_rng::Lcg(11);
@@ -762,7 +795,7 @@ mod gravity_tests {
                 let (mut f2, mut t2) = (f1.clone(), t1.clone());
                 // SAFETY: the CPU has the features (checked above).
                 let ok1 = unsafe {
-                    detect_simd::add_gravity(
+                    detect_avx2::add_gravity(
                         &rows,
                         &mut f1[..n],
                         &mut t1[..n],
