@@ -5,10 +5,11 @@
 //!
 //! They mirror `detect_simd` (AVX-512) and the scalar loops of `pair_phase`, operation for
 //! operation (separate multiplies and adds, never fused), so results are bitwise those of
-//! either (`tests/determinism.rs` compares the vector and the scalar paths). Grain rows
-//! (three f64) are read with masked loads of four, the fourth lane masked off: never past
-//! the end of an array, and where the AVX-512 path gathers each component across eight
-//! grains, one load per grain (gathers are slow on the AMD cores this path is for).
+//! either (`tests/determinism.rs` compares the vector and the scalar paths). A grain row
+//! (three f64) is read as two f64 and a broadcast of the third (`row3`): never past the end
+//! of an array, and where the AVX-512 path gathers each component across eight grains, a
+//! few plain loads per grain (gathers and masked loads are slow on the AMD cores this path
+//! is for).
 
 use crate::law_batch::{Batch, BATCH};
 use crate::pair_phase::{
@@ -391,8 +392,8 @@ pub(crate) unsafe fn add_rows(o: &mut BlockOut, b: &Batch, lanes: &Lanes) {
 /// -R. Each result is stored as four f64, the fourth landing on the next grain's first
 /// (which the next grain's store then writes), the last grain's with a masked store of
 /// three: the compiler's version of the plain pass gathered each component across eight
-/// rows (with AVX-512: 2.13 against 1.85 ns a grain), and masked stores of three for every
-/// grain measured slower than these. Non-finite results are found by x - x, NaN exactly
+/// rows (2.13 against 1.85 ns a grain for the AVX-512 version of this pass, which this one
+/// replaced), and masked stores of three for every grain measured slower than these. Non-finite results are found by x - x, NaN exactly
 /// when x is infinite or NaN. (Also the pass on CPUs with AVX-512: it needs nothing wider.)
 ///
 /// # Safety

@@ -270,9 +270,9 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
     // each lane's longest chain (|r|, then 1 / |r|, then sqrt(delta R_eff)), and in the
     // one loop of the law a lane's chain outlasted what the core could overlap of the next
     // lanes (AVX2, on an AMD Zen 2 core: 3 % of the law in the bench of one batch). The
-    // values wait in the
-    // lanes of `r`, `rinv` and `ccel` (which the law overwrites with the normal force
-    // later), R_eff and m_eff in `reff` and `meff` (computed per lane: written anyway).
+    // values wait in the lanes of `r`, `rinv` and `ccel` (which the law overwrites with
+    // the normal force later), R_eff and m_eff in `reff` and `meff` (computed per lane:
+    // written anyway).
     for k in 0..n {
         let reff = match EFF {
             UNIFORM => reff0,
