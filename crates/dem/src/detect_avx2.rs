@@ -63,12 +63,12 @@ const fn compress_table<const N: usize, const H: usize>() -> [[i32; N]; 16] {
     t
 }
 
-const PERM_F64: [[i32; 8]; 16] = compress_table::<8, 2>();
+pub(crate) const PERM_F64: [[i32; 8]; 16] = compress_table::<8, 2>();
 const PERM_U32: [[i32; 4]; 16] = compress_table::<4, 1>();
 
 /// Rows into columns (and back): element a of row l becomes element l of row a.
 #[inline(always)]
-unsafe fn transpose4(r: [__m256d; 4]) -> [__m256d; 4] {
+pub(crate) unsafe fn transpose4(r: [__m256d; 4]) -> [__m256d; 4] {
     let t0 = _mm256_unpacklo_pd(r[0], r[1]);
     let t1 = _mm256_unpackhi_pd(r[0], r[1]);
     let t2 = _mm256_unpacklo_pd(r[2], r[3]);
@@ -94,11 +94,22 @@ unsafe fn row3(p: *const f64, k: usize) -> __m256d {
     _mm256_blend_pd::<0b1100>(xy, _mm256_broadcast_sd(&*p.add(2)))
 }
 
+/// Rows `k` of an array of `V3`, as [`row3`] (written out: where a closure of `k.map`
+/// was not inlined, the intrinsics in it, compiled without the caller's AVX, became calls;
+/// a step took half as long again).
+///
+/// # Safety
+/// As [`row3`], for each of the four.
+#[inline(always)]
+pub(crate) unsafe fn rows4(p: *const f64, k: [usize; 4]) -> [__m256d; 4] {
+    [row3(p, k[0]), row3(p, k[1]), row3(p, k[2]), row3(p, k[3])]
+}
+
 /// Columns 0-2 of the rows of four grains (`k` their indices): the three components in
 /// four lanes each.
 #[inline(always)]
 unsafe fn columns3(p: *const f64, k: [u32; 4]) -> [__m256d; 3] {
-    let c = transpose4(k.map(|k| row3(p, k as usize)));
+    let c = transpose4(rows4(p, k.map(|k| k as usize)));
     [c[0], c[1], c[2]]
 }
 

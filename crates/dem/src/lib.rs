@@ -18,7 +18,8 @@
 //! - [`walls`]: wall geometry and curvature convention;
 //! - `wall_phase`: a block's grain-wall contacts (geometry in vector lanes, the law in a
 //!   batch, corners and planes by `Wall::hit`), with `wall_simd` (its AVX-512 gathers
-//!   and compression of the lanes);
+//!   and compression of the lanes) and `wall_avx2` (the compression on CPUs with AVX2 but
+//!   not AVX-512);
 //! - [`integrate`]: velocity Verlet;
 //! - `pair_phase`: the grain-grain force pass by blocks (spills, deterministic sums), with
 //!   `detect_simd` (its AVX-512 overlap test and gathers) and `detect_avx2` (the same on
@@ -47,6 +48,8 @@ mod team;
 #[cfg(test)]
 mod test_rng;
 pub mod vec3;
+#[cfg(target_arch = "x86_64")]
+mod wall_avx2;
 mod wall_phase;
 #[cfg(target_arch = "x86_64")]
 mod wall_simd;

@@ -419,7 +419,59 @@ pub(crate) fn wall_contacts(
         // this line), which is what `wall_simd::wall_contacts` requires.
         return unsafe { crate::wall_simd::wall_contacts(c, walls, table, cand, hist, out, sc) };
     }
+    #[cfg(target_arch = "x86_64")]
+    if out.len() == cand.len() && crate::wall_avx2::usable(c, table, cand, hist) {
+        // SAFETY: `usable` holds (so the CPU has AVX2) and `out` has an entry per
+        // candidate (both checked on this line), which is what `wall_avx2::wall_contacts`
+        // requires.
+        return unsafe { crate::wall_avx2::wall_contacts(c, walls, table, cand, hist, out, sc) };
+    }
     wall_contacts_chunked(c, walls, table, cand, hist, out, sc)
+}
+
+/// The geometry's inputs for the candidates `cand` (a chunk of at most `BATCH`), lane by
+/// lane, and per lane whether its facet is a revolution wall's. Returns the curvature
+/// convention of the chunk's revolution facets (for the geometry) and whether they mix
+/// conventions (then `Wall::hit` decides every lane).
+pub(crate) fn fill_lanes(
+    c: &Ctx,
+    table: &FacetTable,
+    cand: &[WallCand],
+    g: &mut WallLanes,
+    rev: &mut [bool; BATCH],
+) -> (Option<Curvature>, bool) {
+    let mut curv = None;
+    let mut mixed = false;
+    for (l, cd) in cand.iter().enumerate().take(BATCH) {
+        let k = cd.grain as usize;
+        let x = c.x.get(k);
+        let fc = table.get(cd.slot, cd.facet);
+        g.px[l] = x[0];
+        g.py[l] = x[1];
+        g.pz[l] = x[2];
+        // (Alike grains: the radius without reading the radii, which nothing else of the
+        // force phase reads, so that they are not in the cache.)
+        g.ri[l] = match c.uniform {
+            Some((r, _)) => r,
+            None => c.radius[k],
+        };
+        g.ax[l] = fc.ax;
+        g.ay[l] = fc.ay;
+        // (A plane's lane computes on a zero segment and is never read.)
+        for (q, &e) in fc.a.iter().chain(&fc.b).enumerate() {
+            g.seg[q][l] = e;
+        }
+        g.seglen[l] = fc.seglen;
+        g.cosphi[l] = fc.cosphi;
+        g.lower[l] = fc.lower;
+        g.upper[l] = fc.upper;
+        rev[l] = fc.revolution;
+        if fc.revolution {
+            mixed |= curv.is_some_and(|cv| cv != fc.curvature);
+            curv = Some(fc.curvature);
+        }
+    }
+    (curv, mixed)
 }
 
 /// The block's wall contacts in chunks (see the module documentation).
@@ -437,6 +489,7 @@ pub(crate) fn wall_contacts_chunked(
         batch: b, walls: g, ..
     } = sc;
     let (b, g): (&mut Batch, &mut WallLanes) = (b, g);
+    let rev = &mut [false; BATCH];
     let mut rep = PhaseReport::default();
     let (law, dt, step, update) = (c.law, c.dt, c.step, c.update);
     // The law lanes filled so far, and the friction coefficient they share.
@@ -460,32 +513,7 @@ pub(crate) fn wall_contacts_chunked(
     for c0 in (0..cand.len()).step_by(BATCH) {
         let c1 = (c0 + BATCH).min(cand.len());
         let m = c1 - c0;
-        // The chunk's inputs; one curvature convention for the vector pass.
-        let mut curv = None;
-        let mut mixed = false;
-        for (l, cd) in cand[c0..c1].iter().enumerate() {
-            let k = cd.grain as usize;
-            let x = c.x.get(k);
-            let fc = table.get(cd.slot, cd.facet);
-            g.px[l] = x[0];
-            g.py[l] = x[1];
-            g.pz[l] = x[2];
-            g.ri[l] = c.radius[k];
-            g.ax[l] = fc.ax;
-            g.ay[l] = fc.ay;
-            // (A plane's lane computes on a zero segment and is never read.)
-            for (q, &e) in fc.a.iter().chain(&fc.b).enumerate() {
-                g.seg[q][l] = e;
-            }
-            g.seglen[l] = fc.seglen;
-            g.cosphi[l] = fc.cosphi;
-            g.lower[l] = fc.lower;
-            g.upper[l] = fc.upper;
-            if fc.revolution {
-                mixed |= curv.is_some_and(|cv| cv != fc.curvature);
-                curv = Some(fc.curvature);
-            }
-        }
+        let (curv, mixed) = fill_lanes(c, table, &cand[c0..c1], g, rev);
         match curv {
             Some(Curvature::Hertz) => geometry::<1>(g, m),
             Some(Curvature::Lammps) => geometry::<2>(g, m),
@@ -495,9 +523,8 @@ pub(crate) fn wall_contacts_chunked(
             let ci = c0 + l;
             let k = cd.grain as usize;
             let (wid, wall) = &walls[cd.slot as usize];
-            let ri = c.radius[k];
-            let fc = table.get(cd.slot, cd.facet);
-            let hit = if !fc.revolution || mixed || (g.near[l] && !g.plain[l]) {
+            let ri = g.ri[l];
+            let hit = if !rev[l] || mixed || (g.near[l] && !g.plain[l]) {
                 wall.hit(cd.facet, c.x.get(k), ri, ri)
             } else if g.plain[l] {
                 Some(WallHit {
@@ -533,7 +560,10 @@ pub(crate) fn wall_contacts_chunked(
                     b.ri[q] = ri;
                     b.rj[q] = ri;
                     b.reff[q] = hit.reff;
-                    b.meff[q] = c.mass[k];
+                    b.meff[q] = match c.uniform {
+                        Some((_, m)) => m,
+                        None => c.mass[k],
+                    };
                     g.cand[q] = ci as u32;
                     g.began[q] = began;
                     g.ldist[q] = hit.dist;
@@ -622,8 +652,8 @@ mod tests {
     fn vector_paths_are_bitwise_the_scalar_path() {
         let plane = |mu| Wall::plane([0.0, 0.0, -2.0], [0.0, 0.0, 1.0], mu).unwrap();
         let cone = |mu| Wall::cone([0.0, 0.0], 3.0, 10.0, 0.0, 50.0, mu, Curvature::Hertz).unwrap();
-        // (Shared mu and curvature: the AVX-512 path runs where the CPU has it; otherwise
-        // only the chunked one.)
+        // (Shared mu and curvature: the AVX-512 and AVX2 paths run where the CPU has them;
+        // otherwise only the chunked one.)
         for (walls, shared) in [
             (vec![hopper(Curvature::Lammps)], true),
             (vec![hopper(Curvature::Hertz), plane(0.5)], true),
@@ -735,14 +765,34 @@ mod tests {
             let mut hb = h0.clone();
             let mut ob = vec![ContactOut::default(); cand.len()];
             let rb = wall_contacts_scalar(&ctx, walls, &cand, &mut hb, &mut ob);
-            // The dispatching path (AVX-512 where it can run), then the chunked one.
-            for chunked in [false, true] {
+            // The dispatching path (AVX-512 or AVX2 where it can run), the chunked one, and
+            // the AVX2 one on CPUs with AVX2 (with AVX-512 too, where dispatch prefers
+            // `wall_simd`).
+            for path in 0..3 {
                 let mut ha = h0.clone();
                 let mut oa = vec![ContactOut::default(); cand.len()];
-                let ra = if chunked {
-                    wall_contacts_chunked(&ctx, walls, &table, &cand, &mut ha, &mut oa, &mut sc)
-                } else {
-                    wall_contacts(&ctx, walls, &table, &cand, &mut ha, &mut oa, &mut sc)
+                let ra = match path {
+                    0 => wall_contacts(&ctx, walls, &table, &cand, &mut ha, &mut oa, &mut sc),
+                    1 => {
+                        wall_contacts_chunked(&ctx, walls, &table, &cand, &mut ha, &mut oa, &mut sc)
+                    }
+                    _ => {
+                        #[cfg(target_arch = "x86_64")]
+                        if crate::detect_avx2::usable() && table.shared.is_some() {
+                            // SAFETY: the CPU has AVX2 and the walls share mu and curvature
+                            // (checked on the line above); the grain arrays, `hist` and
+                            // `out` are as long as `wall_avx2::usable` asks.
+                            unsafe {
+                                crate::wall_avx2::wall_contacts(
+                                    &ctx, walls, &table, &cand, &mut ha, &mut oa, &mut sc,
+                                )
+                            }
+                        } else {
+                            continue;
+                        }
+                        #[cfg(not(target_arch = "x86_64"))]
+                        continue;
+                    }
                 };
                 same(&cand, (&ha, &hb), (&oa, &ob), (&ra, &rb));
             }
