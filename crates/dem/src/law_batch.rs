@@ -67,7 +67,8 @@ pub struct Batch {
 /// division; in the vector pass every lane would pay them, although most do not slide.)
 #[derive(Clone)]
 struct Slip {
-    /// The elastic-plus-damping tangential force before the limit, and its squared norm.
+    /// The elastic-plus-damping tangential force before the limit, and its squared norm
+    /// (until the tangential loop of the law computes it, sqrt(delta R_eff)).
     fs: [[f64; BATCH]; 3],
     fssq: [f64; BATCH],
     /// mu |F_n|.
@@ -270,9 +271,9 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
     // each lane's longest chain (|r|, then 1 / |r|, then sqrt(delta R_eff)), and in the
     // one loop of the law a lane's chain outlasted what the core could overlap of the next
     // lanes (AVX2, on an AMD Zen 2 core: 3 % of the law in the bench of one batch). The
-    // values wait in the lanes of `r`, `rinv` and `ccel` (which the law overwrites with
-    // the normal force later), R_eff and m_eff in `reff` and `meff` (computed per lane:
-    // written anyway).
+    // values wait in the lanes of `r`, `rinv` and `fssq` (which the tangential loop
+    // overwrites with |F_t|^2 once it has read them), R_eff and m_eff in `reff` and `meff`
+    // (computed per lane: written anyway).
     for k in 0..n {
         let reff = match EFF {
             UNIFORM => reff0,
@@ -290,19 +291,23 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
         let delta = radsum - r;
         b.r[k] = r;
         b.slip.rinv[k] = 1.0 / r;
-        b.slip.ccel[k] = (delta * reff).sqrt();
+        b.slip.fssq[k] = (delta * reff).sqrt();
     }
+    // Then the rest in two loops, the normal force and the relative velocity at the contact
+    // point, then the tangential force: in one loop a lane's live values outnumbered the
+    // vector registers (AVX2 has 16), and the compiler spilled them to the stack and
+    // reloaded constants in every iteration; each loop here reads its inputs from the
+    // lanes instead (the same operations on the same values: results unchanged).
     for k in 0..n {
         let del = [b.del[0][k], b.del[1][k], b.del[2][k]];
         let vr = [b.vr[0][k], b.vr[1][k], b.vr[2][k]];
         let wsum = [b.wsum[0][k], b.wsum[1][k], b.wsum[2][k]];
-        let mut s = [b.s[0][k], b.s[1][k], b.s[2][k]];
         let meff = if EFF == UNIFORM { meff0 } else { b.meff[k] };
         let r = b.r[k];
         let radsum = if EFF == UNIFORM { radsum0 } else { b.radsum[k] };
         let delta = radsum - r;
         let rinv = b.slip.rinv[k];
-        let h = b.slip.ccel[k];
+        let h = b.slip.fssq[k];
         let rsqinv = rinv * rinv;
 
         let vnnr = vr[0] * del[0] + vr[1] * del[1] + vr[2] * del[2];
@@ -320,6 +325,29 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
             vt[1] - (del[0] * wr[2] - del[2] * wr[0]),
             vt[2] - (del[1] * wr[0] - del[0] * wr[1]),
         ];
+        for a in 0..3 {
+            // The tangential relative velocity at the contact point, for the tangential
+            // loop and the Coulomb limit, in the place of R_i w_i + R_j w_j (read above,
+            // and by nothing after).
+            b.wsum[a][k] = vtr[a];
+        }
+        b.slip.ccel[k] = ccel;
+        b.fnorm[k] = ccel * r;
+        if EFF == UNIFORM {
+            over |= (k < real) & (delta > c.olim * rad0);
+        } else if EFF != GIVEN {
+            over |= (k < real) & (delta > c.olim * b.ri[k].min(b.rj[k]));
+        }
+    }
+    for k in 0..n {
+        let del = [b.del[0][k], b.del[1][k], b.del[2][k]];
+        let vtr = [b.wsum[0][k], b.wsum[1][k], b.wsum[2][k]];
+        let mut s = [b.s[0][k], b.s[1][k], b.s[2][k]];
+        let meff = if EFF == UNIFORM { meff0 } else { b.meff[k] };
+        let rinv = b.slip.rinv[k];
+        let rsqinv = rinv * rinv;
+        let h = b.slip.fssq[k];
+        let ccel = b.slip.ccel[k];
         if update {
             s[0] += vtr[0] * dt;
             s[1] += vtr[1] * dt;
@@ -344,7 +372,8 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
             ]
         };
         let fssq = fs[0] * fs[0] + fs[1] * fs[1] + fs[2] * fs[2];
-        let fnmax = mu * (ccel * r).abs();
+        // (|F_n| mu, F_n = ccel r as the normal loop stored it.)
+        let fnmax = mu * b.fnorm[k].abs();
         // Written as if no lane slides; the sliding ones are redone below.
         slides |= (k < real) & (fssq > fnmax * fnmax);
         let tq = cross(del, fs);
@@ -354,21 +383,10 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
             b.f[a][k] = del[a] * ccel + fs[a];
             b.tq[a][k] = tq[a] * rinv;
             sl.fs[a][k] = fs[a];
-            // The tangential relative velocity at the contact point, for the Coulomb
-            // limit, in the place of R_i w_i + R_j w_j (read above, and by nothing after).
-            b.wsum[a][k] = vtr[a];
         }
         sl.fssq[k] = fssq;
         sl.fnmax[k] = fnmax;
         sl.shrsq[k] = shrsq;
-        sl.ccel[k] = ccel;
-        sl.rinv[k] = rinv;
-        if EFF == UNIFORM {
-            over |= (k < real) & (delta > c.olim * rad0);
-        } else if EFF != GIVEN {
-            over |= (k < real) & (delta > c.olim * b.ri[k].min(b.rj[k]));
-        }
-        b.fnorm[k] = ccel * r;
     }
     if slides {
         slide_lanes::<NO_GT>(b, c);
