@@ -325,11 +325,11 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
             vt[1] - (del[0] * wr[2] - del[2] * wr[0]),
             vt[2] - (del[1] * wr[0] - del[0] * wr[1]),
         ];
-        for a in 0..3 {
-            // The tangential relative velocity at the contact point, for the tangential
-            // loop and the Coulomb limit, in the place of R_i w_i + R_j w_j (read above,
-            // and by nothing after).
-            b.wsum[a][k] = vtr[a];
+        // The tangential relative velocity at the contact point, for the tangential loop
+        // and the Coulomb limit, in the place of R_i w_i + R_j w_j (read above, and by
+        // nothing after).
+        for (w, &v) in b.wsum.iter_mut().zip(&vtr) {
+            w[k] = v;
         }
         b.slip.ccel[k] = ccel;
         b.fnorm[k] = ccel * r;
