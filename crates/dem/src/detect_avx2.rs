@@ -279,6 +279,7 @@ unsafe fn lane_indices(lanes: &Lanes, k: usize, n: usize) -> ([u32; W], [u32; W]
 /// below the grain count: they come from the list), and every slot index of those lanes is
 /// below `hot.len()` (the block's own slots). Nothing is read for lanes from `b.n` on.
 #[target_feature(enable = "avx2")]
+#[allow(clippy::needless_range_loop)] // the three components of four transposed rows
 pub(crate) unsafe fn load_batch(c: &Ctx, hot: &[Hot], b: &mut Batch, lanes: &Lanes) {
     let n = b.n.min(BATCH);
     let vp = c.v.as_ptr() as *const f64;
@@ -298,23 +299,28 @@ pub(crate) unsafe fn load_batch(c: &Ctx, hot: &[Hot], b: &mut Batch, lanes: &Lan
                 )
             }
         };
-        let mut vr = [_mm256_setzero_pd(); W];
-        let mut ws = [_mm256_setzero_pd(); W];
-        let mut hs = [_mm256_setzero_pd(); W];
-        for l in 0..W {
-            let (i, j) = (ii[l] as usize, jj[l] as usize);
-            vr[l] = _mm256_sub_pd(row3(vp, i), row3(vp, j));
-            ws[l] = _mm256_add_pd(
-                _mm256_mul_pd(row3(wp, i), _mm256_set1_pd(ri[l])),
-                _mm256_mul_pd(row3(wp, j), _mm256_set1_pd(rj[l])),
-            );
-            // A `Hot` is four f64: s[0], s[1], s[2], impulse.
-            hs[l] = _mm256_loadu_pd(&hot[ss[l] as usize] as *const Hot as *const f64);
-        }
-        let (vr, ws, hs) = (transpose4(vr), transpose4(ws), transpose4(hs));
+        // One quantity at a time, its four rows then their transpose: with all twelve
+        // rows built first, the compiler kept them on the stack.
+        let (i, j) = (ii.map(|q| q as usize), jj.map(|q| q as usize));
+        let vrow = |l: usize| _mm256_sub_pd(row3(vp, i[l]), row3(vp, j[l]));
+        let vr = transpose4([vrow(0), vrow(1), vrow(2), vrow(3)]);
         for a in 0..3 {
             _mm256_storeu_pd(b.vr[a].as_mut_ptr().add(k), vr[a]);
+        }
+        let wrow = |l: usize| {
+            _mm256_add_pd(
+                _mm256_mul_pd(row3(wp, i[l]), _mm256_set1_pd(ri[l])),
+                _mm256_mul_pd(row3(wp, j[l]), _mm256_set1_pd(rj[l])),
+            )
+        };
+        let ws = transpose4([wrow(0), wrow(1), wrow(2), wrow(3)]);
+        for a in 0..3 {
             _mm256_storeu_pd(b.wsum[a].as_mut_ptr().add(k), ws[a]);
+        }
+        // A `Hot` is four f64: s[0], s[1], s[2], impulse.
+        let hrow = |l: usize| _mm256_loadu_pd(&hot[ss[l] as usize] as *const Hot as *const f64);
+        let hs = transpose4([hrow(0), hrow(1), hrow(2), hrow(3)]);
+        for a in 0..3 {
             _mm256_storeu_pd(b.s[a].as_mut_ptr().add(k), hs[a]);
         }
         _mm256_storeu_pd(b.imp.as_mut_ptr().add(k), hs[3]);
