@@ -180,6 +180,16 @@ pub(crate) unsafe fn run_block(
             _mm_prefetch::<_MM_HINT_T0>(vp.add(3 * j as usize) as *const i8);
             _mm_prefetch::<_MM_HINT_T0>(wp.add(3 * j as usize) as *const i8);
         }
+        // And these slots' histories (four rows of 32 bytes: two or three cache lines),
+        // which the batch's load also reads a few groups later and waited on (perf put its
+        // samples on the instructions after those loads).
+        let hp = o.hot.as_ptr() as *const i8;
+        if q + W <= o.hot.len() {
+            // (Addresses inside the slots' four rows: in bounds, tested on the line above.)
+            _mm_prefetch::<_MM_HINT_T0>(hp.add(32 * q));
+            _mm_prefetch::<_MM_HINT_T0>(hp.add(32 * q + 64));
+            _mm_prefetch::<_MM_HINT_T0>(hp.add(32 * q + 127));
+        }
         let xi = columns3(xp, ii);
         let xj = columns3(xp, jj);
         let mut d = [_mm256_setzero_pd(); 3];
