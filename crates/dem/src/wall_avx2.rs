@@ -23,9 +23,10 @@ use crate::law_batch::{Batch, BATCH};
 use crate::pair_phase::{Ctx, Scratch};
 use crate::simulation::{PhaseReport, WallCand};
 use crate::wall_phase::{
-    begin_wall_contact, clear_wall_contact, fill_lanes, geometry, store_lane, FacetTable, WallLanes,
+    begin_wall_contact, clear_lanes, fill_lanes, geometry, place_candidate, store_lane, FacetTable,
+    WallLanes,
 };
-use crate::walls::{Wall, WallHit, WallShape};
+use crate::walls::Wall;
 use std::arch::x86_64::*;
 
 /// Lanes per vector of f64.
@@ -96,22 +97,8 @@ pub(crate) unsafe fn wall_contacts(
             }
             if on_rev == valid && near & !plain & valid == 0 {
                 // Out of reach: an ended contact is recorded, the rest cleared.
-                let mut gone = valid & !near;
-                while gone != 0 {
-                    let l = gone.trailing_zeros() as usize;
-                    gone &= gone - 1;
-                    let ci = c0 + k + l;
-                    let cd = cand[ci];
-                    let wid = walls[cd.slot as usize].0;
-                    clear_wall_contact(
-                        c,
-                        &mut rep,
-                        wid,
-                        cd.grain as usize,
-                        &mut hist[ci],
-                        &mut out[ci],
-                    );
-                }
+                let gone = valid & !near;
+                clear_lanes(c, walls, cand, c0 + k, gone, (hist, out), &mut rep);
                 // Touching: their geometry into the next law lanes, in candidate order
                 // (all four lanes stored, the touching ones first; the rest is
                 // overwritten by the next group or never read).
@@ -137,42 +124,8 @@ pub(crate) unsafe fn wall_contacts(
                 }
             } else {
                 for l in 0..cnt {
-                    let ci = c0 + k + l;
-                    let cd = cand[ci];
-                    let (wid, wall) = &walls[cd.slot as usize];
-                    let kg = cd.grain as usize;
-                    let lane = k + l;
-                    let ri = g.ri[lane];
-                    // As the chunked path: the vector geometry where it is `Wall::hit`'s
-                    // route, `Wall::hit` itself elsewhere.
-                    let is_rev = matches!(wall.shape, WallShape::Revolution { .. });
-                    let hit = if !is_rev || (g.near[lane] && !g.plain[lane]) {
-                        wall.hit(cd.facet, c.x.get(kg), ri, ri)
-                    } else if g.plain[lane] {
-                        Some(WallHit {
-                            facet: cd.facet,
-                            del: [g.del[0][lane], g.del[1][lane], g.del[2][lane]],
-                            dist: g.dist[lane],
-                            reff: g.reff[lane],
-                        })
-                    } else {
-                        None
-                    };
-                    match hit {
-                        Some(hit) => {
-                            for a in 0..3 {
-                                b.del[a][n] = hit.del[a];
-                            }
-                            b.reff[n] = hit.reff;
-                            g.ldist[n] = hit.dist;
-                            g.cand[n] = ci as u32;
-                            g.grain[n] = cd.grain;
-                            n += 1;
-                        }
-                        None => {
-                            clear_wall_contact(c, &mut rep, *wid, kg, &mut hist[ci], &mut out[ci])
-                        }
-                    }
+                    let at = (c0 + k + l, k + l, true);
+                    place_candidate(c, walls, cand, at, (b, g), (hist, out), &mut rep, &mut n);
                 }
             }
             if n > BATCH - W {

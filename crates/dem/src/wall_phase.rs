@@ -403,6 +403,81 @@ pub(crate) fn clear_wall_contact(
     *o = ContactOut::default();
 }
 
+/// The out-of-reach candidates of a group of a vector path (bit l of `gone`: candidate
+/// `base + l`), in candidate order: an ended contact is recorded, the rest cleared.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn clear_lanes(
+    c: &Ctx,
+    walls: &[(u64, Wall)],
+    cand: &[WallCand],
+    base: usize,
+    mut gone: u32,
+    (hist, out): (&mut [ContactHist], &mut [ContactOut]),
+    rep: &mut PhaseReport,
+) {
+    while gone != 0 {
+        let l = gone.trailing_zeros() as usize;
+        gone &= gone - 1;
+        let ci = base + l;
+        let cd = cand[ci];
+        let wid = walls[cd.slot as usize].0;
+        clear_wall_contact(c, rep, wid, cd.grain as usize, &mut hist[ci], &mut out[ci]);
+    }
+}
+
+/// One candidate of a group that a vector path does not compress (candidate `ci`, lane
+/// `lane` of the geometry), decided as the chunked path decides it: the vector geometry
+/// where it is `Wall::hit`'s route and `geometry_ok` (the lane's inputs were filled),
+/// `Wall::hit` itself elsewhere. A contact goes into law lane `*n` (its geometry,
+/// candidate and grain; `*n` advances), any other candidate is cleared.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn place_candidate(
+    c: &Ctx,
+    walls: &[(u64, Wall)],
+    cand: &[WallCand],
+    (ci, lane, geometry_ok): (usize, usize, bool),
+    (b, g): (&mut Batch, &mut WallLanes),
+    (hist, out): (&mut [ContactHist], &mut [ContactOut]),
+    rep: &mut PhaseReport,
+    n: &mut usize,
+) {
+    let cd = cand[ci];
+    let (wid, wall) = &walls[cd.slot as usize];
+    let kg = cd.grain as usize;
+    // (Alike grains: the radius without reading the radii, as `fill_lanes`.)
+    let ri = match c.uniform {
+        Some((r, _)) => r,
+        None => c.radius[kg],
+    };
+    let is_rev = matches!(wall.shape, WallShape::Revolution { .. });
+    let hit = if !geometry_ok || !is_rev || (g.near[lane] && !g.plain[lane]) {
+        wall.hit(cd.facet, c.x.get(kg), ri, ri)
+    } else if g.plain[lane] {
+        Some(WallHit {
+            facet: cd.facet,
+            del: [g.del[0][lane], g.del[1][lane], g.del[2][lane]],
+            dist: g.dist[lane],
+            reff: g.reff[lane],
+        })
+    } else {
+        None
+    };
+    match hit {
+        Some(hit) => {
+            let q = *n;
+            for a in 0..3 {
+                b.del[a][q] = hit.del[a];
+            }
+            b.reff[q] = hit.reff;
+            g.ldist[q] = hit.dist;
+            g.cand[q] = ci as u32;
+            g.grain[q] = cd.grain;
+            *n += 1;
+        }
+        None => clear_wall_contact(c, rep, *wid, kg, &mut hist[ci], &mut out[ci]),
+    }
+}
+
 /// The block's wall contacts: by [`crate::wall_simd`] where it can run, else in chunks.
 pub(crate) fn wall_contacts(
     c: &Ctx,

@@ -28,9 +28,9 @@ use crate::law_batch::{Batch, BATCH};
 use crate::pair_phase::{Ctx, Scratch};
 use crate::simulation::{PhaseReport, WallCand};
 use crate::wall_phase::{
-    begin_wall_contact, clear_wall_contact, geometry, store_lane, FacetTable, WallLanes,
+    begin_wall_contact, clear_lanes, geometry, place_candidate, store_lane, FacetTable, WallLanes,
 };
-use crate::walls::{Wall, WallHit, WallShape};
+use crate::walls::Wall;
 use std::arch::x86_64::*;
 
 /// Whether [`wall_contacts`] may run for this block: the CPU has the features, `c.simd_ok`
@@ -175,22 +175,8 @@ pub(crate) unsafe fn wall_contacts(
             let simple = sound[q] && rev[q] == valid && near & !plain & valid == 0;
             if simple {
                 // Out of reach: an ended contact is recorded, the rest cleared.
-                let mut gone = valid & !near;
-                while gone != 0 {
-                    let l = gone.trailing_zeros() as usize;
-                    gone &= gone - 1;
-                    let ci = c0 + k + l;
-                    let cd = cand[ci];
-                    let wid = walls[cd.slot as usize].0;
-                    clear_wall_contact(
-                        c,
-                        &mut rep,
-                        wid,
-                        cd.grain as usize,
-                        &mut hist[ci],
-                        &mut out[ci],
-                    );
-                }
+                let gone = (valid & !near) as u32;
+                clear_lanes(c, walls, cand, c0 + k, gone, (hist, out), &mut rep);
                 // Touching: their geometry into the next law lanes, in candidate order.
                 let touch = plain & valid;
                 let cpd = |v: &[f64; BATCH]| {
@@ -215,42 +201,9 @@ pub(crate) unsafe fn wall_contacts(
                 n += touch.count_ones() as usize;
             } else {
                 for l in 0..(m - k).min(8) {
-                    let ci = c0 + k + l;
-                    let cd = cand[ci];
-                    let (wid, wall) = &walls[cd.slot as usize];
-                    let kg = cd.grain as usize;
-                    let ri = c.radius[kg];
-                    // As the chunked path: the vector geometry where it is `Wall::hit`'s
-                    // route, `Wall::hit` itself elsewhere.
-                    let is_rev = matches!(wall.shape, WallShape::Revolution { .. });
-                    let lane = k + l;
-                    let hit = if !sound[q] || !is_rev || (g.near[lane] && !g.plain[lane]) {
-                        wall.hit(cd.facet, c.x.get(kg), ri, ri)
-                    } else if g.plain[lane] {
-                        Some(WallHit {
-                            facet: cd.facet,
-                            del: [g.del[0][lane], g.del[1][lane], g.del[2][lane]],
-                            dist: g.dist[lane],
-                            reff: g.reff[lane],
-                        })
-                    } else {
-                        None
-                    };
-                    match hit {
-                        Some(hit) => {
-                            for a in 0..3 {
-                                b.del[a][n] = hit.del[a];
-                            }
-                            b.reff[n] = hit.reff;
-                            g.ldist[n] = hit.dist;
-                            g.cand[n] = ci as u32;
-                            g.grain[n] = cd.grain;
-                            n += 1;
-                        }
-                        None => {
-                            clear_wall_contact(c, &mut rep, *wid, kg, &mut hist[ci], &mut out[ci])
-                        }
-                    }
+                    // (An unsound group's geometry lanes were not filled.)
+                    let at = (c0 + k + l, k + l, sound[q]);
+                    place_candidate(c, walls, cand, at, (b, g), (hist, out), &mut rep, &mut n);
                 }
             }
             if n > BATCH - 8 {
