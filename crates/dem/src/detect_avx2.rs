@@ -101,15 +101,15 @@ unsafe fn row3(p: *const f64, k: usize) -> __m256d {
 /// # Safety
 /// As [`row3`], for each of the four.
 #[inline(always)]
-pub(crate) unsafe fn rows4(p: *const f64, k: [usize; 4]) -> [__m256d; 4] {
+unsafe fn rows4(p: *const f64, k: [usize; 4]) -> [__m256d; 4] {
     [row3(p, k[0]), row3(p, k[1]), row3(p, k[2]), row3(p, k[3])]
 }
 
 /// Columns 0-2 of the rows of four grains (`k` their indices): the three components in
 /// four lanes each.
 #[inline(always)]
-unsafe fn columns3(p: *const f64, k: [u32; 4]) -> [__m256d; 3] {
-    let c = transpose4(rows4(p, k.map(|k| k as usize)));
+pub(crate) unsafe fn columns3(p: *const f64, k: [usize; 4]) -> [__m256d; 3] {
+    let c = transpose4(rows4(p, k));
     [c[0], c[1], c[2]]
 }
 
@@ -190,8 +190,8 @@ pub(crate) unsafe fn run_block(
             _mm_prefetch::<_MM_HINT_T0>(hp.add(32 * q + 64));
             _mm_prefetch::<_MM_HINT_T0>(hp.add(32 * q + 127));
         }
-        let xi = columns3(xp, ii);
-        let xj = columns3(xp, jj);
+        let xi = columns3(xp, ii.map(|q| q as usize));
+        let xj = columns3(xp, jj.map(|q| q as usize));
         let mut d = [_mm256_setzero_pd(); 3];
         for a in 0..3 {
             let v = _mm256_sub_pd(xi[a], xj[a]);

@@ -18,7 +18,7 @@
 //! [`crate::wall_phase::wall_contacts_scalar`] (`wall_phase`'s tests compare the paths).
 
 use crate::contact::{ContactHist, ContactOut};
-use crate::detect_avx2::{rows4, transpose4, PERM_F64};
+use crate::detect_avx2::{columns3, PERM_F64};
 use crate::law_batch::{Batch, BATCH};
 use crate::pair_phase::{Ctx, Scratch};
 use crate::simulation::{PhaseReport, WallCand};
@@ -186,9 +186,9 @@ unsafe fn flush(
                 )
             }
         };
-        let v = transpose4(rows4(vp, gr));
-        let w = transpose4(rows4(wp, gr));
-        let s = transpose4(rows4(hp, [2 * ci[0], 2 * ci[1], 2 * ci[2], 2 * ci[3]]));
+        let v = columns3(vp, gr);
+        let w = columns3(wp, gr);
+        let s = columns3(hp, ci.map(|q| 2 * q));
         let ld = |a: &[f64; BATCH]| _mm256_loadu_pd(a.as_ptr().add(k));
         let d = [ld(&b.del[0]), ld(&b.del[1]), ld(&b.del[2])];
         for a in 0..3 {
