@@ -39,9 +39,10 @@ pub(crate) unsafe fn min_image(v: __m512d, l: f64) -> __m512d {
     _mm512_mask_add_pd(v, lt, v, lv)
 }
 
-/// Whether this CPU can run [`run_block`] (checked once, then cached). Off with
-/// `HOPPERFLOW_NO_SIMD` (every hand-written vector path) or `HOPPERFLOW_NO_AVX512` (these
-/// paths only, so that the AVX2 ones of `detect_avx2` run: `make test` tests them so).
+/// Whether this CPU can run [`run_block`] and these paths are preferred there (checked once,
+/// then cached). Off with `HOPPERFLOW_NO_SIMD` (every hand-written vector path) or
+/// `HOPPERFLOW_NO_AVX512` (these paths only, so that the AVX2 ones of `detect_avx2` run:
+/// `make test` tests them so), and by default on AMD CPUs (see [`gathers_preferred`]).
 pub(crate) fn available() -> bool {
     use std::sync::OnceLock;
     static OK: OnceLock<bool> = OnceLock::new();
@@ -51,7 +52,35 @@ pub(crate) fn available() -> bool {
             && is_x86_feature_detected!("avx512f")
             && is_x86_feature_detected!("avx512vl")
             && is_x86_feature_detected!("avx512bw")
+            && gathers_preferred(
+                std::env::var_os("HOPPERFLOW_AVX512").is_some(),
+                &cpu_vendor(),
+            )
     })
+}
+
+/// Whether the paths built on AVX-512 gathers (these, `wall_simd`'s, the list build's
+/// distance test) should run rather than the AVX2 ones, which load rows and transpose them.
+/// Not on AMD's cores, unless `forced` (`HOPPERFLOW_AVX512` set): on an AMD EPYC of family
+/// 26 (Zen 5) the gathers made a 1-thread step of the benchmark's hopper 1.5-2x slower
+/// than the AVX2 paths did (alternating runs of the example: pairs 3.5-4.7 ms against
+/// 2.0-2.1 ms), slower even than the scalar loops. (Zen 4, AMD's other AVX-512 core, was
+/// not measured; its gathers are no faster.) On Intel's cores, where they were written
+/// and measured, they stay.
+fn gathers_preferred(forced: bool, vendor: &[u8; 12]) -> bool {
+    forced || vendor != b"AuthenticAMD"
+}
+
+/// The CPU's vendor string (CPUID leaf 0: EBX, EDX, ECX).
+fn cpu_vendor() -> [u8; 12] {
+    // SAFETY: CPUID exists on every x86-64 CPU, and leaf 0 on every CPU that has it.
+    #[allow(unused_unsafe)]
+    let r = unsafe { __cpuid(0) };
+    let mut v = [0u8; 12];
+    v[..4].copy_from_slice(&r.ebx.to_le_bytes());
+    v[4..8].copy_from_slice(&r.edx.to_le_bytes());
+    v[8..].copy_from_slice(&r.ecx.to_le_bytes());
+    v
 }
 
 /// One block of the pair phase (see `pair_phase::run_block_scalar`, which this mirrors).
@@ -371,6 +400,15 @@ unsafe fn transpose8(r: [__m512d; 8]) -> [__m512d; 8] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gathers_are_left_to_intel_unless_forced() {
+        assert!(gathers_preferred(false, b"GenuineIntel"));
+        assert!(!gathers_preferred(false, b"AuthenticAMD"));
+        assert!(gathers_preferred(true, b"AuthenticAMD"));
+        // The vendor is read as CPUID spells it: twelve printable ASCII bytes.
+        assert!(cpu_vendor().iter().all(|c| c.is_ascii_graphic()));
+    }
 
     #[test]
     fn transpose8_is_a_transpose() {
