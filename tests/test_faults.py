@@ -382,10 +382,26 @@ def test_full_disk_for_the_flow_log(scenario: Path, tmp_path: Path) -> None:
     assert r.returncode == 1, r.stderr
     line = one_error_line(r.stderr)
     assert "No space left on device" in line and "checkpoints already written are intact" in line, line
-    if "flow.csv" not in line:
-        pytest.xfail(
-            f"cli.py: the message does not name the file (the OSError from close() has none): {line}"
-        )
+    # The OSError from the file's close names no file: the writer gives it the name.
+    assert f"{out / 'flow.csv'}:" in line, line
+
+
+def test_naming_gives_an_unnamed_oserror_its_file(tmp_path: Path) -> None:
+    from hopperflow.errors import naming
+
+    target = tmp_path / "log.csv"
+    target.symlink_to("/dev/full")
+    with pytest.raises(OSError) as info, naming(target):
+        with open(target, "a") as f:
+            f.write("a row\n")  # buffered: ENOSPC comes at the close, with no file name
+    e = info.value
+    assert e.errno == errno.ENOSPC and e.filename == str(target), e
+    # an error that names its file keeps its own name, and other errors pass as they are
+    with pytest.raises(FileNotFoundError) as nf, naming(target):
+        open(tmp_path / "missing" / "x", "w")
+    assert nf.value.filename == str(tmp_path / "missing" / "x")
+    with pytest.raises(ValueError, match="not an OSError"), naming(target):
+        raise ValueError("not an OSError")
 
 
 def test_output_folder_that_cannot_be_made(scenario: Path, tmp_path: Path) -> None:

@@ -7,6 +7,8 @@ that became unstable), so either can be caught.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from ._core import ConfigError, HopperflowError, SnapshotError, UnstableError
@@ -36,3 +38,19 @@ class DataFileError(HopperflowError, ValueError):
 
 
 DataFileError.__module__ = "hopperflow"
+
+
+@contextmanager
+def naming(path: str | Path) -> Iterator[None]:
+    """Give an ``OSError`` raised inside the block ``path`` as its file name if it has none.
+
+    A write that fails when the buffer is flushed or the file closed (a full disk, say)
+    raises an ``OSError`` that names no file; the command line's message then could not say
+    which file it was.
+    """
+    try:
+        yield
+    except OSError as e:
+        if e.filename is not None or e.errno is None:
+            raise
+        raise type(e)(e.errno, e.strerror or str(e), str(path)) from e

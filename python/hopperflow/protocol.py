@@ -114,6 +114,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hopperflow.checkpoint import Checkpoint, CheckpointSeries, load_any
+from hopperflow.errors import naming
 from hopperflow.pour import Band, extend, insert_band, random_diameters
 from hopperflow.scenario import Scenario, ScenarioError
 
@@ -1479,15 +1480,16 @@ class HopperRun:
         self.folder.mkdir(parents=True, exist_ok=True)
         path = self.folder / "flow.csv"
         rows = self._samples[-1:]
-        if header_only or not path.exists() or self._csv_fresh:
-            self._csv_fresh = False
-            with open(path, "w", newline="") as f:
-                csv.writer(f).writerow(["t_since_open", "n_through", "n_cycled", "mass_through"])
-            rows = self._samples
-        with open(path, "a", newline="") as f:
-            w = csv.writer(f)
-            for t, n, c, m in rows:
-                w.writerow([f"{t:.6g}", n, c, f"{m:.6g}"])
+        with naming(path):
+            if header_only or not path.exists() or self._csv_fresh:
+                self._csv_fresh = False
+                with open(path, "w", newline="") as f:
+                    csv.writer(f).writerow(["t_since_open", "n_through", "n_cycled", "mass_through"])
+                rows = self._samples
+            with open(path, "a", newline="") as f:
+                w = csv.writer(f)
+                for t, n, c, m in rows:
+                    w.writerow([f"{t:.6g}", n, c, f"{m:.6g}"])
 
     # ---- everything -----------------------------------------------------------------------
 
@@ -1532,7 +1534,8 @@ class HopperRun:
                 "flow": None if fr is None else asdict(fr),
                 "derived": self.scenario.derived().as_dict(),
             }
-            (self.folder / "result.json").write_text(json.dumps(out, indent=2) + "\n")
+            with naming(self.folder / "result.json"):
+                (self.folder / "result.json").write_text(json.dumps(out, indent=2) + "\n")
         return result
 
 
