@@ -53,4 +53,5 @@ def naming(path: str | Path) -> Iterator[None]:
     except OSError as e:
         if e.filename is not None or e.errno is None:
             raise
-        raise type(e)(e.errno, e.strerror or str(e), str(path)) from e
+        # (OSError picks the subclass for the errno, as the original's was picked.)
+        raise OSError(e.errno, e.strerror or str(e), str(path)) from e

@@ -1534,8 +1534,9 @@ class HopperRun:
                 "flow": None if fr is None else asdict(fr),
                 "derived": self.scenario.derived().as_dict(),
             }
-            with naming(self.folder / "result.json"):
-                (self.folder / "result.json").write_text(json.dumps(out, indent=2) + "\n")
+            result_path = self.folder / "result.json"
+            with naming(result_path):
+                result_path.write_text(json.dumps(out, indent=2) + "\n")
         return result
 
 

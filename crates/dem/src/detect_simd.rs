@@ -62,9 +62,10 @@ pub(crate) fn available() -> bool {
 /// Whether the paths built on AVX-512 gathers (these, `wall_simd`'s, the list build's
 /// distance test) should run rather than the AVX2 ones, which load rows and transpose them.
 /// Not on AMD's cores, unless `forced` (`HOPPERFLOW_AVX512` set): on an AMD EPYC of family
-/// 26 (Zen 5) the gathers made a 1-thread step of the benchmark's hopper 1.5-2x slower
-/// than the AVX2 paths did (alternating runs of the example: pairs 3.5-4.7 ms against
-/// 2.0-2.1 ms), slower even than the scalar loops. (Zen 4, AMD's other AVX-512 core, was
+/// 26 (Zen 5) the gathers made the pair phase of a 1-thread step of the benchmark's hopper
+/// 1.3-2.3x slower than the AVX2 paths did, slower even than the scalar loops (alternating
+/// 1000-step runs of the example, pairs a step: 4.73 and 3.48 ms with the gathers, 2.05 and
+/// 2.00 AVX2, 3.36 and 2.53 scalar; three more rounds, 2.25-3.39 against 1.48-1.72 ms). (Zen 4, AMD's other AVX-512 core, was
 /// not measured; its gathers are no faster.) On Intel's cores, where they were written
 /// and measured, they stay.
 fn gathers_preferred(forced: bool, vendor: &[u8; 12]) -> bool {
@@ -73,9 +74,8 @@ fn gathers_preferred(forced: bool, vendor: &[u8; 12]) -> bool {
 
 /// The CPU's vendor string (CPUID leaf 0: EBX, EDX, ECX).
 fn cpu_vendor() -> [u8; 12] {
-    // SAFETY: CPUID exists on every x86-64 CPU, and leaf 0 on every CPU that has it.
-    #[allow(unused_unsafe)]
-    let r = unsafe { __cpuid(0) };
+    // (A safe intrinsic: CPUID exists on every x86-64 CPU.)
+    let r = __cpuid(0);
     let mut v = [0u8; 12];
     v[..4].copy_from_slice(&r.ebx.to_le_bytes());
     v[4..8].copy_from_slice(&r.edx.to_le_bytes());
