@@ -262,3 +262,55 @@ def test_trend_and_windows() -> None:
     assert slope == pytest.approx(2.0) and err == pytest.approx(0.1 / math.sqrt(5.0))
     w = an.windows_over_time(np.arange(10.0), np.arange(10.0) / 2, [0, 1, 2, 5])
     assert [len(v) for _, _, v in w] == [2, 2, 6]
+
+
+def _stretched_tail(rng: np.random.Generator, n: int, b: float, c: float, x_min: float) -> np.ndarray:
+    """n values of p(x) ~ exp(-b x^c) on [x_min, inf): y = x^c has density ~ y^(1/c - 1)
+    exp(-b y), a gamma distribution, truncated to y >= x_min^c."""
+    out: list[np.ndarray] = []
+    got = 0
+    while got < n:
+        y = rng.gamma(1.0 / c, 1.0 / b, size=4 * n)
+        x = y[y >= x_min**c] ** (1.0 / c)
+        out.append(x)
+        got += x.size
+    return np.concatenate(out)[:n]
+
+
+@pytest.mark.parametrize(
+    ("c", "verdict"), [(1.0, "exponential"), (2.0, "faster"), (1.4, "faster"), (0.6, "slower")]
+)
+def test_tail_test_tells_faster_from_slower(c: float, verdict: str) -> None:
+    rng = np.random.default_rng(int(10 * c))
+    x = _stretched_tail(rng, 8000, b=1.3, c=c, x_min=1.0)
+    t = an.tail_test(x, x_min=1.0)
+    assert t.n == 8000
+    assert t.verdict() == verdict
+    if verdict != "exponential":
+        assert t.p_value < 1e-2
+    # the exponential's rate is the maximum-likelihood one: 1 / mean(x - x_min) at c = 1
+    if c == 1.0:
+        assert t.exp_rate == pytest.approx(1.0 / np.mean(x - 1.0), rel=1e-5)
+
+
+def test_tail_test_interval_covers_the_true_exponent() -> None:
+    """The profile-likelihood 95 % interval of c holds the true c in about 95 % of samples."""
+    rng = np.random.default_rng(11)
+    for c in (0.6, 1.5):
+        hits = 0
+        for _ in range(40):
+            t = an.tail_test(_stretched_tail(rng, 1500, b=1.3, c=c, x_min=1.0), 1.0)
+            hits += t.c_lo <= c <= t.c_hi
+        assert hits >= 34, (c, hits)  # binomial(40, 0.95): P(X <= 33) ~ 1 %
+
+
+def test_tail_test_false_alarms_are_rare() -> None:
+    """Under an exponential tail the test rejects at about its level (5 %)."""
+    rng = np.random.default_rng(5)
+    rejected = sum(an.tail_test(1.0 + rng.exponential(0.7, 400), 1.0).p_value < 0.05 for _ in range(60))
+    assert rejected <= 9  # binomial(60, 0.05): P(X >= 10) < 0.3 %
+
+
+def test_tail_test_needs_enough_values() -> None:
+    t = an.tail_test(np.array([1.5, 2.0, 3.0]), 1.0)
+    assert t.verdict() == "undetermined" and math.isnan(t.c)

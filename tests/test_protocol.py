@@ -202,6 +202,45 @@ def test_steady_criterion_on_synthetic_counts() -> None:
     assert not run._steady()  # too few grains per window to tell
 
 
+def test_stationary_criterion_on_synthetic_funnel() -> None:
+    sc = tiny(
+        **{"protocol.steady_window": 2.0, "protocol.steady_windows": 3, "protocol.steady_tolerance": 0.05}
+    )
+    run = HopperRun(sc, write=False)
+    ts = np.arange(0.0, 8.01, 0.25)
+    run._samples = [(float(t), int(50 * t), 0, 50.0 * t) for t in ts]
+    rng = np.random.default_rng(3)
+    noise = rng.normal(0.0, 0.01, size=(len(ts), 3))
+    base = np.array([100.0, 5.0, 2.0])
+    run._funnel = [(float(t), *(base * (1 + e))) for t, e in zip(ts, noise, strict=True)]
+    assert run._stationary()
+    # the mean force still relaxing: 3 % per window over the last three windows
+    run._funnel = [(float(t), 100.0, 5.0, 2.0 * (1 + 0.015 * t)) for t in ts]
+    assert run._steady() and not run._stationary()
+    # the funnel emptying while the outflow looks steady
+    run._funnel = [(float(t), 100.0 - 3.0 * t, 5.0, 2.0) for t in ts]
+    assert not run._stationary()
+    # a steady funnel does not make an unsteady outflow stationary
+    run._funnel = [(float(t), 100.0, 5.0, 2.0) for t in ts]
+    run._samples = [(float(t), int(50 * t**1.5), 0, 0.0) for t in ts]
+    assert not run._stationary()
+
+
+def test_every_criterion_time_is_recorded(packing: Path) -> None:
+    sc = tiny(**{"protocol.flow_criterion": "stationary", "protocol.steady_tolerance": 0.3,
+                 "protocol.measure_time": 1.0, "protocol.run_time": 8.0})
+    run = HopperRun.from_packing(sc, packing, write=False)
+    f = run.run().flow
+    assert f is not None and not f.jammed
+    ev = f.events
+    assert "steady" in ev and "stationary" in ev
+    assert ev["stationary"] >= ev["steady"]
+    assert f.criterion == "stationary" and f.criterion_time == ev["stationary"]
+    assert f.stop_reason == "criterion"
+    funnel = np.asarray(run._funnel)
+    assert len(funnel) == len(run._samples) and funnel[:, 1].max() > 0 and funnel[:, 3].max() > 0
+
+
 REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "hopper_settled_N40000.data"
 
 

@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 
 from hopperflow import reproduce as rp
-from hopperflow.protocol import RunInterrupted
+from hopperflow.protocol import RunInterrupted, packing_key
 
 
 def tiny_plan() -> rp.Plan:
@@ -130,7 +130,7 @@ def test_plans_and_estimate() -> None:
         keys = [s.key for s in plan.runs()]
         assert len(keys) == len(set(keys))
         for spec in plan.runs():
-            plan.scenario(spec.springs, spec.changes).validate()
+            plan.scenario(spec.springs, spec.changes, spec.packing).validate()
         est = rp.estimate(plan, 5e6, "test")
         assert est.total_s > 0 and "total" in est.text()
     reduced = rp.estimate(rp.make_plan("reduced"), 5e6).total_s
@@ -138,6 +138,30 @@ def test_plans_and_estimate() -> None:
     assert reduced < 20 * 60 < 86400 < paper
     with pytest.raises(ValueError):
         rp.make_plan("huge")
+
+
+def test_paper_plan_measures_at_stationarity_and_checks_it() -> None:
+    plan = rp.make_plan("paper")
+    runs = plan.runs()
+    sweep = [s for s in runs if s.group == "sweep"]
+    assert [s.r_f for s in sweep] == [5.0, 4.0, 3.0, 2.5, 2.0, 1.5]  # widest first
+    base = plan.scenario("stiff")
+    assert base.protocol.flow_criterion == "stationary" and base.grains.n == 40000
+    for s in sweep:
+        sc = plan.scenario(s.springs, s.changes, s.packing)
+        names = [m.name for m in rp._observers(s, sc)]
+        if s.r_f >= 4.0:  # on to full cycling, measured twice
+            assert sc.protocol.flow_criterion == "both" and s.window_event == "stationary"
+            assert not s.window().at_criterion and s.window().at_event == "stationary"
+            assert {"forces-cycled", "profile-cycled"} <= set(names)
+        else:
+            assert sc.protocol.flow_criterion == "stationary" and s.window().at_criterion
+            assert not any(n.endswith("-cycled") for n in names)
+    jams = [s for s in runs if s.group == "jam"]
+    assert len(jams) >= 3 and all(s.r_f == 1.4 for s in jams)
+    # each from a packing of its own: the cache key of the packing differs
+    keys = {packing_key(plan.scenario(s.springs, s.changes, s.packing)) for s in jams}
+    assert len(keys) == len(jams)
 
 
 def test_command_line_parses() -> None:

@@ -17,7 +17,9 @@ Units are the paper's (d, m, tau = sqrt(d/g)). Contents:
 - distributions: :func:`distribution` (histogram density with Poisson errors, optionally of
   the values normalised by their mean, as P(f) and P(i)), :func:`log_distribution`,
   :func:`fraction_below` (the weight at small f, with a block error), :func:`tail_fit`
-  (log P = a - b x^c: c = 1 exponential, c > 1 faster than exponential),
+  (log P = a - b x^c on a histogram: c = 1 exponential, c > 1 faster than exponential),
+  :func:`tail_test` (the same family by maximum likelihood on the values, the exponential
+  tested against it by the likelihood ratio: faster, slower or exponential, with a p-value),
   :func:`power_law_mle` and :func:`power_law_binned` (P(tau_c) ~ tau_c^-alpha),
   :func:`windows_over_time` (P(f) over time), :func:`trend` (a weighted slope with error);
 - space: :func:`bin_profile` / :func:`profile` (v_z(r) in height bands),
@@ -51,6 +53,7 @@ __all__ = [
     "PowerLawFit",
     "RapidColliders",
     "TailFit",
+    "TailTest",
     "bin_profile",
     "block_average",
     "distribution",
@@ -70,6 +73,7 @@ __all__ = [
     "relative_pair_correlation",
     "subset_clustering_test",
     "tail_fit",
+    "tail_test",
     "trend",
     "windows_over_time",
 ]
@@ -477,6 +481,92 @@ def tail_fit(dist: Distribution, x_min: float = 1.0, min_count: int = 5) -> Tail
         return TailFit(float(popt[0]), float(popt[1]), float(popt[2]), c_err, x_min, int(x.size), exp_rate, exp_err)
     except (RuntimeError, ValueError):
         return TailFit(float(a_lin), exp_rate, math.nan, math.nan, x_min, int(x.size), exp_rate, exp_err)
+
+
+@dataclass
+class TailTest:
+    """The tail x >= x_min of a sample against the nested family p(x) ~ exp(-b x^c) (the
+    paper's log P = a - b x^c, normalised on [x_min, inf)), fitted by maximum likelihood on the
+    values themselves, not on a histogram: c = 1 is an exponential tail, c > 1 falls faster and
+    c < 1 slower. The exponential (c fixed at 1) is tested against the free c by the likelihood
+    ratio ``lr`` = 2 (logL_c - logL_exp), chi-squared with one degree of freedom under the
+    exponential (Wilks); ``c_lo``..``c_hi`` is the profile-likelihood 95 % interval of c."""
+
+    n: int
+    x_min: float
+    c: float
+    c_lo: float
+    c_hi: float
+    b: float
+    exp_rate: float
+    """The exponential's rate (c = 1): b for the tail p ~ exp(-b x)."""
+    lr: float
+    p_value: float
+    """Probability of a likelihood ratio at least ``lr`` were the tail exponential."""
+
+    def verdict(self, level: float = 0.05) -> str:
+        """"faster", "slower" (than exponential, at significance ``level``), "exponential"
+        (not distinguishable from it) or "undetermined" (too few values)."""
+        if not math.isfinite(self.p_value):
+            return "undetermined"
+        if self.p_value >= level:
+            return "exponential"
+        return "faster" if self.c > 1 else "slower"
+
+
+def _tail_loglik(x: FloatArray, x_min: float, b: float, c: float) -> float:
+    """log-likelihood of p(x) = exp(-b x^c) / Z on [x_min, inf), Z = Gamma(1/c, b x_min^c) /
+    (c b^(1/c)) (upper incomplete gamma)."""
+    from scipy.special import gammaincc, gammaln
+
+    if not (b > 0 and c > 0):
+        return -math.inf
+    s = 1.0 / c
+    q = float(gammaincc(s, b * x_min**c))
+    if not q > 0:
+        return -math.inf
+    log_z = gammaln(s) + math.log(q) - math.log(c) - s * math.log(b)
+    return float(-b * np.sum(x**c) - x.size * log_z)
+
+
+def tail_test(values: ArrayLike, x_min: float = 1.0, min_n: int = 30) -> TailTest:
+    """:class:`TailTest` of the values >= ``x_min`` (``min_n`` of them at least, else NaN)."""
+    from scipy.optimize import brentq, minimize_scalar
+    from scipy.stats import chi2
+
+    v = np.asarray(values, dtype=np.float64).ravel()
+    x = v[np.isfinite(v) & (v >= x_min)]
+    nan = math.nan
+    if x.size < min_n or x_min <= 0:
+        return TailTest(int(x.size), x_min, nan, nan, nan, nan, nan, nan, nan)
+
+    def best_b(c: float) -> tuple[float, float]:
+        """(b, logL) maximising the likelihood at fixed c (b on a log scale)."""
+        # the moment estimate of b for a start: mean of x^c - x_min^c ~ 1/b for c near 1
+        scale = float(np.mean(x**c - x_min**c)) or 1e-12
+        lo, hi = math.log(1e-3 / scale), math.log(1e3 / scale)
+        r = minimize_scalar(lambda lb: -_tail_loglik(x, x_min, math.exp(lb), c), bounds=(lo, hi), method="bounded",
+                            options={"xatol": 1e-10})
+        return math.exp(float(r.x)), -float(r.fun)
+
+    b_exp, l_exp = best_b(1.0)
+    rc = minimize_scalar(lambda lc: -best_b(math.exp(lc))[1], bounds=(math.log(0.05), math.log(20.0)),
+                         method="bounded", options={"xatol": 1e-8})
+    c_hat = math.exp(float(rc.x))
+    b_hat, l_hat = best_b(c_hat)
+    if l_exp > l_hat:  # the optimiser stopped short of c = 1
+        c_hat, b_hat, l_hat = 1.0, b_exp, l_exp
+    lr = max(0.0, 2.0 * (l_hat - l_exp))
+    cut = 0.5 * float(chi2.ppf(0.95, 1))
+
+    def gap(lc: float) -> float:
+        return l_hat - best_b(math.exp(lc))[1] - cut
+
+    lc_hat = math.log(c_hat)
+    lo_end, hi_end = math.log(0.05), math.log(20.0)
+    c_lo = math.exp(brentq(gap, lo_end, lc_hat)) if gap(lo_end) > 0 else 0.05
+    c_hi = math.exp(brentq(gap, lc_hat, hi_end)) if gap(hi_end) > 0 else 20.0
+    return TailTest(int(x.size), x_min, c_hat, c_lo, c_hi, b_hat, b_exp, lr, float(chi2.sf(lr, 1)))
 
 
 @dataclass

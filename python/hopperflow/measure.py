@@ -108,18 +108,25 @@ class Window:
     """When a measurement runs, within the flow phase.
 
     It begins at the first call at or after the earliest of: the moment the flow criterion is
-    met (``at_criterion``), ``start_after`` tau after the opening (when given). It lasts
-    ``duration`` tau (None: to the end of the flow phase)."""
+    met (``at_criterion``), the moment the flow criterion named ``at_event`` is met (one of
+    :data:`hopperflow.protocol.CRITERIA`, whether or not the run uses it), ``start_after`` tau
+    after the opening (when given). It lasts ``duration`` tau (None: to the end of the flow
+    phase)."""
 
     at_criterion: bool = True
     start_after: float | None = None
     duration: float | None = None
+    at_event: str | None = None
 
     def start_time(self, state: RunState) -> float | None:
         """Absolute time at which the window begins (None: not known yet)."""
         cands = []
         if self.at_criterion and state.measure_start is not None:
             cands.append(float(state.measure_start))
+        if self.at_event is not None and state.open_time is not None:
+            t_ev = state.events.get(self.at_event)
+            if t_ev is not None:
+                cands.append(float(state.open_time) + t_ev)
         if self.start_after is not None and state.open_time is not None:
             cands.append(float(state.open_time) + self.start_after)
         return min(cands) if cands else None
@@ -608,23 +615,26 @@ def paper_measurements(
     tracer_times: Iterable[float] = (),
     collision_window: float = 2.0,
     which: Iterable[str] = ("forces", "impulses", "collisions", "intervals", "profile", "tracers"),
+    suffix: str = "",
 ) -> list[Measurement]:
     """The paper's measurements of one run, over ``window`` (default: from the flow criterion to
     the end) in the funnel: forces, impulses, collisions, collision intervals, the velocity
-    profile and (with ``tracer_times``) tracers."""
+    profile and (with ``tracer_times``) tracers. ``suffix`` is appended to every name (a second
+    set over another window of the same run; the recorders that drain engine buffers, impulses,
+    collisions and intervals, must not have overlapping windows in two sets)."""
     w = window or Window()
     want = set(which)
     out: list[Measurement] = []
     if "forces" in want:
-        out.append(ForceSampler(force_interval, w))
+        out.append(ForceSampler(force_interval, w, name=f"forces{suffix}"))
     if "impulses" in want:
-        out.append(ImpulseRecorder(1.0, w))
+        out.append(ImpulseRecorder(1.0, w, name=f"impulses{suffix}"))
     if "collisions" in want:
-        out.append(CollisionRecorder(collision_window, w))
+        out.append(CollisionRecorder(collision_window, w, name=f"collisions{suffix}"))
     if "intervals" in want:
-        out.append(IntervalRecorder(0.5, w))
+        out.append(IntervalRecorder(0.5, w, name=f"intervals{suffix}"))
     if "profile" in want:
-        out.append(VelocityProfile(force_interval, w))
+        out.append(VelocityProfile(force_interval, w, name=f"profile{suffix}"))
     times = list(tracer_times)
     if "tracers" in want and times:
         out.append(TracerRecorder(times, interval=min(0.5, force_interval)))

@@ -32,7 +32,26 @@ a steady state." Here, on ``hopperflow._core.Simulation``:
      each window's flow rate is within ``max(steady_tolerance, 2 / sqrt(mean count per
      window))`` (relative) of their mean: the tolerance is never below twice the relative
      Poisson noise of a window's count, and a mean below 10 grains per window is never steady;
-   - ``"both"``: both (the paper's condition).
+   - ``"both"``: both (the paper's condition);
+   - ``"stationary"``: the ``"steady"`` condition, and over the same windows the funnel's state
+     is stationary: its grain count, its contacts per grain and the mean normal force of its
+     grain-grain contacts (sampled every ``sample_interval``) have window means whose spread
+     (largest minus smallest) is within ``steady_tolerance`` of their mean, or within twice the
+     standard error of a window mean where that is larger.
+
+   Why "stationary" suffices for the funnel's measurements (P(f), P(i), collisions, profiles):
+   they are time averages over the grains and contacts inside the funnel, so what they need is
+   that the funnel's state is drawn from the same distribution all through the measurement
+   window, not that every grain of the hopper has been through the aperture. A grain that has
+   never left carries the memory of the pour only while it sits in the packing above; in the
+   recirculating hopper the column above the funnel keeps its height, so once the outflow and
+   the funnel's density, coordination and force scale have stopped changing, a window measures
+   the steady state. "cycled" costs N / (flow rate), thousands of tau at narrow apertures of
+   the paper's 40000-grain hopper; "stationary" costs the ``steady_windows + 1`` windows. The
+   times at which every criterion is first met are recorded (``RunState.events``,
+   ``result.json``'s ``events``) whichever one the run uses, so a measurement can start at
+   another criterion than the run's (``hopperflow.measure.Window.at_event``), which is how
+   ``reproduce`` checks "stationary" against full cycling where cycling is affordable.
 5. **jam**: no grain through the aperture for ``jam_window`` (since the last one, or since the
    opening): the flow is reported as jammed, with the jam time = the time of the last passage
    after the opening (0 if none went through).
@@ -269,6 +288,8 @@ class FlowResult:
     duration: float
     """Simulated time of the flow phase [tau]."""
     wall_s: float
+    events: dict[str, float] = field(default_factory=dict)
+    """Time from the opening at which each flow criterion was first met (``CRITERIA``)."""
 
 
 @dataclass
@@ -600,6 +621,11 @@ class RunState:
         return st.open_time + st.criterion_time
 
     @property
+    def events(self) -> dict[str, float]:
+        """Time from the opening at which each flow criterion was first met (see ``CRITERIA``)."""
+        return dict(self.run.state.events)
+
+    @property
     def measuring(self) -> bool:
         """In the flow phase (or done) with the criterion met: the measurement interval."""
         return self.run.state.criterion_time is not None and self.run.state.phase in ("flow", "done")
@@ -685,6 +711,13 @@ class _State:
     pending_end: int | None = None
     """While a chunk runs: the step at which it ends (a checkpoint written mid-chunk resumes it)."""
     tracer_tagged: bool = False
+    events: dict[str, float] = field(default_factory=dict)
+    """Time from the opening at which each flow criterion was first met ("steady",
+    "stationary", "cycled", "both"), whichever one the run uses."""
+
+
+#: The flow criteria (``protocol.flow_criterion``), each recorded in ``_State.events`` when met.
+CRITERIA = ("cycled", "steady", "both", "stationary")
 
 
 class HopperRun:
@@ -733,6 +766,9 @@ class HopperRun:
         self._u0: FloatArray | None = None
         self._mass: FloatArray | None = None
         self._samples: list[tuple[float, int, int, float]] = []
+        self._funnel: list[tuple[float, float, float, float]] = []
+        """Per flow sample: (time since opening, grains in the funnel, contacts per funnel grain,
+        mean normal force of the funnel's grain-grain contacts [mg])."""
         self._ckpts: CheckpointSeries | None = None
         if self.folder is not None:
             self._ckpts = CheckpointSeries(
@@ -818,6 +854,8 @@ class HopperRun:
             run._tracer = np.asarray(ck.arrays["tracer"], dtype=np.int8)
         if "samples" in ck.arrays and ck.arrays["samples"].size:
             run._samples = [(float(a), int(b), int(c), float(d)) for a, b, c, d in ck.arrays["samples"]]
+        if "funnel" in ck.arrays and ck.arrays["funnel"].size:
+            run._funnel = [(float(a), float(b), float(c), float(d)) for a, b, c, d in ck.arrays["funnel"]]
         return run
 
     @classmethod
@@ -1086,6 +1124,7 @@ class HopperRun:
         if self._u0 is not None:
             arrays["u0"] = self._u0
         arrays["samples"] = np.asarray(self._samples, dtype=np.float64).reshape(-1, 4)
+        arrays["funnel"] = np.asarray(self._funnel, dtype=np.float64).reshape(-1, 4)
         if self._tracer is not None:
             arrays["tracer"] = self._tracer
         return arrays
@@ -1268,9 +1307,11 @@ class HopperRun:
         self.state.open_time = self.time
         self.state.last_passage = None
         self.state.criterion_time = None
+        self.state.events = {}
         self._u0 = np.asarray(self.sim.get("x_unwrapped"))[:, 2].copy()
         self._mass = np.asarray(self.sim.get("mass"))
         self._samples = [(0.0, 0, 0, 0.0)]
+        self._funnel = [(0.0, *self._funnel_stats())]
         self.state.tracer_tagged = False
         self._tracer = None
         if sc.output.tracer_time <= 0:
@@ -1345,6 +1386,45 @@ class HopperRun:
         tol = max(p.steady_tolerance, 2.0 / math.sqrt(mean * p.steady_window))
         return all(abs(r - mean) <= tol * mean for r in rates)
 
+    def _funnel_stats(self) -> tuple[float, float, float]:
+        """(grains in the funnel 0 <= z < z_f, contacts per funnel grain, mean normal force of the
+        grain-grain contacts whose contact point is in the funnel [mg]) now."""
+        g = self.scenario.geometry
+        z = np.mod(np.asarray(self.sim.get("x"))[:, 2], g.height)
+        n = int(np.count_nonzero(z < g.z_f))
+        c = self.sim.contacts()
+        zc = np.mod(np.asarray(c["position"]).reshape(-1, 3)[:, 2], g.height)
+        inside = zc < g.z_f
+        nc = int(np.count_nonzero(inside))
+        f = float(np.mean(np.asarray(c["fnorm"])[inside])) if nc else 0.0
+        return float(n), (2.0 * nc / n if n else 0.0), f
+
+    def _stationary(self) -> bool:
+        """The "stationary" criterion (see the module doc): steady, and the funnel's grain count,
+        contacts per grain and mean contact force stationary over the same windows."""
+        if not self._steady():
+            return False
+        p = self.scenario.protocol
+        w = p.steady_window
+        t = self._samples[-1][0]
+        arr = np.asarray(self._funnel, dtype=np.float64).reshape(-1, 4)
+        for col in (1, 2, 3):
+            means, ses = [], []
+            for k in range(p.steady_windows):
+                lo, hi = t - (k + 1) * w, t - k * w
+                vals = arr[(arr[:, 0] > lo + 1e-9) & (arr[:, 0] <= hi + 1e-9), col]
+                if len(vals) < 2:
+                    return False
+                means.append(float(vals.mean()))
+                ses.append(float(vals.std(ddof=1)) / math.sqrt(len(vals)))
+            mean = sum(means) / len(means)
+            if not mean > 0:
+                return False
+            allowed = max(p.steady_tolerance * mean, 2.0 * math.sqrt(2.0) * max(ses))
+            if max(means) - min(means) > allowed:
+                return False
+        return True
+
     def _recent_rate(self) -> float | None:
         if len(self._samples) < 2:
             return None
@@ -1390,16 +1470,23 @@ class HopperRun:
             if n_through > self._samples[-1][1]:
                 self.state.last_passage = t
             self._samples.append((t, n_through, n_cycled, m_through))
+            self._funnel.append((t, *self._funnel_stats()))
             if not self.state.tracer_tagged and t >= sc.output.tracer_time - 1e-9:
                 self._tag_tracers()
             met = False
-            if self.state.criterion_time is None:
+            ev = self.state.events
+            if len(ev) < len(CRITERIA):
                 met_c = n_cycled >= n_total
-                met_s = p.flow_criterion != "cycled" and self._steady()
-                met = {"cycled": met_c, "steady": met_s, "both": met_c and met_s}[p.flow_criterion]
-                if met:
-                    self.state.criterion_time = t
-                    self._say(f"flow criterion {p.flow_criterion!r} met at {t:.2f} tau after the opening")
+                met_s = self._steady()
+                now = {"cycled": met_c, "steady": met_s, "both": met_c and met_s}
+                now["stationary"] = met_s and "stationary" not in ev and self._stationary()
+                for name in CRITERIA:
+                    if now[name] and name not in ev:
+                        ev[name] = t
+            if self.state.criterion_time is None and p.flow_criterion in ev:
+                met = True
+                self.state.criterion_time = t
+                self._say(f"flow criterion {p.flow_criterion!r} met at {t:.2f} tau after the opening")
             self._report(wall, steps, self._flow_remaining(t, n_through, n_cycled, n_total))
             if self.folder is not None:
                 self._write_flow_csv()
@@ -1431,7 +1518,7 @@ class HopperRun:
             new_rate = (n_cycled - earlier[2]) / max(t - earlier[0], 1e-12)
             if n_through >= n_total and new_rate > 0:
                 need = max(need, (n_total - n_cycled) / new_rate)
-        if p.flow_criterion in ("steady", "both"):
+        if p.flow_criterion in ("steady", "both", "stationary"):
             need = max(need, (p.steady_windows + 1) * p.steady_window - t)
         return max(0.0, min(left, need + p.measure_time))
 
@@ -1470,6 +1557,7 @@ class HopperRun:
             rate_interval=(a, b),
             duration=t_end,
             wall_s=self.state.wall_s.get("flow", 0.0),
+            events=dict(self.state.events),
         )
 
     def _write_flow_csv(self, header_only: bool = False) -> None:
@@ -1550,9 +1638,11 @@ def prepare_packing(
     progress: ProgressCallback | None = None,
     threads: int | None = None,
     observers: Iterable[Observer] = (),
+    run_folder: str | Path | None = None,
 ) -> Path:
     """The settled packing of this scenario, poured once: ``folder/packing-<key>.h5`` is reused
-    when it exists and is sound (``key`` = :func:`packing_key`), else made and saved."""
+    when it exists and is sound (``key`` = :func:`packing_key`), else made (in ``run_folder``,
+    default ``folder/packing-run``) and saved."""
     folder = Path(folder)
     path = folder / f"packing-{packing_key(scenario)}.h5"
     if path.exists():
@@ -1563,7 +1653,11 @@ def prepare_packing(
             if progress is not None:
                 progress(_note("pour", f"remaking {path}: {e}", scenario.grains.n))
     run = HopperRun.new(
-        scenario, progress=progress, folder=folder / "packing-run", threads=threads, observers=observers
+        scenario,
+        progress=progress,
+        folder=folder / "packing-run" if run_folder is None else Path(run_folder),
+        threads=threads,
+        observers=observers,
     )
     try:
         if run.state.phase == "pour":

@@ -518,7 +518,7 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
             v, e = an.fraction_below(imp, THRESHOLD)
             # contacts are correlated in time only weakly; the binomial error is the error
             pi_small.append((r.r_f, v, e))
-            pi_tail[r.r_f] = an.tail_fit(pi[r.r_f], 1.0)
+            pi_tail[r.r_f] = an.tail_test(imp / imp.mean(), 1.0)
         if pi:
             plots.plot_distributions(figs / "pi.png", {f"r_f = {r:g}": _curve(d) for r, d in pi.items()},
                                      xlabel="i = I / <I>", ylabel="P(i)", title="P(i) of grain-grain contacts that ended in the funnel")
@@ -526,8 +526,10 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
             for rf, d in pi.items():
                 rows += _dist_rows("stiff", rf, d)
             _write_csv(data / "pi.csv", ["springs", "r_f", "i", "P", "err", "count"], rows)
-            _write_csv(data / "pi_tail.csv", ["r_f", "a", "b", "c", "c_err", "exp_rate", "n_bins"],
-                       [[r, t.a, t.b, t.c, t.c_err, t.exp_rate, t.n_bins] for r, t in pi_tail.items()])
+            _write_csv(data / "pi_tail.csv",
+                       ["r_f", "n", "c", "c_lo", "c_hi", "b", "exp_rate", "lr", "p_value", "verdict"],
+                       [[r, t.n, t.c, t.c_lo, t.c_hi, t.b, t.exp_rate, t.lr, t.p_value, t.verdict()]
+                        for r, t in pi_tail.items()])
             sl = an.trend([x[0] for x in pi_small], [x[1] for x in pi_small], [x[2] for x in pi_small])
             summary["pi_small"] = {"values": pi_small, "slope": sl}
             z = sl[0] / sl[1] if sl[1] > 0 else math.nan
@@ -535,13 +537,17 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
             findings.append(Finding("P(i) rises at small i towards jamming (Fig. 6)", "a strong increase at small i as r_f decreases (stronger than for P(f))",
                                     "fraction with i < 0.5: " + ", ".join(f"{v:.3f}±{e:.3f} (r_f = {r:g})" for r, v, e in pi_small)
                                     + f"; slope against r_f {_fmt(*sl)} per d (P(f): {_fmt(*slope_st)})", verdict))
-            cs = [(r, t.c, t.c_err) for r, t in pi_tail.items() if math.isfinite(t.c)]
-            faster = [c - 2 * max(ce, 0) > 1 for _, c, ce in cs if math.isfinite(ce)]
-            slower = [c + 2 * max(ce, 0) < 1 for _, c, ce in cs if math.isfinite(ce)]
+            tests = {r: t for r, t in pi_tail.items() if t.verdict() != "undetermined"}
+            kinds = [t.verdict() for t in tests.values()]
+            faster = [k == "faster" for k in kinds]
             verdict = "reproduced" if faster and all(faster) else ("partly" if any(faster) else "not reproduced")
-            shape = (" - slower than exponential at every r_f" if slower and all(slower) else "")
+            shape = (" - slower than exponential at every r_f" if kinds and all(k == "slower" for k in kinds) else "")
             findings.append(Finding("P(i) tails fall faster than exponential", "the tails of P(i) are no longer exponential; they decline faster",
-                                    "fit log P = a - b i^c for i > 1: " + ", ".join(f"c = {_fmt(c, ce)} (r_f = {r:g})" for r, c, ce in cs) + " (c = 1: exponential)" + shape,
+                                    "p(i) ~ exp(-b i^c) for i > 1 by maximum likelihood, the exponential (c = 1) tested"
+                                    " against it by the likelihood ratio: "
+                                    + ", ".join(f"c = {t.c:.2f} [{t.c_lo:.2f}, {t.c_hi:.2f}], p = {t.p_value:.2g}: {t.verdict()}"
+                                                f" (r_f = {r:g}, {t.n} contacts)" for r, t in tests.items())
+                                    + " (95 % intervals; verdict at the 5 % level)" + shape,
                                     verdict))
 
     _sec_pi()

@@ -90,9 +90,17 @@ class RunSpec:
     measurements: tuple[str, ...]
     force_interval: float
     tracer_times: tuple[float, ...] = ()
+    window_event: str | None = None
+    """Measurements (also) start when this flow criterion is met (see ``Window.at_event``)."""
+    check: tuple[str, ...] = ()
+    """A second set of these measurements (names ending in ``-cycled``) from the run's own flow
+    criterion on, for ``window_duration``: the check of ``window_event`` against it."""
+    packing: str = ""
+    """Which packing of the springs' scenario the run starts from: "" (the plan's) or a key of
+    ``Plan.packings``."""
 
     def window(self) -> ms.Window:
-        return ms.Window(self.window_at_criterion, self.window_start, self.window_duration)
+        return ms.Window(self.window_at_criterion, self.window_start, self.window_duration, self.window_event)
 
     def digest(self, scenario: Scenario) -> str:
         d = asdict(self)
@@ -128,11 +136,19 @@ class Plan:
     beverloo_guess: tuple[float, float] = (6.4, 0.6)
     """(C, w) used to estimate flow durations (grains/tau/d^2.5, d): the reduced reproduction's fit."""
     notes: list[str] = field(default_factory=list)
+    check_r_f: list[float] = field(default_factory=list)
+    """Apertures at which the runs go on to full cycling: their measurements from the "stationary"
+    criterion are checked against a second set taken after every grain has cycled."""
+    packings: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Further starting packings of the stiff springs (scenario changes: another pour seed), for
+    the jam runs; each jam aperture runs from the plan's packing and from each of these."""
 
-    def scenario(self, springs: str, changes: dict[str, Any] | None = None) -> Scenario:
+    def scenario(self, springs: str, changes: dict[str, Any] | None = None, packing: str = "") -> Scenario:
         d = dict(self.base)
         if springs == "soft":
             d.update(self.soft)
+        if packing:
+            d.update(self.packings[packing])
         d.update(changes or {})
         return Scenario().updated(d)
 
@@ -140,14 +156,26 @@ class Plan:
         every = ("forces", "impulses", "collisions", "intervals", "profile")
         out: list[RunSpec] = []
         flow_changes = {"protocol.run_time": self.transient_max + self.measure_time}
-        order = sorted(self.sweep, key=lambda r: (r != self.tracer_r_f, r))
+        if self.scale == "reduced":
+            order = sorted(self.sweep, key=lambda r: (r != self.tracer_r_f, r))
+        else:  # widest first: the quickest results first
+            order = sorted(self.sweep, reverse=True)
         for r in order:
             tracers = tuple(self.tracer_times) if r == self.tracer_r_f else ()
+            changes: dict[str, Any] = {**flow_changes, "geometry.r_f": r}
+            event: str | None = None
+            check: tuple[str, ...] = ()
+            if r in self.check_r_f:
+                # the run goes on until every grain has cycled (and the flow is steady); its main
+                # measurements still start at the "stationary" criterion
+                changes["protocol.flow_criterion"] = "both"
+                event, check = "stationary", ("forces", "profile")
             out.append(
                 RunSpec(
-                    f"stiff/r_f-{r:g}", "sweep", "stiff", r, {**flow_changes, "geometry.r_f": r},
-                    self.transient_max, True, self.measure_time,
+                    f"stiff/r_f-{r:g}", "sweep", "stiff", r, changes,
+                    self.transient_max, event is None, self.measure_time,
                     (*every, "tracers") if tracers else every, self.force_interval, tracers,
+                    window_event=event, check=check,
                 )
             )
         jam_changes = {
@@ -156,12 +184,14 @@ class Plan:
             "protocol.measure_time": 0.0,
         }
         for r in self.jam:
-            out.append(
-                RunSpec(
-                    f"stiff/jam-r_f-{r:g}", "jam", "stiff", r, {**jam_changes, "geometry.r_f": r},
-                    0.0, False, None, ("forces", "impulses"), self.jam_force_interval,
+            for packing in ("", *self.packings):
+                out.append(
+                    RunSpec(
+                        f"stiff/jam-r_f-{r:g}{'-' + packing if packing else ''}", "jam", "stiff", r,
+                        {**jam_changes, "geometry.r_f": r},
+                        0.0, False, None, ("forces", "impulses"), self.jam_force_interval, packing=packing,
+                    )
                 )
-            )
         poured_changes = {**jam_changes, "protocol.run_time": self.poured_run_time}
         out.append(
             RunSpec(
@@ -170,7 +200,7 @@ class Plan:
                 0.0, False, None, ("forces",), self.jam_force_interval,
             )
         )
-        for r in self.soft_sweep:
+        for r in self.soft_sweep if self.scale == "reduced" else sorted(self.soft_sweep, reverse=True):
             out.append(
                 RunSpec(
                     f"soft/r_f-{r:g}", "soft", "soft", r, {**flow_changes, "geometry.r_f": r},
@@ -233,17 +263,26 @@ def make_plan(scale: str = "reduced") -> Plan:
     if scale == "paper":
         base = {
             "name": "reproduce-paper",
-            "protocol.flow_criterion": "both",
+            "protocol.flow_criterion": "stationary",
             "protocol.steady_window": 20.0,
             "protocol.steady_windows": 3,
             "protocol.steady_tolerance": 0.05,
             "protocol.jam_window": 20.0,
             "protocol.sample_interval": 1.0,
             "protocol.measure_time": 25.0,
-            "output.checkpoint_interval": 25.0,
+            "output.checkpoint_interval": 5.0,
             "output.timeseries_interval": 1.0,
         }
-        notes = ["the paper's scenario (hopperflow.scenario defaults), criterion: cycled once and steady"]
+        notes = [
+            "the paper's scenario (hopperflow.scenario defaults); measurements start at the"
+            ' "stationary" criterion (steady outflow and a stationary funnel over three 20-tau windows),'
+            " and last 25 tau, as the paper's",
+            "at r_f = 4 d and 5 d the runs go on until every grain has cycled once (the paper's"
+            " criterion) and measure P(f), the velocity profiles and the flow rate again for 25 tau:"
+            ' the check of "stationary" against full cycling',
+            "jam runs at r_f = 1.4 d from three packings: the stiff packing and two hopperflow pours"
+            " (seeds 1 and 2)",
+        ]
         if REFERENCE_PACKING.exists():
             base["protocol.packing"] = str(REFERENCE_PACKING)
             notes.append(f"the stiff packing is the shared LAMMPS pour {REFERENCE_PACKING.name}, settled again")
@@ -254,9 +293,14 @@ def make_plan(scale: str = "reduced") -> Plan:
             scale="paper",
             base=base,
             soft=soft,
-            sweep=[1.5, 2.0, 3.0, 4.0, 5.0],
+            sweep=[1.5, 2.0, 2.5, 3.0, 4.0, 5.0],
             soft_sweep=[1.5, 2.0, 3.0, 5.0],
             jam=[1.4],
+            check_r_f=[4.0, 5.0],
+            packings={
+                "pour-1": {"protocol.packing": "", "numerics.seed": 1},
+                "pour-2": {"protocol.packing": "", "numerics.seed": 2},
+            },
             poured=1.0,
             measure_time=25.0,
             transient_max=3000.0,
@@ -358,18 +402,19 @@ def estimate(plan: Plan, rate: float, timing: str = "", fits: tuple[float, float
     it, at least the steady windows), plus the measurement, capped at the run time."""
     C, w = fits or plan.beverloo_guess
     rows: list[tuple[str, float, float]] = []
-    for springs in ("stiff", "soft"):
-        sc = plan.scenario(springs)
+    for springs, packing in (("stiff", ""), ("soft", ""), *(("stiff", k) for k in plan.packings)):
+        sc = plan.scenario(springs, packing=packing)
         n, dt = sc.grains.n, sc.numerics.dt
+        name = f"{springs} packing{' ' + packing if packing else ''}"
         if sc.protocol.packing:
             t_pack = 20.0
-            label = f"{springs} packing (settle)"
+            label = f"{name} (settle)"
         else:
             t_pack = n / sc.protocol.pour_rate + math.sqrt(2 * sc.geometry.height) + 15.0
-            label = f"{springs} packing (pour)"
+            label = f"{name} (pour)"
         rows.append((label, t_pack, 0.6 * t_pack / dt * n / rate))  # ~0.6: the hopper fills up
     for spec in plan.runs():
-        sc = plan.scenario(spec.springs, spec.changes)
+        sc = plan.scenario(spec.springs, spec.changes, spec.packing)
         p, n, dt = sc.protocol, sc.grains.n, sc.numerics.dt
         m = C * max(spec.r_f - w, 0.0) ** 2.5
         if spec.group in ("jam", "poured"):
@@ -433,18 +478,21 @@ def _stop_on_sigint(run: HopperRun) -> Iterator[None]:
         signal.signal(signal.SIGINT, old)
 
 
-def packing_for(plan: Plan, springs: str, out: Path, printer: _Printer, threads: int | None) -> Path:
-    """The settled packing of the springs' scenario, cached in ``out/<springs>/`` (an unfinished
-    pour resumes from its checkpoints)."""
-    sc = plan.scenario(springs)
+def packing_for(
+    plan: Plan, springs: str, out: Path, printer: _Printer, threads: int | None, packing: str = ""
+) -> Path:
+    """The settled packing of the springs' scenario (``packing``: one of ``plan.packings``),
+    cached in ``out/<springs>/`` (an unfinished pour resumes from its checkpoints)."""
+    sc = plan.scenario(springs, packing=packing)
     folder = out / springs
     path = folder / f"packing-{packing_key(sc)}.h5"
     if path.exists():
         return path
-    ck = folder / "packing-run" / "checkpoints"
+    run_folder = folder / (f"packing-{packing}-run" if packing else "packing-run")
+    ck = run_folder / "checkpoints"
     if ck.is_dir() and any(ck.glob("*.h5")):
         try:
-            run = HopperRun.resume(ck, scenario=sc, progress=printer, folder=folder / "packing-run", threads=threads)
+            run = HopperRun.resume(ck, scenario=sc, progress=printer, folder=run_folder, threads=threads)
             printer.say(f"{springs} packing: resuming the pour at t = {run.time:.1f} tau")
             with _stop_on_sigint(run):
                 if run.state.phase == "pour":
@@ -459,12 +507,12 @@ def packing_for(plan: Plan, springs: str, out: Path, printer: _Printer, threads:
             raise
         except Exception as e:  # a stale or broken pour is made again
             printer.say(f"{springs} packing: cannot resume ({e}); pouring again")
-    printer.say(f"{springs} packing: pouring {sc.grains.n} grains")
-    return prepare_packing(sc, folder, progress=printer, threads=threads)
+    printer.say(f"{springs} packing{' ' + packing if packing else ''}: pouring {sc.grains.n} grains")
+    return prepare_packing(sc, folder, progress=printer, threads=threads, run_folder=run_folder)
 
 
 def _observers(spec: RunSpec, sc: Scenario) -> list[ms.Measurement]:
-    return ms.paper_measurements(
+    out = ms.paper_measurements(
         sc,
         window=spec.window(),
         force_interval=spec.force_interval,
@@ -472,6 +520,15 @@ def _observers(spec: RunSpec, sc: Scenario) -> list[ms.Measurement]:
         collision_window=2.0 if sc.geometry.z_f < 30 else 5.0,
         which=spec.measurements,
     )
+    if spec.check:
+        out += ms.paper_measurements(
+            sc,
+            window=ms.Window(True, None, spec.window_duration),
+            force_interval=spec.force_interval,
+            which=spec.check,
+            suffix="-cycled",
+        )
+    return out
 
 
 def run_spec(
@@ -490,7 +547,7 @@ def run_spec(
     changes = dict(spec.changes)
     if spec.tracer_times:
         changes["output.tracer_time"] = float(min(spec.tracer_times))
-    sc = plan.scenario(spec.springs, changes)
+    sc = plan.scenario(spec.springs, changes, spec.packing)
     digest = spec.digest(sc)
     done = folder / "done.json"
     if done.exists():
@@ -580,11 +637,14 @@ def reproduce(
             est = estimate(plan, rate, what)
             pr.say(f"hopperflow reproduce --scale {plan.scale}: estimated wall time on this machine\n{est.text()}")
             (outp / "estimate.txt").write_text(est.text() + "\n")
-        packings: dict[str, Path] = {}
+            if not (outp / "estimate.json").exists():  # the first estimate, before anything ran
+                (outp / "estimate.json").write_text(json.dumps(asdict(est), indent=2) + "\n")
+        packings: dict[tuple[str, str], Path] = {}
         for spec in specs:
-            if spec.springs not in packings:
-                packings[spec.springs] = packing_for(plan, spec.springs, outp, pr, threads)
-            run_spec(plan, spec, outp, packings[spec.springs], pr, threads)
+            which = (spec.springs, spec.packing)
+            if which not in packings:
+                packings[which] = packing_for(plan, spec.springs, outp, pr, threads, spec.packing)
+            run_spec(plan, spec, outp, packings[which], pr, threads)
     elapsed = time.perf_counter() - t_start
     from hopperflow.report import write_report
 

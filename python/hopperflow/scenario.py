@@ -514,8 +514,10 @@ class Protocol(_Section):
         "cycled",
         "-",
         '"cycled": every grain has left through the aperture once; "steady": the flow rate is steady'
-        ' (see steady_*); "both": both, as in the paper',
-        choices=("cycled", "steady", "both"),
+        ' (see steady_*); "both": both, as in the paper; "stationary": the flow rate is steady and the'
+        " funnel's grain count, contacts per grain and mean contact force are stationary over the same"
+        " windows (see hopperflow.protocol)",
+        choices=("cycled", "steady", "both", "stationary"),
     )
     steady_window: float = _f(
         10.0, "tau", "length of the windows over which flow rates are compared", lo=0.0, lo_open=True
