@@ -57,6 +57,9 @@ def tiny_plan() -> rp.Plan:
         tracer_times=[0.0, 1.0, 2.0],
         force_interval=0.25,
         notes=["a tiny test plan"],
+        check_r_f=[2.5],
+        check_run_time=40.0,
+        packings={"pour-8": {"numerics.seed": 8}},
     )
 
 
@@ -92,6 +95,15 @@ def test_the_study_writes_figures_data_and_report(study: tuple[Path, Lines]) -> 
     assert "| Beverloo law" in report and "| Jamming below r_f = 1.5 d" in report
     assert "| P(f) rises at small f" in report and "| P(i) rises at small i" in report
     assert "a tiny test plan" in report
+    # the check of the "stationary" start against full cycling, from the run that measured twice
+    assert '## Measurement start: "stationary" against full cycling' in report
+    check = (out / "data" / "criterion_check.csv").read_text().splitlines()
+    assert check[0].startswith("run,quantity,stationary") and len(check) >= 4
+    assert all(row.startswith("stiff/r_f-2.5,") for row in check[1:])
+    done = json.loads((out / "stiff" / "r_f-2.5" / "done.json").read_text())
+    ev = done["flow"]["events"]
+    assert ev["stationary"] <= ev["both"] and done["flow"]["criterion"] == "both"
+    assert "## When each flow criterion was met" in report
     summary = json.loads((out / "data" / "summary.json").read_text())
     assert set(summary["runs"]) == {s.key for s in tiny_plan().runs()}
 

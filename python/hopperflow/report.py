@@ -694,6 +694,46 @@ def _jsonable(o: Any) -> Any:
     return str(o)
 
 
+def _check_lines(outp: Path, runs: list[RunData], plan: Any) -> list[str]:
+    """The report's sections on the reproduction itself (:mod:`hopperflow.report_checks`)."""
+    from hopperflow import report_checks as rc
+
+    sc = plan.scenario("stiff")
+    lines: list[str] = []
+    rows, chis = rc.criterion_check(runs, THRESHOLD, BINS, sc.geometry.radius, sc.geometry.z_f)
+    if rows:
+        data = outp / "data"
+        _write_csv(data / "criterion_check.csv",
+                   ["run", "quantity", "stationary", "stationary_err", "cycled", "cycled_err", "z"],
+                   [[r.run, r.quantity, r.stationary, r.stationary_err, r.cycled, r.cycled_err, r.z] for r in rows])
+        n_ok = sum(r.agrees() for r in rows)
+        lines += ["", "## Measurement start: \"stationary\" against full cycling", "",
+                  "Where full cycling is affordable the runs measured twice: from the \"stationary\" criterion,"
+                  " and again after every grain had been through the aperture (and the flow was steady).",
+                  f" {n_ok} of {len(rows)} quantities agree within 2 standard errors.", "",
+                  "| run | quantity | from \"stationary\" | after cycling | difference [sigma] |", "|---|---|---|---|---|"]
+        lines += [f"| {r.run} | {r.quantity} | {_fmt(r.stationary, r.stationary_err)} | {_fmt(r.cycled, r.cycled_err)} |"
+                  f" {r.z:+.1f} |" for r in rows]
+        if chis:
+            lines += ["", "P(f) histograms of the two windows: " + "; ".join(
+                f"{k}: chi2 = {c:.1f} for {d} dof" for k, c, d in chis) + " (frames are correlated: a guide, not a test)."]
+    times = rc.criteria_times(runs)
+    if times:
+        names = ("steady", "stationary", "cycled", "both")
+        lines += ["", "## When each flow criterion was met [tau after the opening]", "",
+                  "| run | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+        lines += [f"| {k} | " + " | ".join(f"{ev[n]:.1f}" if n in ev else "-" for n in names) + " |" for k, ev in times]
+    est = rc.estimate_check(outp, runs)
+    if est is not None and est[0]:
+        erows, e_tot, w_tot = est
+        lines += ["", "## The first estimate against the wall time", "",
+                  "| run | estimated | took | took / estimated |", "|---|---|---|---|"]
+        lines += [f"| {k} | {e / 60:.1f} min | {w / 60:.1f} min | {w / e:.2f} |" for k, e, w in erows if e > 0]
+        lines += ["", f"Finished runs: estimated {e_tot / 3600:.2f} h, took {w_tot / 3600:.2f} h"
+                  f" ({w_tot / e_tot:.2f} of the estimate; flow phases only, the packings are not counted)."]
+    return lines
+
+
 def write_report(out: str | Path, plan: Any, wall_s: float | None = None) -> Path:
     """Analyse the study in ``out`` and write ``out/report.md``; returns its path."""
     outp = Path(out)
@@ -725,6 +765,7 @@ def write_report(out: str | Path, plan: Any, wall_s: float | None = None) -> Pat
         total += w
         lines.append(f"| {r.key} | {r.r_f:g} | {r.springs} | {fl.get('stop_reason', '?')} | {fl.get('duration', 0):.1f} | {fl.get('flow_rate', 0):.2f} | {w:.0f} s |")
     lines += ["", f"Wall time of the runs: {total / 60:.1f} min" + (f"; this invocation: {wall_s / 60:.1f} min." if wall_s is not None else ".")]
+    lines += _check_lines(outp, runs, plan)
     lines += [
         "",
         "## Method",

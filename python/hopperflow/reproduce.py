@@ -139,6 +139,8 @@ class Plan:
     check_r_f: list[float] = field(default_factory=list)
     """Apertures at which the runs go on to full cycling: their measurements from the "stationary"
     criterion are checked against a second set taken after every grain has cycled."""
+    check_run_time: float | None = None
+    """Longest flow of those runs (default: ``transient_max + measure_time``, as the others)."""
     packings: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Further starting packings of the stiff springs (scenario changes: another pour seed), for
     the jam runs; each jam aperture runs from the plan's packing and from each of these."""
@@ -169,6 +171,8 @@ class Plan:
                 # the run goes on until every grain has cycled (and the flow is steady); its main
                 # measurements still start at the "stationary" criterion
                 changes["protocol.flow_criterion"] = "both"
+                if self.check_run_time is not None:
+                    changes["protocol.run_time"] = self.check_run_time
                 event, check = "stationary", ("forces", "profile")
             out.append(
                 RunSpec(

@@ -1,0 +1,162 @@
+"""Checks of the reproduction itself, for its report: the "stationary" measurement start against
+full cycling, the flow criteria's times, and the first estimate of the wall time against what
+the runs took.
+
+- :func:`criterion_check`: in the runs that measured twice (``reproduce``'s ``check`` runs: the
+  main measurements from the "stationary" criterion, a second set named ``*-cycled`` after every
+  grain has been through the aperture), the flow rate, the weight of P(f) below
+  ``THRESHOLD``, the mean contact force, the P(f) histogram (chi-squared of the two) and the
+  velocity at the centre of the lowest profile level and in the cylinder's plug, each from both
+  windows with its error, and their difference in standard errors.
+- :func:`criteria_times`: per run, the time from the opening at which each flow criterion
+  (``hopperflow.protocol.CRITERIA``) was first met.
+- :func:`estimate_check`: per finished run, the first estimate (``estimate.json``, written
+  before anything ran) beside its wall time, and the total over the finished runs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hopperflow import analysis as an
+
+__all__ = ["CheckRow", "criteria_times", "criterion_check", "estimate_check"]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class CheckRow:
+    """One quantity from the two windows of a run."""
+
+    run: str
+    quantity: str
+    stationary: float
+    stationary_err: float
+    cycled: float
+    cycled_err: float
+
+    @property
+    def z(self) -> float:
+        """Difference (cycled - stationary) in combined standard errors."""
+        e = math.hypot(self.stationary_err, self.cycled_err)
+        return (self.cycled - self.stationary) / e if e > 0 else math.nan
+
+    def agrees(self, n_sigma: float = 2.0) -> bool:
+        return math.isfinite(self.z) and abs(self.z) <= n_sigma
+
+
+def _window(d: dict[str, Any]) -> tuple[float, float]:
+    return float(d["window_start_time"] - d["open_time"]), float(d["window_end_time"] - d["open_time"])
+
+
+def _force_stats(d: dict[str, Any], threshold: float) -> tuple[float, float, float, float, FloatArray]:
+    """(fraction of f below threshold, its error, <F>, its error, F) of a forces file."""
+    F = np.asarray(d["fnorm"], dtype=np.float64)
+    frame = np.asarray(d["frame"], dtype=np.float64)
+    keep = F > 0
+    F, frame = F[keep], frame[keep]
+    v, e = an.fraction_below(F, threshold, frame)
+    # the mean force's error: the spread of the per-frame means over the frames
+    _, inv = np.unique(frame, return_inverse=True)
+    per = np.bincount(inv, weights=F) / np.bincount(inv)
+    blk = an.block_average(per)
+    return v, e, float(F.mean()), float(blk.error), F
+
+
+def _profile_stats(d: dict[str, Any], radius: float, z_f: float) -> list[tuple[str, float, float]]:
+    mean, err = an.profile(d["s"].sum(0), d["s2"].sum(0), d["count"].sum(0), min_count=5)
+    re = np.asarray(d["r_edges"])
+    rc = 0.5 * (re[1:] + re[:-1])
+    zl = np.asarray(d["z_levels"])
+    out = []
+    low = int(np.argmin(zl))
+    c = rc < 1.5
+    w = 1.0 / np.maximum(err[low, c], 1e-12) ** 2
+    ok = np.isfinite(mean[low, c]) & np.isfinite(w)
+    if ok.any():
+        m = float(np.sum(mean[low, c][ok] * w[ok]) / np.sum(w[ok]))
+        out.append((f"v_z at r < 1.5 d, z = {zl[low]:.3g} d", m, float(1.0 / math.sqrt(np.sum(w[ok])))))
+    cyl = zl > z_f + 2.0
+    inner = rc < radius - 1.5
+    if cyl.any():
+        mm, ee = mean[np.ix_(cyl, inner)], err[np.ix_(cyl, inner)]
+        ok2 = np.isfinite(mm) & np.isfinite(ee) & (ee > 0)
+        if ok2.any():
+            w2 = 1.0 / ee[ok2] ** 2
+            out.append(("plug v_z in the cylinder", float(np.sum(mm[ok2] * w2) / np.sum(w2)), float(1.0 / math.sqrt(np.sum(w2)))))
+    return out
+
+
+def criterion_check(
+    runs: list[Any], threshold: float, bins: FloatArray, radius: float, z_f: float
+) -> tuple[list[CheckRow], list[tuple[str, float, int]]]:
+    """The rows of every run holding ``forces`` and ``forces-cycled`` (``runs``: the report's
+    RunData), and per run the chi-squared of the two P(f) histograms with its degrees of freedom.
+    The profile velocity's errors are the spread over frames and bins, so they are indicative."""
+    rows: list[CheckRow] = []
+    chis: list[tuple[str, float, int]] = []
+    for r in runs:
+        a, b = r.data.get("forces"), r.data.get("forces-cycled")
+        if a is None or b is None or np.asarray(a["fnorm"]).size == 0 or np.asarray(b["fnorm"]).size == 0:
+            continue
+        fl = r.data.get("flow")
+        if fl is not None:
+            t, n, m = an.flow_samples(fl)
+            ra = an.flow_rate(t, n, m, t0=_window(a)[0], t1=_window(a)[1])
+            rb = an.flow_rate(t, n, m, t0=_window(b)[0], t1=_window(b)[1])
+            rows.append(CheckRow(r.key, "flow rate [grains/tau]", ra.rate, ra.error, rb.rate, rb.error))
+        va, ea, fa, fea, Fa = _force_stats(a, threshold)
+        vb, eb, fb, feb, Fb = _force_stats(b, threshold)
+        rows.append(CheckRow(r.key, f"fraction of f below {threshold:g}", va, ea, vb, eb))
+        rows.append(CheckRow(r.key, "<F> [mg]", fa, fea, fb, feb))
+        ha, _ = np.histogram(Fa / Fa.mean(), bins)
+        hb, _ = np.histogram(Fb / Fb.mean(), bins)
+        sel = (ha + hb) >= 10
+        na, nb = ha.sum(), hb.sum()
+        # two-sample chi-squared of binned counts (unequal totals); frames are correlated in
+        # time, so this is a guide, not a test at a stated level
+        ka, kb = math.sqrt(nb / na), math.sqrt(na / nb)
+        chi = float(np.sum((ka * ha[sel] - kb * hb[sel]) ** 2 / (ha[sel] + hb[sel])))
+        chis.append((r.key, chi, int(sel.sum()) - 1))
+        pa, pb = r.data.get("profile"), r.data.get("profile-cycled")
+        if pa is not None and pb is not None:
+            sa, sb = _profile_stats(pa, radius, z_f), _profile_stats(pb, radius, z_f)
+            for (qa, ma, ea_), (qb, mb, eb_) in zip(sa, sb, strict=False):
+                if qa == qb:
+                    rows.append(CheckRow(r.key, qa, ma, ea_, mb, eb_))
+    return rows, chis
+
+
+def criteria_times(runs: list[Any]) -> list[tuple[str, dict[str, float]]]:
+    """(run, {criterion: time from the opening}) for every run that recorded them."""
+    out = []
+    for r in runs:
+        ev = r.flow.get("events") or {}
+        if ev:
+            out.append((r.key, {k: float(v) for k, v in ev.items()}))
+    return out
+
+
+def estimate_check(out: Path, runs: list[Any]) -> tuple[list[tuple[str, float, float]], float, float] | None:
+    """(rows of (run, estimated s, wall s), estimated total, wall total) over the finished runs,
+    from ``estimate.json``; None without it."""
+    path = out / "estimate.json"
+    if not path.exists():
+        return None
+    est = json.loads(path.read_text())
+    by = {str(k): float(s) for k, _t, s in est.get("rows", [])}
+    rows = []
+    for r in runs:
+        if r.key in by and not r.record.get("skipped"):
+            # the flow phase's wall time, summed over resumes (done.json's wall_s is the last one's)
+            wall = r.flow.get("wall_s") or r.record.get("wall_s", math.nan)
+            rows.append((r.key, by[r.key], float(wall)))
+    return rows, sum(e for _, e, _ in rows), sum(w for _, _, w in rows)
