@@ -176,6 +176,20 @@ def test_paper_plan_measures_at_stationarity_and_checks_it() -> None:
     assert len(keys) == len(jams)
 
 
+def test_publish_copies_the_report_small(study: tuple[Path, Lines], tmp_path: Path) -> None:
+    out, _ = study
+    dest = tmp_path / "docs" / "paper-scale"
+    report = rp.publish(out, dest, tiny_plan())
+    assert report.read_text() == (out / "report.md").read_text()
+    assert {p.name for p in (dest / "figures").glob("*.png")} == {p.name for p in (out / "figures").glob("*.png")}
+    assert (dest / "data" / "flow_rate.csv").exists() and (dest / "plan.json").exists()
+    for spec in tiny_plan().runs():
+        assert (dest / "runs" / spec.key / "scenario.toml").exists(), spec.key
+    files = [p for p in dest.rglob("*") if p.is_file()]
+    assert not [p for p in files if p.suffix in (".h5", ".npz", ".dump", ".vtu", ".xyz")]
+    assert sum(p.stat().st_size for p in files) < 5e6
+
+
 def test_command_line_parses() -> None:
     import argparse
 

@@ -657,6 +657,32 @@ def reproduce(
     return path
 
 
+def publish(out: str | Path, dest: str | Path, plan: Plan) -> Path:
+    """Copy what a study's report is made of, small, into ``dest`` (e.g. ``docs/paper-scale``):
+    ``report.md``, ``figures/*.png``, ``data/*.csv`` and ``summary.json``, the plan and the
+    estimates, and per run its scenario as run, ``done.json`` and ``flow.csv`` (under
+    ``runs/<key>/``). No checkpoints, frames or measurement arrays. Returns the copied report."""
+    src, dst = Path(out), Path(dest)
+    dst.mkdir(parents=True, exist_ok=True)
+    for sub, pattern in (("figures", "*.png"), ("data", "*.csv"), ("data", "summary.json")):
+        (dst / sub).mkdir(exist_ok=True)
+        for f in sorted((src / sub).glob(pattern)):
+            shutil.copy2(f, dst / sub / f.name)
+    for name in ("report.md", "plan.json", "estimate.txt", "estimate.json"):
+        if (src / name).exists():
+            shutil.copy2(src / name, dst / name)
+    for spec in plan.runs():
+        folder = src / spec.key
+        if not (folder / "scenario.toml").exists():
+            continue
+        target = dst / "runs" / spec.key
+        target.mkdir(parents=True, exist_ok=True)
+        for name in ("scenario.toml", "done.json", "flow.csv", "result.json"):
+            if (folder / name).exists():
+                shutil.copy2(folder / name, target / name)
+    return dst / "report.md"
+
+
 # ---- command line ------------------------------------------------------------------------------
 
 DESCRIPTION = """\
@@ -690,6 +716,13 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("--report-only", action="store_true", help="only analyse what the output folder holds")
     p.add_argument("--estimate", action="store_true", help="print the time estimate and stop")
+    p.add_argument(
+        "--publish",
+        default=None,
+        metavar="DIR",
+        help="after the report, copy it with its figures, CSV and the scenarios as run into DIR"
+        " (e.g. docs/paper-scale); no checkpoints or frames",
+    )
     p.set_defaults(func=main)
 
 
@@ -711,5 +744,11 @@ def main(args: argparse.Namespace) -> int:
     except RunInterrupted as e:
         pr.say(f"stopped: {e}\nrun the same command again to continue")
         return 130
+    finally:
+        if args.publish:
+            from hopperflow.report import write_report
+
+            write_report(Path(out), plan)
+            pr.say(f"published: {publish(out, args.publish, plan)}")
     return 0
 
