@@ -66,7 +66,7 @@ check-rust: setup
 	HOPPERFLOW_AVX512=1 cargo test --release -p hopperflow-dem --test determinism --test wall_contacts
 
 check-python: setup
-	$(VENV_ABS)/bin/ruff check python tests fuzz bench
+	$(VENV_ABS)/bin/ruff check python tests fuzz bench validation
 	$(TEST_ENV) $(VPY) -m pytest -q tests
 
 test: check-rust check-python
