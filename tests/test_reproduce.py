@@ -198,3 +198,19 @@ def test_command_line_parses() -> None:
     rp.add_parser(sub)
     args = parser.parse_args(["reproduce", "--scale", "paper", "--only", "sweep,jam", "--estimate"])
     assert args.scale == "paper" and args.only == "sweep,jam" and args.estimate and args.func is rp.main
+
+
+def test_beverloo_over_every_range_of_apertures() -> None:
+    from types import SimpleNamespace
+
+    from hopperflow.report import _beverloo_ranges
+
+    r_f = [1.5, 2.0, 2.5, 3.0, 4.0]
+    rates = [SimpleNamespace(mass_rate=6.0 * (r - 1.2) ** 2.5, mass_error=0.01 * 6.0 * (r - 1.2) ** 2.5) for r in r_f]
+    ranges = _beverloo_ranges(list(zip(r_f, rates, strict=True)))
+    # 3 of 3, 4 of 2, 5 of 1 consecutive apertures
+    assert [(lo, hi) for lo, hi, _, _ in ranges] == [
+        (1.5, 2.5), (1.5, 3.0), (1.5, 4.0), (2.0, 3.0), (2.0, 4.0), (2.5, 4.0)
+    ]
+    for *_, f in ranges:
+        assert f.w == pytest.approx(1.2, abs=1e-3) and f.C == pytest.approx(6.0, rel=1e-3)

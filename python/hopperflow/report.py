@@ -230,6 +230,14 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
             if wide:
                 found += (f"; r_f = {', '.join(f'{r:g}' for r in wide)} d left out of the fit (wider than"
                           f" {BEVERLOO_MAX_RATIO:g} R, where the container's wall limits the flow)")
+            ranges = _beverloo_ranges(flowing)
+            if len(ranges) > 1:
+                _write_csv(data / "beverloo_ranges.csv", ["r_f_min", "r_f_max", "n", "C", "C_err", "w", "w_err", "chi2", "dof"],
+                           [[lo, hi, n, f.C, f.C_err, f.w, f.w_err, f.chi2, f.dof] for lo, hi, n, f in ranges])
+                ws = [f.w for *_, f in ranges]
+                found += (f"; w over the {len(ranges)} ranges of at least 3 consecutive apertures:"
+                          f" {min(ws):.2f} to {max(ws):.2f} d (" + ", ".join(
+                              f"{lo:g}-{hi:g}: {_fmt(f.w, f.w_err)}" for lo, hi, _, f in ranges) + ")")
             findings.append(Finding("Beverloo law M = C (r_f - w d)^(5/2)", "w = 1.2 (experiments: w ~ 1.5)", found, verdict))
         else:
             findings.append(Finding("Beverloo law M = C (r_f - w d)^(5/2)", "w = 1.2", "fewer than 3 flowing apertures", "not measured"))
@@ -664,6 +672,23 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
     _write_csv(data / "findings.csv", ["finding", "paper", "found", "verdict"], [[f.name, f.paper, f.found, f.verdict] for f in findings])
     (data / "summary.json").write_text(json.dumps(summary, indent=2, default=_jsonable) + "\n")
     return findings, summary
+
+
+def _beverloo_ranges(flowing: list[tuple[float, Any]]) -> list[tuple[float, float, int, Any]]:
+    """The Beverloo fit over every range of at least 3 consecutive apertures of ``flowing``
+    ((r_f, FlowRate) sorted by r_f): how w depends on the apertures the fit uses."""
+    pts = sorted(flowing, key=lambda p: p[0])
+    out = []
+    for i in range(len(pts)):
+        for j in range(i + 3, len(pts) + 1):
+            sub = pts[i:j]
+            try:
+                f = an.fit_beverloo([r for r, _ in sub], [fr.mass_rate for _, fr in sub],
+                                    [max(fr.mass_error, 1e-9) for _, fr in sub])
+            except (RuntimeError, ValueError):
+                continue
+            out.append((sub[0][0], sub[-1][0], len(sub), f))
+    return out
 
 
 def _poured_vs_steady(poured: tuple[float, float], steady: tuple[float, float, float] | None) -> str:
