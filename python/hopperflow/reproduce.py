@@ -14,10 +14,12 @@ that sets each finding of the paper beside what the run found (:mod:`hopperflow.
 - ``figures/`` (PNG), ``data/`` (CSV of every figure), ``report.md``, ``plan.json``.
 
 Scales (``--scale``): ``reduced`` (default; a hopper of R = 5 d, z_f = 12 d, 2000 grains, dt
-= 2e-4 tau, measurements over 25 tau: about 10-12 minutes on 2 cores) and ``paper`` (R = 10 d,
-z_f = 50 d, 160 d, 40000 grains, dt = 1e-4 tau, the paper's protocol: weeks on 2 cores; an
-estimate from a short timing run is printed before anything starts, ``--estimate`` prints it
-and stops).
+= 2e-4 tau, measurements over 25 tau: about 3 minutes on 2 idle cores) and ``paper`` (R = 10 d,
+z_f = 50 d, 160 d, 40000 grains, dt = 1e-4 tau, the paper's protocol with the "stationary"
+measurement start, checked against full cycling at r_f = 4 and 5 d: about 13 hours at 1e7
+grain-steps/s; an estimate from a short timing run is printed before anything starts,
+``--estimate`` prints it and stops). ``--publish DIR`` copies the report, figures, CSV and the
+scenarios as run into ``DIR`` (:func:`publish`).
 
 Resumable: a run whose folder holds ``done.json`` (and the same plan) is skipped; an
 unfinished run continues from its newest checkpoint; the packings are cached. Ctrl-C stops
@@ -693,9 +695,9 @@ poured packing at r_f = d (the poured P(f)), and repeat with soft springs; then 
 figure (PNG) with its data (CSV) and a report (Markdown) that compares each finding of the
 paper with what the run found.
 
---scale reduced (default) takes about 10 minutes on 2 cores; --scale paper runs the paper's
-40000-grain hopper and takes weeks: the estimate from a short timing run is printed first
-(--estimate prints it and stops). Runs already finished in the output folder are skipped and
+--scale reduced (default) takes a few minutes on 2 cores; --scale paper runs the paper's
+40000-grain hopper and takes about 13 hours at 1e7 grain-steps/s: the estimate from a short
+timing run is printed first (--estimate prints it and stops). Runs already finished in the output folder are skipped and
 an interrupted run resumes from its checkpoint: run the same command again."""
 
 
@@ -706,7 +708,7 @@ def add_parser(sub: Any) -> None:
         description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--scale", choices=SCALES, default="reduced", help="reduced (minutes) or paper (weeks)")
+    p.add_argument("--scale", choices=SCALES, default="reduced", help="reduced (minutes) or paper (hours)")
     p.add_argument("--out", default=None, help="output folder (default runs/reproduce, or runs/reproduce-paper)")
     p.add_argument("--threads", type=int, default=None, help="worker threads (default: all cores)")
     p.add_argument(
