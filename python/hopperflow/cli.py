@@ -20,6 +20,7 @@ SUBCOMMANDS: list[tuple[str, str]] = [
     ("run", "hopperflow.run_cmd"),
     ("reproduce", "hopperflow.reproduce"),
     ("demo", "hopperflow.demo"),
+    ("clog", "hopperflow.clog.command"),
 ]
 
 

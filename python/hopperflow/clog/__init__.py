@@ -1,0 +1,1 @@
+"""Clogging: jams, restarts and avalanche statistics (``hopperflow clog``)."""
