@@ -95,7 +95,8 @@ def test_example_loads_and_round_trips() -> None:
     cs = example()
     again = config.loads(cs.to_toml())
     assert again.to_dict() == cs.to_dict()
-    assert cs.jam_grains == cs.scenario.grains.n
+    assert cs.jam_grains == 100
+    assert cs.updated({"clog.jam_grains": 0}).jam_grains == cs.scenario.grains.n
 
 
 @pytest.mark.parametrize(

@@ -88,10 +88,11 @@ def main(args: argparse.Namespace) -> int:
         cost = {
             "wall-clock s of this command": wall,
             "processes": summary["jobs"],
-            "CPU s pouring (this command)": summary["pour_cpu_s"],
-            "CPU s in members (this command)": summary["member_cpu_s"],
+            "process-s pouring (this command; one engine thread each)": summary["pour_cpu_s"],
+            "process-s in members (this command)": summary["member_cpu_s"],
             "clogs in the folder": summary["clogs"],
-            "CPU s per clog (members run by this command / clogs in the folder)": summary["member_cpu_s"] / n,
+            "process-s per clog (members run by this command / clogs in the folder)": summary["member_cpu_s"]
+            / n,
         }
     path = write_report(out, cs, cost=cost)
     say(f"report: {path}")

@@ -68,7 +68,7 @@ class ClogConfig(_Section):
         lo=1,
     )
     window: float = _f(
-        3.0,
+        2.0,
         "tau",
         "a clog: no grain through the aperture for this long, and the grains near it at rest",
         lo=0,
@@ -85,7 +85,7 @@ class ClogConfig(_Section):
         lo_open=True,
     )
     rest_speed: float = _f(
-        0.02, "sqrt(gd)", "at rest: the fastest of those grains is slower than this", lo=0, lo_open=True
+        0.05, "sqrt(gd)", "at rest: the fastest of those grains is slower than this", lo=0, lo_open=True
     )
     max_avalanche_time: float = _f(
         2000.0,

@@ -114,7 +114,8 @@ def run_member(
     snapshot_dir: Path | None = None,
     max_wall_s: float | None = None,
 ) -> dict[str, Any]:
-    """Run one member (module doc); returns its record: ``avalanches`` (one dict per avalanche),
+    """Run one member (module doc): ``spec.clogs`` clogs after restarts (the first avalanche,
+    from the opening, is recorded besides); returns its record: ``avalanches`` (one dict per avalanche),
     ``jammed`` (J(D)), costs. ``max_wall_s`` stops early (flagged ``truncated``)."""
     sc = packing_scenario(cs, spec.packing).updated({"geometry.r_f": spec.r_f})
     c = cs.clog
@@ -207,10 +208,10 @@ def run_member(
                     arch.ids if arch is not None else np.zeros(0, np.uint64),
                     {"r_f": spec.r_f, "s": count},
                 )
-            if count > 0 or first:
-                clogs += 1 if count > 0 else 0
+            if count > 0:
+                clogs += 0 if first else 1  # the clogs of n(s): after a restart, s > 0
                 failed_in_row = 0
-            else:
+            elif not first:
                 failed_in_row += 1
         # restart (a censored avalanche flows on: a new one starts here)
         w0 = time.perf_counter()

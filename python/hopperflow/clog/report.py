@@ -109,7 +109,7 @@ def _figures(folder: Path, aps: list[Aperture], fits: st.MeanSizeFits | None) ->
     figs = folder / "figures"
     figs.mkdir(parents=True, exist_ok=True)
     made = []
-    have = [a for a in aps if a.clogs > 1]
+    have = [a for a in aps if a.clogs >= 1]
     # n(s)
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
     rows = []
@@ -140,8 +140,9 @@ def _figures(folder: Path, aps: list[Aperture], fits: st.MeanSizeFits | None) ->
     m = np.array([a.mean[0] for a in have])
     lo = np.array([a.mean[2] for a in have])
     hi = np.array([a.mean[3] for a in have])
-    ax.errorbar(d, m, [m - lo, hi - m], fmt="ko", label="hopperflow")
-    if fits is not None:
+    if d.size:
+        ax.errorbar(d, m, [m - lo, hi - m], fmt="ko", label="hopperflow")
+    if fits is not None and d.size:
         dd = np.linspace(d.min() * 0.95, d.max() * 1.02, 200)
         p, e = fits.power, fits.exp3
         ax.plot(
@@ -256,7 +257,7 @@ def write_report(
     else:
         fit_note = f"{len(have)} apertures with clogs; the fits need at least 4"
     col = st.collapse({a.D: a.sizes for a in have}) if len(have) >= 2 else None
-    figs = _figures(o, aps, fits) if have else []
+    figs = _figures(o, aps, fits)
     L: list[str] = ["# Clogging report", ""]
     if cs is not None:
         g, gr = cs.scenario.geometry, cs.scenario.grains
@@ -270,7 +271,7 @@ def write_report(
     L += [
         "## Per aperture",
         "",
-        "| D/d | clogs | <s> (95 % CI) | s0 of the tail (95 % CI, s >= s_min) | s0/<s> | s=0 | censored | J(D) (Wilson 95 %) | arch grains | span [d] | height [d] | largest angle [°] | arch found | CPU s / clog |",
+        "| D/d | clogs | <s> (95 % CI) | s0 of the tail (95 % CI, s >= s_min) | s0/<s> | s=0 | censored | J(D) (Wilson 95 %) | arch grains | span [d] | height [d] | largest angle [°] | arch found | process-s / clog |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for a in aps:
@@ -295,7 +296,14 @@ def write_report(
         "|---|---|---|---|",
     ]
     if col is not None:
-        verdict = "consistent" if col.ks_p_min > 0.01 else "not collapsed (KS p < 0.01)"
+        few = min(a.clogs for a in have) < 30
+        verdict = (
+            "too few avalanches to judge (fewer than 30 at an aperture)"
+            if few
+            else "consistent"
+            if col.ks_p_min > 0.01
+            else "not collapsed (KS p < 0.01)"
+        )
         L.append(
             f"| n(s): exponential tail, collapse by <s> | {LITERATURE['ns']} | tail s0/<s> = "
             + ", ".join(_g(x, 2) for x in col.tail_ratio)
