@@ -68,6 +68,7 @@ def test_member_clogs_finds_arches_and_conserves_grains(
     assert clogged and all(a["flow_time"] <= a["t_detect"] - a["t_start"] for a in clogged)
     assert all(a["t_detect"] - a["t_last"] >= cs.clog.window - 1e-6 for a in clogged)
     assert all(a["vmax"] < cs.clog.rest_speed for a in clogged)
+    assert all(a["t_start"] < a["t_first"] <= a["t_last"] for a in av if a["s"] > 0)
     found = [a for a in clogged if a["arch_found"]]
     assert len(found) >= len(clogged) - 1  # at r_f = d nearly every clog has an arch we identify
     for a in found:
@@ -141,9 +142,10 @@ def test_restarts_conserve_grains_and_do_what_they_say(
         rs.check_conserved(sim, ids0[:-1], name)
 
 
-def test_air_pulse_impulse_and_splitting_error() -> None:
-    """A free grain in the region: its velocity change is exactly (a - g) T and its height
-    within the stated bound of the continuous force's."""
+def test_air_pulse_is_exact_for_a_free_grain() -> None:
+    """A free grain in the region: velocity and height after the pulse are those of the
+    continuous force (a - g) to round-off (Strang splitting); a one-sided kick would be off by
+    a k dt T / 2 = 5e-3 d."""
     cs = config.loads(TINY).updated({"clog.air_force": 2.0, "clog.air_time": 0.5, "clog.air_steps": 5})
     sc = cs.scenario
     sim = hf.Simulation(
@@ -162,13 +164,10 @@ def test_air_pulse_impulse_and_splitting_error() -> None:
     )
     rec = rs.AirPulse().apply(rs.RestartContext(sim, sc, cs.clog, 1.0, np.random.default_rng(0), None))
     assert rec.steps == 250 and rec.grains == 1
-    vz = float(sim.get("v")[0, 2])
-    assert vz == pytest.approx((2.0 - 1.0) * 0.5, abs=1e-12)
-    z = float(sim.get("x")[0, 2])
-    exact = 1.0 + 0.5 * (2.0 - 1.0) * 0.5**2
-    _, dz = rs.air_error_bound(cs.clog, 2e-3)
-    assert abs(z - exact) <= 0.5 * 2.0 * 5 * 2e-3 * 0.5 + 1e-12  # first order: a k dt T / 2
-    assert dz == pytest.approx(0.5 * 2.0 * (5 * 2e-3) ** 2)
+    assert float(sim.get("v")[0, 2]) == pytest.approx((2.0 - 1.0) * 0.5, abs=1e-12)
+    assert float(sim.get("x")[0, 2]) == pytest.approx(1.0 + 0.5 * (2.0 - 1.0) * 0.5**2, abs=1e-10)
+    dv, dz = rs.air_error_bound(cs.clog, 2e-3)
+    assert dv == pytest.approx(1e-2) and dz == pytest.approx(2.5e-5)
 
 
 def test_move_grains_drops_their_contacts(tiny: tuple[config.ClogScenario, Path]) -> None:

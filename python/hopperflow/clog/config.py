@@ -139,7 +139,11 @@ class ClogConfig(_Section):
     )
     air_time: float = _f(0.5, "tau", '"air": duration of the pulse', lo=0, lo_open=True)
     air_steps: int = _f(
-        5, "steps", '"air": the force is applied as a velocity change every this many steps', lo=1, hi=100
+        5,
+        "steps",
+        '"air": the force is applied as velocity changes, half before and half after each this many steps',
+        lo=1,
+        hi=100,
     )
     vibrate_amplitude: float = _f(
         0.05, "d", '"vibrate" (not available yet): wall amplitude A', lo=0, lo_open=True

@@ -46,6 +46,7 @@ AVALANCHE_COLUMNS = (
     "s",
     "clogged",
     "t_start",
+    "t_first",
     "t_last",
     "t_detect",
     "flow_time",

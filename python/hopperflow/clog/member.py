@@ -17,6 +17,12 @@ r_f and repeats, until it has its share of clogs:
    the first ``clog.snapshots`` clogged states written with a per-grain ``arch`` column;
 4. *restart* (:mod:`hopperflow.clog.restart`), the grains counted before and after.
 
+Each avalanche records its start (the restart, or the opening), its first and last passage
+(``t_first``, ``t_last``, at the resolution of ``clog.check_interval``) and when the clog was
+detected; a clog's duration, the time from its last passage to the first passage after its
+restart, is the quantity of the planned vibration restart (Zuriguel et al. 2014); with the
+restarts available now it is set by the protocol (``clog.window`` and the rest test).
+
 The first avalanche after the opening is J(D)'s datum: the packing *jams* when it clogs
 before ``clog.jam_grains`` grains (default N) have passed, as a hopper of N grains that jams
 before it empties (To, Lai & Pak 2001). It is recorded (``first = true``) but left out of
@@ -138,7 +144,7 @@ def run_member(
     avalanches: list[dict[str, Any]] = []
     u_ref = unwrapped()
     t_start = float(sim.time)
-    t_last = t_start
+    t_last = t_first = t_start
     count = 0
     clogs = 0
     failed_in_row = 0
@@ -155,6 +161,8 @@ def run_member(
         now = float(sim.time)
         n = int(passages(u_ref, unwrapped(), -d_max, h).sum())
         if n > count:
+            if count == 0:
+                t_first = now
             count, t_last = n, now
         censored = now - t_start >= c.max_avalanche_time
         clogged = False
@@ -171,6 +179,7 @@ def run_member(
             "index": len(avalanches),
             "first": first,
             "s": count,
+            "t_first": t_first if count > 0 else math.nan,
             "clogged": clogged,
             "t_start": t_start,
             "t_last": t_last,

@@ -15,14 +15,16 @@ the same ids before and after (checked by :func:`check_conserved` after each one
   get ``kick_speed`` upward added to their velocity (``Simulation.set_state``).
 - ``"air"`` (:class:`AirPulse`): an upward force ``air_force`` m g on each grain within
   ``r_f + restart_radius`` of the aperture centre, for ``air_time``. The binding has no
-  per-grain external force, so the force is applied as a velocity change
-  a * (``air_steps`` dt) every ``air_steps`` steps, to the grains then in the region (a
-  first-order operator splitting of the extra force): the impulse on a grain that stays in the
-  region is exact, F * air_time; between kicks its velocity differs from the continuous force's
-  by at most a * air_steps * dt and its position by a (air_steps dt)^2 / 2 (for the defaults,
-  a = 2 g, 5 steps of 1e-3 tau: 1e-2 sqrt(gd) and 2.5e-5 d, far below the contact overlaps of
-  soft springs, ~1e-2 d, and below the 1e-2 sqrt(gd) of the rest threshold). A grain that
-  enters or leaves the region does so up to air_steps steps late.
+  per-grain external force, so it is applied by Strang splitting of the extra force: every
+  k = ``air_steps`` steps the grains then in the region get half its impulse, a k dt / 2,
+  before the k engine steps and the other half after them. For a constant force this is
+  exact at the interval's ends (a free grain's velocity and height after the pulse are those
+  of the continuous force, to round-off: tested); inside an interval a pushed grain is ahead
+  by at most a k dt / 2 in velocity and a (k dt)^2 / 8 in position (:func:`air_error_bound`;
+  for a = 2 g, k = 5, dt = 2e-3 tau: 1e-2 sqrt(gd) and 2.5e-5 d, 400 times below the soft
+  contacts' overlaps of ~1e-2 d), so the engine's contact forces, evaluated there, differ by
+  that much: second order in k dt overall. A grain that enters or leaves the region does so
+  up to k steps late.
 - ``"vibrate"``: not available yet. Sinusoidal vibration of the hopper walls (amplitude
   ``vibrate_amplitude``, frequency ``vibrate_frequency``, Gamma = A omega^2 / g) needs walls
   that move in the engine, with the wall's surface velocity in the contact law (as LAMMPS'
@@ -256,10 +258,14 @@ class AirPulse(Restart):
             k = min(c.air_steps, total - done)
             near = _near(sim, h, ctx.r_f, c.restart_radius)
             touched |= near
+            half = 0.5 * c.air_force * k * dt
             v = np.array(sim.get("v"), dtype=np.float64)
-            v[near, 2] += c.air_force * k * dt
+            v[near, 2] += half  # Strang splitting: half the impulse before the k steps ...
             sim.set_state(v=v)
             sim.run(k)
+            v = np.array(sim.get("v"), dtype=np.float64)
+            v[near, 2] += half  # ... and half after, to the same grains
+            sim.set_state(v=v)
             done += k
         return RestartRecord(self.name, int(touched.sum()), steps=total)
 
@@ -287,6 +293,10 @@ def check_conserved(sim: Any, ids_before: NDArray[np.uint64], protocol: str) -> 
 
 
 def air_error_bound(clog: ClogConfig, dt: float) -> tuple[float, float]:
-    """(velocity, position) bound of the air pulse's splitting error: a k dt, a (k dt)^2 / 2."""
+    """(velocity, position) by which a pushed grain is ahead of the continuous force's inside
+    one interval of k = ``air_steps`` steps: a k dt / 2 and a (k dt)^2 / 8; none at the
+    interval's ends, for a grain whose other forces do not change (Strang splitting)."""
     step = clog.air_steps * dt
-    return clog.air_force * step, 0.5 * clog.air_force * step * step if math.isfinite(step) else math.inf
+    return 0.5 * clog.air_force * step, 0.125 * clog.air_force * step * step if math.isfinite(
+        step
+    ) else math.inf
