@@ -80,6 +80,8 @@ def main(args: argparse.Namespace) -> int:
             print(msg, file=sys.stderr, flush=True)
 
     cost: dict[str, Any] | None = None
+    if args.report_only and (out / "scenario.toml").exists():
+        cs = config.load(out / "scenario.toml")  # the scenario the folder was run with
     if not args.report_only:
         t0 = time.perf_counter()
         summary = run_ensemble(cs, out, jobs=args.jobs, resume=args.resume, progress=say)

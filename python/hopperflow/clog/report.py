@@ -314,13 +314,21 @@ def write_report(
         L.append(f"| n(s) | {LITERATURE['ns']} | not measured (fewer than 2 apertures with clogs) | - |")
     if fits is not None:
         p, e = fits.power, fits.exp3
+        d_max = max(a.D for a in have)
         L.append(
             f"| <s>(D) | {LITERATURE['mean']} | A/(D_c - D)^γ: D_c = {_g(p.params['D_c'])} "
             f"({_g(p.ci['D_c'][0])}-{_g(p.ci['D_c'][1])}) d, γ = {_g(p.params['gamma'])} ({_g(p.ci['gamma'][0])}-"
             f"{_g(p.ci['gamma'][1])}), AIC {p.aic:.1f}; A exp(c D^3): c = {_g(e.params['c'])} "
             f"({_g(e.ci['c'][0])}-{_g(e.ci['c'][1])}), AIC {e.aic:.1f}; Akaike weights {p.weight:.2f} / "
             f"{e.weight:.2f} | {'power-law divergence' if fits.preferred == 'power' else 'exp(c D^3)'} preferred "
-            f"(ΔAIC = {fits.delta_aic:.1f}{'' if fits.delta_aic > 2 else ': not decisive'}) |"
+            f"(ΔAIC = {fits.delta_aic:.1f}{'' if fits.delta_aic > 2 else ': not decisive'})"
+            + (
+                f"; the fitted D_c lies beyond twice the largest D ({2 * d_max:g} d): no divergence"
+                " within the range measured"
+                if p.params["D_c"] > 2 * d_max
+                else ""
+            )
+            + " |"
         )
     else:
         L.append(f"| <s>(D) | {LITERATURE['mean']} | not fitted: {fit_note} | - |")
