@@ -130,3 +130,16 @@ def test_vibrate_is_refused_by_the_protocol_factory_too() -> None:
 def test_docs_field_table_is_current() -> None:
     text = (ROOT / "docs" / "clogging.md").read_text()
     assert config.schema_markdown() in text
+
+
+def test_a_failing_member_names_itself(tmp_path: Path) -> None:
+    """Errors in a worker come back as one picklable RuntimeError naming the member."""
+    import pickle
+
+    from hopperflow.clog.ensemble import _member_task
+    from hopperflow.clog.member import MemberSpec
+
+    cs = example()
+    with pytest.raises(RuntimeError, match=r"member r_f-1/packing-000: .*Error") as e:
+        _member_task((cs.to_toml(), "", MemberSpec(1.0, 0, 1), str(tmp_path)))  # no packing there
+    assert "member r_f-1/packing-000" in str(pickle.loads(pickle.dumps(e.value)))
