@@ -33,6 +33,7 @@ class Aperture:
     r_f: float
     sizes: np.ndarray
     packings: int
+    """Packings whose first avalanche ended (the J(D) denominator)."""
     jammed: int
     """Packings whose first avalanche clogged before clog.jam_grains grains."""
     zero: int
@@ -71,7 +72,7 @@ def analyse(members: list[dict[str, Any]], *, seed: int = 0) -> list[Aperture]:
         ap = Aperture(
             r_f=r,
             sizes=sizes,
-            packings=len(ms),
+            packings=sum(1 for m in ms if m["jammed"] is not None),
             jammed=sum(1 for m in ms if m["jammed"]),
             zero=sum(1 for a in av if a["clogged"] and not a["first"] and a["s"] == 0),
             censored=sum(1 for a in av if not a["clogged"]),
