@@ -141,3 +141,43 @@ def test_power_tail_chooses_t_min() -> None:
     assert f.lo < 2.4 < f.hi
     naive = cs.power_tail(t, t_min=float(t.min()), n_boot=50)
     assert not (naive.lo < 2.4 < naive.hi)
+
+
+def test_report_from_synthetic_members(tmp_path) -> None:
+    """write_report on synthetic members at five apertures: both fits, J(D), figures, CSV; the
+    true model (<s> = A exp(c D^3)) is the one recovered."""
+    import json
+
+    from hopperflow.clog.report import write_report
+
+    rng = np.random.default_rng(11)
+    for r in (1.0, 1.1, 1.2, 1.3, 1.4):
+        mean = 0.8 * math.exp(0.12 * (2 * r) ** 3)
+        for k in range(4):
+            s = geometric_sizes(rng, 1.0 / math.log(1 + 1 / (mean - 1)), 150, s_min=1)  # <s> = mean
+            av = [
+                {"first": i == 0, "clogged": True, "s": int(x), "arch_found": True, "arch_n": 5.0}
+                for i, x in enumerate(s)
+            ]
+            rec = {
+                "r_f": r,
+                "packing": k,
+                "jammed": bool(s[0] < 10),
+                "stuck": False,
+                "wall_s": 1.0,
+                "sim_time": 2.0,
+                "clogs": len(av) - 1,
+                "avalanches": av,
+            }
+            p = tmp_path / "members" / f"r_f-{r:g}" / f"packing-{k:03d}.json"
+            p.parent.mkdir(parents=True, exist_ok=True)
+            p.write_text(json.dumps(rec))
+    text = write_report(tmp_path).read_text()
+    assert "exp(c D^3) preferred" in text and "A/(D_c - D)^γ" in text and "J(D)" in text
+    for f in ("avalanche_sizes.png", "mean_size.png", "jam_probability.png"):
+        assert (tmp_path / "figures" / f).stat().st_size > 1000
+    rows = (tmp_path / "data" / "apertures.csv").read_text().splitlines()
+    assert len(rows) == 6
+    c_line = next(line for line in text.splitlines() if line.startswith("| <s>(D)"))
+    c = float(c_line.split("exp(c D^3): c = ")[1].split(" ")[0])
+    assert abs(c - 0.12) < 0.02

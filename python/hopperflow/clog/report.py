@@ -66,7 +66,7 @@ def analyse(members: list[dict[str, Any]], *, seed: int = 0) -> list[Aperture]:
         arch = {}
         for key in ("arch_n", "arch_span", "arch_height", "arch_max_angle"):
             vals = np.array([a.get(key, math.nan) for a in good if a.get("arch_found")], dtype=np.float64)
-            arch[key] = float(np.nanmean(vals)) if vals.size else math.nan
+            arch[key] = float(np.nanmean(vals)) if np.isfinite(vals).any() else math.nan
         found = [a.get("arch_found", False) for a in av if a["clogged"]]
         arch["found_frac"] = float(np.mean(found)) if found else math.nan
         ap = Aperture(
