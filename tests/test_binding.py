@@ -482,7 +482,7 @@ def test_unstable_error_passes_the_engine_message() -> None:
 
 def test_timings_break_the_runs_down_by_phase() -> None:
     sim, _ = make_pile(80, threads=2)
-    sim.set_min_grains_per_thread(0)
+    sim.set_tuning(min_grains_per_thread=0)
     t0 = time.perf_counter()
     sim.run(50)
     sim.run(30)
@@ -519,8 +519,7 @@ def test_results_do_not_depend_on_threads_and_sorting_is_deterministic() -> None
     runs = []
     for threads, sort in [(1, True), (2, True), (1, False), (2, False)]:
         sim, _ = make_pile(80, threads=threads)
-        sim.set_sort_grains(sort)
-        sim.set_min_grains_per_thread(0)  # use both threads even for 80 grains
+        sim.set_tuning(sort_grains=sort, min_grains_per_thread=0)  # both threads even for 80 grains
         sim.run(3000)
         runs.append(all_state(sim))
     assert_bitwise(runs[0], runs[1])

@@ -88,7 +88,7 @@ import hopperflow.protocol as _protocol
 _build = _protocol.build_simulation
 def _all_threads(*a, **k):
     sim = _build(*a, **k)
-    sim.set_min_grains_per_thread(0)
+    sim.set_tuning(min_grains_per_thread=0)
     return sim
 _protocol.build_simulation = _all_threads
 {inject}

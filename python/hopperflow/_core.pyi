@@ -223,9 +223,25 @@ class Simulation:
         """Grain-wall contacts: id, wall, facet, overlap, fnorm, f (M,3)."""
     def kinetic_energy(self) -> float: ...
     def elastic_energy(self) -> float: ...
-    def set_sort_grains(self, on: bool) -> None:
-        """Re-order grains in memory by cell at each neighbor build (default on); results are
-        deterministic either way but differ in the last bits between the two."""
+    @property
+    def tuning(self) -> dict[str, Any]:
+        """The knobs for tests and tuning: vector_overlap, candidate_margin, block_grains,
+        fused_combine, sort_grains, min_grains_per_thread."""
+    def set_tuning(
+        self,
+        *,
+        vector_overlap: bool | None = None,
+        candidate_margin: float | None = None,
+        block_grains: int | None = None,
+        fused_combine: bool | None = None,
+        sort_grains: bool | None = None,
+        min_grains_per_thread: int | None = None,
+    ) -> None:
+        """Change knobs for tests and tuning (those not given keep their values). Results do
+        not depend on them (block_grains and sort_grains: only in the last bits, never on the
+        thread count). sort_grains: re-order grains by cell at each neighbor build (default
+        on); min_grains_per_thread: below this many grains per thread `run` uses one thread
+        (default 4000; 0: always all)."""
     def set_flow_plane(self, z: float | None = None) -> None:
         """Count grains crossing the plane z = `z` downwards (None: off)."""
     @property
@@ -239,8 +255,6 @@ class Simulation:
         """Record the time between successive collisions of each grain."""
     def take_intervals(self) -> dict[str, NDArray[Any]]:
         """Collision intervals since the last call: id, steps, step."""
-    def set_min_grains_per_thread(self, n: int) -> None:
-        """Below `n` grains per thread, `run` uses one thread (default 4000; 0: always all)."""
     def set_record_ended(self, on: bool) -> None: ...
     def take_ended(self) -> dict[str, NDArray[Any]]:
         """Contacts ended since the last call: id, partner, is_wall, impulse, start_step,

@@ -4,7 +4,7 @@
 //! `cargo bench -p hopperflow-dem --bench kernels`.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use dem::law_batch::{Batch, BATCH};
+use dem::contact::batch::{Batch, BATCH};
 use dem::neighbor::build_half_list;
 use dem::{LawParams, Particles, Settings, SimBox, Simulation};
 

@@ -5,7 +5,7 @@
 //! Also prints the time per phase and a hash of the final state's bits (two builds that must
 //! agree bitwise print the same). Environment: `HOPPERFLOW_CHUNK=k` times runs of k steps and
 //! prints the median one; `HOPPERFLOW_MARGIN_OF_SKIN=f` sets the contact candidates' margin
-//! (`Simulation::set_candidate_margin`); `HOPPERFLOW_NO_SIMD` turns the
+//! (`Tuning::candidate_margin`); `HOPPERFLOW_NO_SIMD` turns the
 //! hand-written AVX-512 and AVX2 paths off (the compiler's vector loops stay).
 
 use dem::{Curvature, LawParams, Particles, Settings, SimBox, Simulation, Wall};
@@ -119,7 +119,7 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
     {
-        sim.set_candidate_margin(m).unwrap();
+        sim.tune(|t| t.candidate_margin = m).unwrap();
     }
     sim.run(1).unwrap();
     // With HOPPERFLOW_CHUNK=k the run is made of runs of k steps, each timed (the median

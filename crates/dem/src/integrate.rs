@@ -88,7 +88,7 @@ pub fn initial_integrate_step(
                     .enumerate(),
             )
             .collect();
-    let (crossings, moved, fast) = crate::team::run_in_turn(
+    let (crossings, moved, fast) = crate::parallel::team::run_in_turn(
         chunks,
         |_| 1,
         0,

@@ -77,7 +77,7 @@ fn poured(threads: usize) -> Simulation {
     let mut s = sim(&grains, sbox, LawParams::default(), set);
     // Use every thread even for this small system (the engine would otherwise run it on
     // one, below its grains-per-thread threshold).
-    s.set_min_grains_per_thread(0);
+    s.tune(|t| t.min_grains_per_thread = 0).unwrap();
     for w in walls() {
         s.add_wall(w).unwrap();
     }
@@ -184,7 +184,7 @@ fn many_small_blocks_agree_bitwise_on_one_two_and_three_threads() {
     let mut runs = Vec::new();
     for threads in [1, 2, 3] {
         let mut s = poured(threads);
-        s.set_block_grains(200).unwrap();
+        s.tune(|t| t.block_grains = 200).unwrap();
         s.set_record_intervals(true);
         s.run(steps).unwrap();
         let iv: Vec<(u64, u64, u64)> = s
@@ -211,7 +211,7 @@ fn many_small_blocks_agree_bitwise_on_one_two_and_three_threads() {
         bits(&fingerprint(&d)) != runs[0].0,
         "blocks of 200 grains gave the bits of the default blocks"
     );
-    assert!(poured(1).set_block_grains(0).is_err());
+    assert!(poured(1).tune(|t| t.block_grains = 0).is_err());
 }
 
 /// A periodic box of alike grains (the batch law's uniform path), dense enough for contacts
@@ -244,7 +244,7 @@ fn periodic_alike_on(threads: usize) -> Simulation {
         ..settings(1e-4, 0.1, [0.0; 3])
     };
     let mut s = sim(&grains, sbox, LawParams::default(), set);
-    s.set_min_grains_per_thread(0);
+    s.tune(|t| t.min_grains_per_thread = 0).unwrap();
     s
 }
 
@@ -256,7 +256,7 @@ fn vector_and_scalar_overlap_tests_agree_bitwise() {
     ] {
         let mut a = make();
         let mut b = make();
-        b.set_vector_overlap(false);
+        b.tune(|t| t.vector_overlap = false).unwrap();
         a.run(400).unwrap();
         b.run(400).unwrap();
         let (fa, fb) = (fingerprint(&a), fingerprint(&b));
@@ -294,7 +294,7 @@ fn a_run_of_many_steps_is_bitwise_those_steps_run_one_by_one() {
         for (threads, one_by_one) in [(1, true), (1, false), (2, false)] {
             let mut s = make(threads);
             // (Small blocks: several per thread, combined by either thread.)
-            s.set_block_grains(100).unwrap();
+            s.tune(|t| t.block_grains = 100).unwrap();
             s.set_flow_plane(Some(plane)).unwrap();
             if one_by_one {
                 for _ in 0..150 {
@@ -330,7 +330,7 @@ fn combining_blocks_inside_or_after_their_jobs_agrees_bitwise() {
         let mut runs = Vec::new();
         for fused in [true, false] {
             let mut s = make();
-            s.set_fused_combine(fused);
+            s.tune(|t| t.fused_combine = fused).unwrap();
             s.set_record_intervals(true);
             s.run(200).unwrap();
             let iv: Vec<(u64, u64, u64)> = s
@@ -360,9 +360,9 @@ fn contact_candidate_margin_does_not_change_results() {
     // Verlet list as grains move: with a margin of 0.02 of the skin the candidates are
     // rebuilt every few steps, carrying their memory; with the whole skin, rarely.
     let mut runs = Vec::new();
-    for fraction in [dem::contact_list::MARGIN_OF_SKIN, 0.02, 1.0] {
+    for fraction in [dem::neighbor::candidates::MARGIN_OF_SKIN, 0.02, 1.0] {
         let mut s = poured(1);
-        s.set_candidate_margin(fraction).unwrap();
+        s.tune(|t| t.candidate_margin = fraction).unwrap();
         s.run(300).unwrap();
         let t = s.timings();
         runs.push((fraction, t.candidate_builds, fingerprint(&s)));
@@ -386,7 +386,10 @@ fn contact_candidate_margin_does_not_change_results() {
     }
     let mut s = poured(1);
     for bad in [0.0, -1.0, 1.5, f64::NAN] {
-        let e = s.set_candidate_margin(bad).unwrap_err().to_string();
+        let e = s
+            .tune(|t| t.candidate_margin = bad)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("candidate_margin"), "{e}");
     }
 }
@@ -434,9 +437,9 @@ fn the_fastest_grains_are_exempt_from_the_candidates_speed_limit() {
     // must agree bitwise.
     const STEPS: u64 = 950;
     let mut runs = Vec::new();
-    for fraction in [dem::contact_list::MARGIN_OF_SKIN, 1.0] {
+    for fraction in [dem::neighbor::candidates::MARGIN_OF_SKIN, 1.0] {
         let mut s = shot_lattice(1.08, 2.0);
-        s.set_candidate_margin(fraction).unwrap();
+        s.tune(|t| t.candidate_margin = fraction).unwrap();
         s.run(STEPS).unwrap();
         let t = s.timings();
         assert_eq!(t.builds, 0, "no Verlet rebuild in the run");

@@ -8,7 +8,7 @@
 
 mod common;
 use common::*;
-use dem::history::PairRecord;
+use dem::PairRecord;
 use dem::{LawParams, SimBox, Simulation, Wall};
 use proptest::prelude::*;
 

@@ -544,10 +544,48 @@ impl PySimulation {
         self.inner.elastic_energy()
     }
 
-    /// Whether grains are re-ordered in memory by cell at each neighbor build (default on).
-    /// Results are deterministic either way, but differ in the last bits between the two.
-    fn set_sort_grains(&mut self, on: bool) {
-        self.inner.set_sort_grains(on);
+    /// The knobs for tests and tuning (results do not depend on them; see `set_tuning`), as
+    /// a dict.
+    #[getter]
+    fn tuning<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let t = self.inner.tuning();
+        let d = PyDict::new(py);
+        d.set_item("vector_overlap", t.vector_overlap)?;
+        d.set_item("candidate_margin", t.candidate_margin)?;
+        d.set_item("block_grains", t.block_grains)?;
+        d.set_item("fused_combine", t.fused_combine)?;
+        d.set_item("sort_grains", t.sort_grains)?;
+        d.set_item("min_grains_per_thread", t.min_grains_per_thread)?;
+        Ok(d)
+    }
+
+    /// Change knobs for tests and tuning; those not given keep their values.
+    /// `sort_grains`: re-order grains by cell at each neighbor build (default on; results
+    /// differ in the last bits between the two); `min_grains_per_thread`: below this many
+    /// grains per thread `run` uses one thread (default 4000; 0: always all); the others as
+    /// in the engine's `Tuning` (none changes results beyond the last bits).
+    #[pyo3(signature = (*, vector_overlap = None, candidate_margin = None, block_grains = None,
+                        fused_combine = None, sort_grains = None, min_grains_per_thread = None))]
+    #[allow(clippy::too_many_arguments)]
+    fn set_tuning(
+        &mut self,
+        vector_overlap: Option<bool>,
+        candidate_margin: Option<f64>,
+        block_grains: Option<usize>,
+        fused_combine: Option<bool>,
+        sort_grains: Option<bool>,
+        min_grains_per_thread: Option<usize>,
+    ) -> PyResult<()> {
+        self.inner
+            .tune(|t| {
+                t.vector_overlap = vector_overlap.unwrap_or(t.vector_overlap);
+                t.candidate_margin = candidate_margin.unwrap_or(t.candidate_margin);
+                t.block_grains = block_grains.unwrap_or(t.block_grains);
+                t.fused_combine = fused_combine.unwrap_or(t.fused_combine);
+                t.sort_grains = sort_grains.unwrap_or(t.sort_grains);
+                t.min_grains_per_thread = min_grains_per_thread.unwrap_or(t.min_grains_per_thread);
+            })
+            .py_err()
     }
 
     /// Count grains crossing the plane z = `z` downwards (None: off): per grain in
@@ -589,12 +627,6 @@ impl PySimulation {
         d.set_item("steps", out_1d(py, iv.iter().map(|c| c.steps).collect()))?;
         d.set_item("step", out_1d(py, iv.iter().map(|c| c.step).collect()))?;
         Ok(d)
-    }
-
-    /// Below `n` grains per thread, `run` uses a single thread (default 4000; results do
-    /// not depend on it; 0 always uses every thread).
-    fn set_min_grains_per_thread(&mut self, n: usize) {
-        self.inner.set_min_grains_per_thread(n);
     }
 
     /// Record every contact that ends (drain with `take_ended`).

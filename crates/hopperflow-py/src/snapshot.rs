@@ -24,8 +24,7 @@ use crate::arrays::{
     bools, f64s, i32x3s, item, out_1d, out_bools, out_i32x3s, out_vec3s, u64s, vec3s, Rows,
 };
 use crate::errors::snapshot_error;
-use dem::history::{PairRecord, WallRecord};
-use dem::{ContactHist, Particles, Snapshot};
+use dem::{ContactHist, PairRecord, Particles, Snapshot, WallRecord};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 

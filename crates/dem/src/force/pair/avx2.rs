@@ -11,29 +11,14 @@
 //! few plain loads per grain (gathers and masked loads are slow on the AMD cores this path
 //! is for).
 
-use crate::law_batch::{Batch, BATCH};
-use crate::pair_phase::{
+use crate::contact::batch::{Batch, BATCH};
+use crate::domain::min_image_256;
+use crate::force::pair::{
     apply, block_slots, group_transitions, Acc, BlockOut, Ctx, Hot, Lanes, Scratch,
 };
-use crate::simulation::PhaseReport;
+use crate::force::PhaseReport;
 use crate::vec3::V3;
 use std::arch::x86_64::*;
-
-/// Whether this CPU has AVX2 and `HOPPERFLOW_NO_SIMD` is unset: [`add_gravity`] may run
-/// (on CPUs with AVX-512 too: it needs nothing wider). Checked once, then cached.
-pub(crate) fn usable() -> bool {
-    use std::sync::OnceLock;
-    static OK: OnceLock<bool> = OnceLock::new();
-    *OK.get_or_init(|| {
-        std::env::var_os("HOPPERFLOW_NO_SIMD").is_none() && is_x86_feature_detected!("avx2")
-    })
-}
-
-/// Whether the pair phase takes these paths: [`usable`], and no AVX-512 for the paths of
-/// `detect_simd` (which are then preferred).
-pub(crate) fn available() -> bool {
-    usable() && !crate::detect_simd::available()
-}
 
 /// Lanes per vector of f64.
 const W: usize = 4;
@@ -113,18 +98,6 @@ pub(crate) unsafe fn columns3(p: *const f64, k: [usize; 4]) -> [__m256d; 3] {
     [c[0], c[1], c[2]]
 }
 
-/// The minimum image of four separations along an axis of length `l`, as `SimBox::delta`:
-/// if d > L/2 { d - L } else if d < -L/2 { d + L } else { d } (the same two operations).
-#[inline(always)]
-unsafe fn min_image(v: __m256d, l: f64) -> __m256d {
-    let half = 0.5 * l;
-    let lv = _mm256_set1_pd(l);
-    let gt = _mm256_cmp_pd::<_CMP_GT_OQ>(v, _mm256_set1_pd(half));
-    let lt = _mm256_cmp_pd::<_CMP_LT_OQ>(v, _mm256_set1_pd(-half));
-    let v1 = _mm256_blendv_pd(v, _mm256_add_pd(v, lv), lt);
-    _mm256_blendv_pd(v1, _mm256_sub_pd(v, lv), gt)
-}
-
 /// One block of the pair phase (as `pair_phase::run_block_scalar` and
 /// `detect_simd::run_block`).
 ///
@@ -195,7 +168,11 @@ pub(crate) unsafe fn run_block(
         let mut d = [_mm256_setzero_pd(); 3];
         for a in 0..3 {
             let v = _mm256_sub_pd(xi[a], xj[a]);
-            d[a] = if periodic[a] { min_image(v, len[a]) } else { v };
+            d[a] = if periodic[a] {
+                min_image_256(v, len[a])
+            } else {
+                v
+            };
         }
         let rsq = _mm256_add_pd(
             _mm256_add_pd(_mm256_mul_pd(d[0], d[0]), _mm256_mul_pd(d[1], d[1])),
@@ -432,7 +409,7 @@ pub(crate) unsafe fn add_gravity(
     rows: &[Acc],
     f: &mut [V3],
     t: &mut [V3],
-    (mass, radius, g): crate::pair_phase::BlockGrains,
+    (mass, radius, g): crate::force::pair::BlockGrains,
 ) -> bool {
     let n = rows
         .len()

@@ -5,83 +5,15 @@
 //! with the same arithmetic (separate multiplies and adds, never fused), so results are
 //! bitwise identical whichever runs (`tests/determinism.rs` compares them).
 
-use crate::law_batch::{Batch, BATCH};
-use crate::pair_phase::{
+use crate::contact::batch::{Batch, BATCH};
+use crate::cpu::lanes_below;
+use crate::domain::min_image_512;
+use crate::force::pair::{
     apply, block_slots, group_transitions, BlockOut, Ctx, Hot, Lanes, Scratch,
 };
-use crate::simulation::PhaseReport;
+use crate::force::PhaseReport;
 use crate::vec3::V3;
 use std::arch::x86_64::*;
-
-/// The mask of the first `rem` of 8 lanes (all 8 if `rem >= 8`).
-#[inline(always)]
-pub(crate) fn lanes_below(rem: usize) -> __mmask8 {
-    if rem >= 8 {
-        0xFF
-    } else {
-        ((1u32 << rem) - 1) as u8
-    }
-}
-
-/// The minimum image of eight separations along an axis of length `l` (periodic), as
-/// `SimBox::delta`: if d > L/2 { d -= L } else if d < -L/2 { d += L }. `inline(always)`,
-/// so that it compiles with its caller's vector features.
-///
-/// # Safety
-/// The CPU must have AVX-512 F.
-#[inline(always)]
-pub(crate) unsafe fn min_image(v: __m512d, l: f64) -> __m512d {
-    let half = 0.5 * l;
-    let gt = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(v, _mm512_set1_pd(half));
-    let lt = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(v, _mm512_set1_pd(-half)) & !gt;
-    let lv = _mm512_set1_pd(l);
-    let v = _mm512_mask_sub_pd(v, gt, v, lv);
-    _mm512_mask_add_pd(v, lt, v, lv)
-}
-
-/// Whether this CPU can run [`run_block`] and these paths are preferred there (checked once,
-/// then cached). Off with `HOPPERFLOW_NO_SIMD` (every hand-written vector path) or
-/// `HOPPERFLOW_NO_AVX512` (these paths only, so that the AVX2 ones of `detect_avx2` run:
-/// `make test` tests them so), and by default on AMD CPUs (see [`gathers_preferred`]).
-pub(crate) fn available() -> bool {
-    use std::sync::OnceLock;
-    static OK: OnceLock<bool> = OnceLock::new();
-    *OK.get_or_init(|| {
-        std::env::var_os("HOPPERFLOW_NO_SIMD").is_none()
-            && std::env::var_os("HOPPERFLOW_NO_AVX512").is_none()
-            && is_x86_feature_detected!("avx512f")
-            && is_x86_feature_detected!("avx512vl")
-            && is_x86_feature_detected!("avx512bw")
-            && gathers_preferred(
-                std::env::var_os("HOPPERFLOW_AVX512").is_some(),
-                &cpu_vendor(),
-            )
-    })
-}
-
-/// Whether the paths built on AVX-512 gathers (these, `wall_simd`'s, the list build's
-/// distance test) should run rather than the AVX2 ones, which load rows and transpose them.
-/// Not on AMD's cores, unless `forced` (`HOPPERFLOW_AVX512` set): on an AMD EPYC of family
-/// 26 (Zen 5) the gathers made the pair phase of a 1-thread step of the benchmark's hopper
-/// 1.3-2.3x slower than the AVX2 paths did, slower even than the scalar loops (alternating
-/// 1000-step runs of the example, pairs a step: 4.73 and 3.48 ms with the gathers, 2.05 and
-/// 2.00 AVX2, 3.36 and 2.53 scalar; three more rounds, 2.25-3.39 against 1.48-1.72 ms). (Zen 4, AMD's other AVX-512 core, was
-/// not measured; its gathers are no faster.) On Intel's cores, where they were written
-/// and measured, they stay.
-fn gathers_preferred(forced: bool, vendor: &[u8; 12]) -> bool {
-    forced || vendor != b"AuthenticAMD"
-}
-
-/// The CPU's vendor string (CPUID leaf 0: EBX, EDX, ECX).
-fn cpu_vendor() -> [u8; 12] {
-    // (A safe intrinsic: CPUID exists on every x86-64 CPU.)
-    let r = __cpuid(0);
-    let mut v = [0u8; 12];
-    v[..4].copy_from_slice(&r.ebx.to_le_bytes());
-    v[4..8].copy_from_slice(&r.edx.to_le_bytes());
-    v[8..].copy_from_slice(&r.ecx.to_le_bytes());
-    v
-}
 
 /// One block of the pair phase (see `pair_phase::run_block_scalar`, which this mirrors).
 ///
@@ -123,7 +55,11 @@ pub(crate) unsafe fn run_block(
             let xi = _mm512_i32gather_pd::<8>(i3, xp.add(a));
             let xj = _mm512_i32gather_pd::<8>(j3, xp.add(a));
             let v = _mm512_sub_pd(xi, xj);
-            *da = if periodic[a] { min_image(v, len[a]) } else { v };
+            *da = if periodic[a] {
+                min_image_512(v, len[a])
+            } else {
+                v
+            };
         }
         let rsq = _mm512_add_pd(
             _mm512_add_pd(_mm512_mul_pd(d[0], d[0]), _mm512_mul_pd(d[1], d[1])),
@@ -400,15 +336,6 @@ unsafe fn transpose8(r: [__m512d; 8]) -> [__m512d; 8] {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn gathers_are_left_to_intel_unless_forced() {
-        assert!(gathers_preferred(false, b"GenuineIntel"));
-        assert!(!gathers_preferred(false, b"AuthenticAMD"));
-        assert!(gathers_preferred(true, b"AuthenticAMD"));
-        // The vendor is read as CPUID spells it: twelve printable ASCII bytes.
-        assert!(cpu_vendor().iter().all(|c| c.is_ascii_graphic()));
-    }
 
     #[test]
     fn transpose8_is_a_transpose() {

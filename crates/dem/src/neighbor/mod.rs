@@ -6,7 +6,9 @@
 //! The list is built in parallel but its content and order are a function of the positions
 //! alone (each grain's partners in ascending index), so results do not depend on threads.
 
-use crate::space::SimBox;
+pub mod candidates;
+
+use crate::domain::SimBox;
 use crate::vec3::{dot, V3};
 use rayon::prelude::*;
 
@@ -236,7 +238,7 @@ fn half_list_sorted(
     #[cfg(target_arch = "x86_64")]
     // (`available`: the CPU's AVX-512 F, VL and BW, unless `HOPPERFLOW_NO_SIMD`; cached.)
     let simd = vector
-        && crate::detect_simd::available()
+        && crate::cpu::avx512_preferred()
         && radius.len() == x.len()
         && 3 * x.len() + 23 <= i32::MAX as usize;
     // (At least four cells along a periodic axis, three along any, for the inner path.)
@@ -392,14 +394,14 @@ unsafe fn push_close_avx512(
     let z = _mm512_setzero_pd();
     let mut j = j0;
     while j < j1 {
-        let m = crate::detect_simd::lanes_below(j1 - j);
+        let m = crate::cpu::lanes_below(j1 - j);
         let base = x.as_ptr().add(j) as *const f64;
         let mut d = [z; 3];
         for (a, da) in d.iter_mut().enumerate() {
             let xj = _mm512_mask_i32gather_pd::<8>(z, m, off, base.add(a));
             let v = _mm512_sub_pd(_mm512_set1_pd(xi[a]), xj);
             *da = if !inner && b.periodic[a] {
-                crate::detect_simd::min_image(v, b.length(a))
+                crate::domain::min_image_512(v, b.length(a))
             } else {
                 v
             };

@@ -12,9 +12,9 @@
 //! touching pairs in that order, are bitwise those of a pass over the whole Verlet list:
 //! when the candidates are rebuilt changes nothing but the time taken.
 
+use crate::contact::memory::{Hot, PairMem};
+use crate::domain::SimBox;
 use crate::neighbor::HalfList;
-use crate::pair_phase::{Hot, PairMem};
-use crate::space::SimBox;
 use crate::vec3::{dot, V3};
 use rayon::prelude::*;
 use std::mem::MaybeUninit;

@@ -15,17 +15,17 @@
 //!
 //! Every value is the chunked path's, by the same operations, and every report is made in
 //! the same order (candidate order), so the results are bitwise those of
-//! [`crate::wall_phase::wall_contacts_scalar`] (`wall_phase`'s tests compare the paths).
+//! [`crate::force::wall::wall_contacts_scalar`] (`wall_phase`'s tests compare the paths).
 
+use crate::contact::batch::{Batch, BATCH};
 use crate::contact::{ContactHist, ContactOut};
-use crate::detect_avx2::{columns3, PERM_F64};
-use crate::law_batch::{Batch, BATCH};
-use crate::pair_phase::{Ctx, Scratch};
-use crate::simulation::{PhaseReport, WallCand};
-use crate::wall_phase::{
+use crate::force::pair::avx2::{columns3, PERM_F64};
+use crate::force::pair::{Ctx, Scratch};
+use crate::force::wall::{
     begin_wall_contact, clear_lanes, fill_lanes, geometry, place_candidate, store_lane, FacetTable,
     WallLanes,
 };
+use crate::force::{PhaseReport, WallCand};
 use crate::walls::Wall;
 use std::arch::x86_64::*;
 
@@ -37,7 +37,7 @@ const W: usize = 4;
 /// the grain arrays are as long as the positions (the rows read below are those of grains
 /// whose position was read, bounds-checked).
 pub(crate) fn usable(c: &Ctx, table: &FacetTable, cand: &[WallCand], hist: &[ContactHist]) -> bool {
-    crate::detect_avx2::available()
+    crate::cpu::avx2_preferred()
         && table.shared.is_some()
         && cand.len() == hist.len()
         && c.v.len() == c.x.len()

@@ -5,6 +5,8 @@
 
 use crate::error::{out_of_range, Result};
 use crate::vec3::V3;
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::*;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SimBox {
@@ -105,6 +107,43 @@ impl SimBox {
         }
         u
     }
+}
+
+// The same minimum image in vector lanes, for the hand-written vector paths: the same two
+// compares and one add or subtract per lane, so the lanes hold what `delta` gives.
+
+/// The minimum image of eight separations along an axis of length `l` (periodic), as
+/// `SimBox::delta`: if d > L/2 { d -= L } else if d < -L/2 { d += L }. `inline(always)`,
+/// so that it compiles with its caller's vector features.
+///
+/// # Safety
+/// The CPU must have AVX-512 F.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(crate) unsafe fn min_image_512(v: __m512d, l: f64) -> __m512d {
+    let half = 0.5 * l;
+    let gt = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(v, _mm512_set1_pd(half));
+    let lt = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(v, _mm512_set1_pd(-half)) & !gt;
+    let lv = _mm512_set1_pd(l);
+    let v = _mm512_mask_sub_pd(v, gt, v, lv);
+    _mm512_mask_add_pd(v, lt, v, lv)
+}
+
+/// The minimum image of four separations along an axis of length `l`, as `SimBox::delta`:
+/// if d > L/2 { d - L } else if d < -L/2 { d + L } else { d } (the same two operations).
+/// `inline(always)`, so that it compiles with its caller's vector features.
+///
+/// # Safety
+/// The CPU must have AVX.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(crate) unsafe fn min_image_256(v: __m256d, l: f64) -> __m256d {
+    let half = 0.5 * l;
+    let lv = _mm256_set1_pd(l);
+    let gt = _mm256_cmp_pd::<_CMP_GT_OQ>(v, _mm256_set1_pd(half));
+    let lt = _mm256_cmp_pd::<_CMP_LT_OQ>(v, _mm256_set1_pd(-half));
+    let v1 = _mm256_blendv_pd(v, _mm256_add_pd(v, lv), lt);
+    _mm256_blendv_pd(v1, _mm256_sub_pd(v, lv), gt)
 }
 
 #[cfg(test)]

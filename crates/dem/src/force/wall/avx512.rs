@@ -22,14 +22,14 @@
 //! the same order (candidate order), so the results are bitwise those of
 //! [`wall_phase::wall_contacts_scalar`] (`wall_phase`'s tests compare the three paths).
 
+use crate::contact::batch::{Batch, BATCH};
 use crate::contact::{ContactHist, ContactOut};
-use crate::detect_simd::lanes_below;
-use crate::law_batch::{Batch, BATCH};
-use crate::pair_phase::{Ctx, Scratch};
-use crate::simulation::{PhaseReport, WallCand};
-use crate::wall_phase::{
+use crate::cpu::lanes_below;
+use crate::force::pair::{Ctx, Scratch};
+use crate::force::wall::{
     begin_wall_contact, clear_lanes, geometry, place_candidate, store_lane, FacetTable, WallLanes,
 };
+use crate::force::{PhaseReport, WallCand};
 use crate::walls::Wall;
 use std::arch::x86_64::*;
 
@@ -38,7 +38,7 @@ use std::arch::x86_64::*;
 /// curvature convention (`table.shared`), and the candidates' indices fit the gathers'
 /// 32-bit offsets.
 pub(crate) fn usable(c: &Ctx, table: &FacetTable, cand: &[WallCand], hist: &[ContactHist]) -> bool {
-    crate::detect_simd::available()
+    crate::cpu::avx512_preferred()
         && c.simd_ok
         && table.shared.is_some()
         && cand.len() == hist.len()

@@ -18,52 +18,18 @@
 //! being stored per pair and gathered per grain). Because grains are sorted by cell at each
 //! build, a grain's partners lie close above it in memory and reach few blocks.
 
-use crate::contact::{ContactHist, LawParams};
+pub(crate) use crate::contact::memory::{Hot, PairMem};
+use crate::contact::LawParams;
 #[cfg(target_arch = "x86_64")]
-use crate::detect_avx2;
+pub(crate) mod avx2;
 #[cfg(target_arch = "x86_64")]
-use crate::detect_simd;
-use crate::law_batch::{Batch, BATCH};
+pub(crate) mod avx512;
+use crate::contact::batch::{Batch, BATCH};
+use crate::domain::SimBox;
+use crate::force::{EndedContact, PhaseReport};
 use crate::neighbor::HalfList;
-use crate::shared::Shared;
-use crate::simulation::{EndedContact, PhaseReport};
-use crate::space::SimBox;
+use crate::parallel::shared::Shared;
 use crate::vec3::{dot, is_finite, scale, sub, V3};
-
-/// The per-contact state read and written at every step: 32 bytes, two to a cache line.
-/// (The start step is read only when a contact begins or ends, and lives apart, so that the
-/// step streams a third less contact memory.) `repr(C)`: the vector paths read and write
-/// it as four f64 in this order.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub(crate) struct Hot {
-    pub s: V3,
-    pub impulse: f64,
-}
-
-/// The contact memory of every slot of the half list, split by how often it is used.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub(crate) struct PairMem {
-    pub hot: Vec<Hot>,
-    pub start: Vec<u64>,
-    /// Whether the pair touched at the last evaluation.
-    pub touch: Vec<bool>,
-}
-
-impl PairMem {
-    pub fn len(&self) -> usize {
-        self.hot.len()
-    }
-
-    pub fn get(&self, slot: usize) -> ContactHist {
-        ContactHist {
-            s: self.hot[slot].s,
-            impulse: self.hot[slot].impulse,
-            start_step: self.start[slot],
-            touching: self.touch[slot],
-        }
-    }
-}
 
 /// One grain's sums in a block, in one cache line: the force (lanes 0-2) and the sum of
 /// n x F_t (lanes 4-6; the torque is -R times it); lanes 3 and 7 stay zero. A contact adds to
@@ -75,7 +41,7 @@ pub(crate) struct Acc(pub [f64; 8]);
 /// The combine's pass over a block's grains: each grain's force is its row's force plus
 /// m g, its torque -R times its row's sum of n x F_t. Returns whether every result is finite
 /// (a non-finite value stays so through the additions after, so the caller then need test
-/// only the grains it adds to). With AVX2, see `detect_avx2::add_gravity`.
+/// only the grains it adds to). With AVX2, see `avx2::add_gravity`.
 pub(crate) fn add_gravity(rows: &[Acc], f: &mut [V3], t: &mut [V3], grains: BlockGrains) -> bool {
     #[inline(always)]
     fn pass(rows: &[Acc], f: &mut [V3], t: &mut [V3], (mass, radius, g): BlockGrains) -> bool {
@@ -90,9 +56,9 @@ pub(crate) fn add_gravity(rows: &[Acc], f: &mut [V3], t: &mut [V3], grains: Bloc
         ok
     }
     #[cfg(target_arch = "x86_64")]
-    if detect_avx2::usable() {
+    if crate::cpu::avx2_usable() {
         // SAFETY: the CPU has AVX2 (checked on this line).
-        return unsafe { detect_avx2::add_gravity(rows, f, t, grains) };
+        return unsafe { avx2::add_gravity(rows, f, t, grains) };
     }
     pass(rows, f, t, grains)
 }
@@ -293,7 +259,7 @@ pub(crate) struct Lanes {
 pub(crate) struct Scratch {
     pub batch: Box<Batch>,
     pub lanes: Box<Lanes>,
-    pub walls: Box<crate::wall_phase::WallLanes>,
+    pub walls: Box<crate::force::wall::WallLanes>,
     pub rows: Vec<Acc>,
 }
 
@@ -320,16 +286,16 @@ pub(crate) fn run_block(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseRe
     o.spill_began.fill(0);
     o.began.fill(false);
     #[cfg(target_arch = "x86_64")]
-    if c.simd_ok && detect_simd::available() {
+    if c.simd_ok && crate::cpu::avx512_preferred() {
         // SAFETY: `simd_ok` says that every partner index of the list is below the grain
         // count, that the grain arrays hold that many grains, and that 3 n fits an i32 (see
         // `Ctx::simd_ok`); the CPU has the features (checked on this line).
-        return unsafe { detect_simd::run_block(c, o, sc) };
+        return unsafe { avx512::run_block(c, o, sc) };
     }
     #[cfg(target_arch = "x86_64")]
-    if c.simd_ok && detect_avx2::available() {
+    if c.simd_ok && crate::cpu::avx2_preferred() {
         // SAFETY: as above (`simd_ok`); the CPU has AVX2 (checked on this line).
-        return unsafe { detect_avx2::run_block(c, o, sc) };
+        return unsafe { avx2::run_block(c, o, sc) };
     }
     run_block_scalar(c, o, sc)
 }
@@ -478,17 +444,17 @@ pub(crate) fn apply(
 ) {
     // The rest of each touching contact's input.
     #[cfg(target_arch = "x86_64")]
-    if c.simd_ok && detect_simd::available() {
+    if c.simd_ok && crate::cpu::avx512_preferred() {
         // SAFETY: `simd_ok` (see `Ctx`) bounds the lanes' grain indices, which come from
         // the list, and their slots are the block's own (below `o.hot.len()`); the CPU has
         // the features (checked on this line).
-        unsafe { detect_simd::load_batch(c, o.hot, b, lanes) };
+        unsafe { avx512::load_batch(c, o.hot, b, lanes) };
         return evaluate_and_apply(c, o, b, lanes, rep, kept);
     }
     #[cfg(target_arch = "x86_64")]
-    if c.simd_ok && detect_avx2::available() {
+    if c.simd_ok && crate::cpu::avx2_preferred() {
         // SAFETY: as above; the CPU has AVX2 (checked on this line).
-        unsafe { detect_avx2::load_batch(c, o.hot, b, lanes) };
+        unsafe { avx2::load_batch(c, o.hot, b, lanes) };
         return evaluate_and_apply(c, o, b, lanes, rep, kept);
     }
     load_lanes(c, o.hot, b, lanes);
@@ -578,17 +544,17 @@ fn evaluate_and_apply(
         }
     }
     #[cfg(target_arch = "x86_64")]
-    if c.simd_ok && detect_simd::available() {
+    if c.simd_ok && crate::cpu::avx512_preferred() {
         // SAFETY: the CPU has the features (checked on this line); the function indexes
         // the block's rows with bounds checks.
-        unsafe { detect_simd::add_rows(o, b, lanes) };
+        unsafe { avx512::add_rows(o, b, lanes) };
         b.n = 0;
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if c.simd_ok && detect_avx2::available() {
+    if c.simd_ok && crate::cpu::avx2_preferred() {
         // SAFETY: the CPU has AVX2 (checked on this line); bounds-checked rows, as above.
-        unsafe { detect_avx2::add_rows(o, b, lanes) };
+        unsafe { avx2::add_rows(o, b, lanes) };
         b.n = 0;
         return;
     }
@@ -599,17 +565,17 @@ fn evaluate_and_apply(
 /// Write each lane's new tangential history back to its slot, and add its normal impulse.
 fn store_hot(c: &Ctx, hot: &mut [Hot], b: &Batch, lanes: &Lanes) {
     #[cfg(target_arch = "x86_64")]
-    if c.simd_ok && detect_simd::available() {
+    if c.simd_ok && crate::cpu::avx512_preferred() {
         // SAFETY: the CPU has the features (checked on this line). Under the same test,
-        // `apply` loaded the batch with `detect_simd::load_batch`, which read the impulses
+        // `apply` loaded the batch with `avx512::load_batch`, which read the impulses
         // this writes back; the stores are bounds-checked.
-        unsafe { detect_simd::store_hot(hot, b, lanes, c.dt, c.update) };
+        unsafe { avx512::store_hot(hot, b, lanes, c.dt, c.update) };
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if c.simd_ok && detect_avx2::available() {
-        // SAFETY: as above, for AVX2 and `detect_avx2::load_batch`.
-        unsafe { detect_avx2::store_hot(hot, b, lanes, c.dt, c.update) };
+    if c.simd_ok && crate::cpu::avx2_preferred() {
+        // SAFETY: as above, for AVX2 and `avx2::load_batch`.
+        unsafe { avx2::store_hot(hot, b, lanes, c.dt, c.update) };
         return;
     }
     for k in 0..b.n.min(BATCH) {
@@ -657,7 +623,7 @@ fn check_contact_time(c: &Ctx, b: &Batch, k: usize, i: usize, j: usize, rep: &mu
     let v_in = -dot(vr, del) / b.r[k];
     let idj = c.id[j];
     let (reff, meff) = match c.uniform {
-        Some((r, m)) => crate::law_batch::uniform_eff(r, m),
+        Some((r, m)) => crate::contact::batch::uniform_eff(r, m),
         None => (b.reff[k], b.meff[k]),
     };
     rep.note_impact(c.law, reff, meff, v_in, c.dt, i, || {
@@ -768,7 +734,7 @@ mod gravity_tests {
     /// non-finite rows.
     #[test]
     fn vector_gravity_is_the_plain_pass() {
-        if !detect_avx2::usable() {
+        if !crate::cpu::avx2_usable() {
             return;
         }
         let mut g = crate::test_rng::Lcg(11);
@@ -795,12 +761,7 @@ mod gravity_tests {
                 let (mut f2, mut t2) = (f1.clone(), t1.clone());
                 // SAFETY: the CPU has the features (checked above).
                 let ok1 = unsafe {
-                    detect_avx2::add_gravity(
-                        &rows,
-                        &mut f1[..n],
-                        &mut t1[..n],
-                        (&mass, &radius, gv),
-                    )
+                    avx2::add_gravity(&rows, &mut f1[..n], &mut t1[..n], (&mass, &radius, gv))
                 };
                 let mut ok2 = true;
                 for k in 0..n {

@@ -20,269 +20,20 @@
 //! long as a vector one of eight lanes, and in the hopper the wall contacts (about one grain
 //! in eight) cost a tenth of the step on the scalar path.
 
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod avx2;
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod avx512;
+mod lanes;
+
+pub(crate) use lanes::{geometry, FacetTable, WallLanes};
+
+use crate::contact::batch::{Batch, BATCH};
 use crate::contact::{hertz_history, ContactHist, ContactIn, ContactOut};
-use crate::law_batch::{Batch, BATCH};
-use crate::pair_phase::{Ctx, Scratch};
-use crate::simulation::{EndedContact, PhaseReport, WallCand};
+use crate::force::pair::{Ctx, Scratch};
+use crate::force::{EndedContact, PhaseReport, WallCand};
 use crate::vec3::{dot, scale};
-use crate::walls::{
-    contact_vector, facet_reff, seg_foot, segment_cosphi, segment_len, Curvature, Wall, WallHit,
-    WallShape,
-};
-
-/// The constants of one facet that the geometry reads (computed by the helpers `Wall::hit`
-/// uses, so the same values).
-#[derive(Debug, Clone, Copy, Default)]
-struct Facet {
-    /// A segment of a revolution wall's profile (else a plane: the scalar path).
-    revolution: bool,
-    /// Axis (x, y); the segment's ends (r, z).
-    ax: f64,
-    ay: f64,
-    a: [f64; 2],
-    b: [f64; 2],
-    /// The segment's length, and |cos| of its normal's angle to the horizontal.
-    seglen: f64,
-    cosphi: f64,
-    /// Whether a segment precedes / follows this one in the profile.
-    lower: bool,
-    upper: bool,
-    curvature: Curvature,
-}
-
-/// Every wall's facets, indexed by (wall slot, facet).
-pub(crate) struct FacetTable {
-    first: Vec<usize>,
-    facets: Vec<Facet>,
-    /// The same constants as arrays by global facet index (`first[slot] + facet`), for the
-    /// AVX-512 path's gathers (see `wall_simd`).
-    pub(crate) soa: FacetSoa,
-    /// `Some((mu, curvature code))` when every wall has the same friction coefficient and
-    /// every revolution wall the same curvature convention (0 flat, 1 Hertz, 2 LAMMPS'):
-    /// the AVX-512 path's law lanes then never need flushing for a change of mu, and its
-    /// geometry one convention.
-    pub(crate) shared: Option<(f64, u8)>,
-}
-
-/// [`Facet`]'s fields as arrays (see [`FacetTable::soa`]); `flags` holds bit 0 for a
-/// revolution facet, bit 1 for `lower`, bit 2 for `upper`.
-#[derive(Default)]
-pub(crate) struct FacetSoa {
-    pub first: Vec<i32>,
-    pub ax: Vec<f64>,
-    pub ay: Vec<f64>,
-    pub seg: [Vec<f64>; 4],
-    pub seglen: Vec<f64>,
-    pub cosphi: Vec<f64>,
-    pub flags: Vec<i32>,
-}
-
-/// The curvature code of a convention, as the `CURV` of [`geometry`].
-pub(crate) fn curvature_code(c: Curvature) -> u8 {
-    match c {
-        Curvature::Flat => 0,
-        Curvature::Hertz => 1,
-        Curvature::Lammps => 2,
-    }
-}
-
-impl FacetTable {
-    pub(crate) fn new(walls: &[(u64, Wall)]) -> Self {
-        let mut first = Vec::with_capacity(walls.len());
-        let mut facets = Vec::new();
-        for (_, w) in walls {
-            first.push(facets.len());
-            match &w.shape {
-                WallShape::Plane { .. } => facets.push(Facet::default()),
-                WallShape::Revolution { axis, profile } => {
-                    let nseg = profile.len() - 1;
-                    for k in 0..nseg {
-                        let (a, b) = (profile[k], profile[k + 1]);
-                        facets.push(Facet {
-                            revolution: true,
-                            ax: axis[0],
-                            ay: axis[1],
-                            a,
-                            b,
-                            seglen: segment_len(a, b),
-                            cosphi: segment_cosphi(a, b),
-                            lower: k > 0,
-                            upper: k + 1 < nseg,
-                            curvature: w.curvature,
-                        });
-                    }
-                }
-            }
-        }
-        let mut soa = FacetSoa {
-            first: first.iter().map(|&f| f as i32).collect(),
-            ..FacetSoa::default()
-        };
-        for f in &facets {
-            soa.ax.push(f.ax);
-            soa.ay.push(f.ay);
-            for (q, &e) in f.a.iter().chain(&f.b).enumerate() {
-                soa.seg[q].push(e);
-            }
-            soa.seglen.push(f.seglen);
-            soa.cosphi.push(f.cosphi);
-            soa.flags
-                .push(f.revolution as i32 | (f.lower as i32) << 1 | (f.upper as i32) << 2);
-        }
-        let mu = walls.first().map(|(_, w)| w.mu);
-        let same_mu = walls
-            .iter()
-            .all(|(_, w)| Some(w.mu.to_bits()) == mu.map(f64::to_bits));
-        let mut curv = facets.iter().filter(|f| f.revolution).map(|f| f.curvature);
-        let first_curv = curv.next();
-        let same_curv = curv.all(|c| Some(c) == first_curv);
-        let fits = facets.len() < i32::MAX as usize;
-        let shared = match mu {
-            Some(mu) if same_mu && same_curv && fits => {
-                Some((mu, first_curv.map_or(0, curvature_code)))
-            }
-            _ => None,
-        };
-        Self {
-            first,
-            facets,
-            soa,
-            shared,
-        }
-    }
-
-    fn get(&self, slot: u32, facet: u32) -> &Facet {
-        &self.facets[self.first[slot as usize] + facet as usize]
-    }
-}
-
-/// Per-thread lanes of the geometry: inputs, then outputs.
-pub(crate) struct WallLanes {
-    pub(crate) px: [f64; BATCH],
-    pub(crate) py: [f64; BATCH],
-    pub(crate) pz: [f64; BATCH],
-    pub(crate) ri: [f64; BATCH],
-    pub(crate) ax: [f64; BATCH],
-    pub(crate) ay: [f64; BATCH],
-    /// The segment's ends: r and z of a, r and z of b.
-    pub(crate) seg: [[f64; BATCH]; 4],
-    pub(crate) seglen: [f64; BATCH],
-    pub(crate) cosphi: [f64; BATCH],
-    pub(crate) lower: [bool; BATCH],
-    pub(crate) upper: [bool; BATCH],
-    /// Within reach of the segment (d < R), and within reach with an interior foot far from
-    /// the segment's ends (the lanes whose contact the vector pass computes).
-    pub(crate) near: [bool; BATCH],
-    pub(crate) plain: [bool; BATCH],
-    pub(crate) del: [[f64; BATCH]; 3],
-    pub(crate) dist: [f64; BATCH],
-    pub(crate) reff: [f64; BATCH],
-    /// Per law lane: the candidate (index in the block), whether it began, its signed
-    /// distance.
-    pub(crate) cand: [u32; BATCH],
-    pub(crate) began: [bool; BATCH],
-    pub(crate) ldist: [f64; BATCH],
-    /// Per law lane, its grain (the AVX-512 path's gathers).
-    pub(crate) grain: [u32; BATCH],
-}
-
-impl Default for WallLanes {
-    fn default() -> Self {
-        let z = [0.0; BATCH];
-        let f = [false; BATCH];
-        Self {
-            px: z,
-            py: z,
-            pz: z,
-            ri: z,
-            ax: z,
-            ay: z,
-            seg: [z; 4],
-            seglen: z,
-            cosphi: z,
-            lower: f,
-            upper: f,
-            near: f,
-            plain: f,
-            del: [z; 3],
-            dist: z,
-            reff: z,
-            cand: [0; BATCH],
-            began: f,
-            ldist: z,
-            grain: [0; BATCH],
-        }
-    }
-}
-
-/// The contact geometry of the first `m` lanes, as [`Wall::hit`] for a foot inside the
-/// segment (by the same helpers: `walls::seg_foot`, `contact_vector`, `facet_reff`), without
-/// branches so that it runs in vector lanes; `CURV` is the lanes' curvature convention
-/// (0 flat, 1 Hertz, 2 LAMMPS'). A lane is `plain` where `Wall::hit` would take exactly this
-/// route: within reach, foot inside the segment (0 <= t <= 1), and the foot at least a grain
-/// radius from every end shared with a neighbour segment (then no contact patch reaches the
-/// corner, and `Wall::hit`'s merge test fails at its first condition,
-/// |t - t_v| L < patch <= R).
-#[inline(always)]
-fn geometry_lanes<const CURV: u8>(g: &mut WallLanes, m: usize) {
-    let curvature = match CURV {
-        1 => Curvature::Hertz,
-        2 => Curvature::Lammps,
-        _ => Curvature::Flat,
-    };
-    for l in 0..m.min(BATCH) {
-        let (x, y, z, radius) = (g.px[l], g.py[l], g.pz[l], g.ri[l]);
-        let (a, b) = ([g.seg[0][l], g.seg[1][l]], [g.seg[2][l], g.seg[3][l]]);
-        let dx = x - g.ax[l];
-        let dy = y - g.ay[l];
-        let rho = (dx * dx + dy * dy).sqrt();
-        let (t, rc, zc, d) = seg_foot(a, b, rho, z);
-        // Negated, as `Wall::hit`'s `d >= cutoff` test: NaN counts as within reach there.
-        #[allow(clippy::neg_cmp_op_on_partial_ord)]
-        let near = !(d >= radius);
-        let seglen = g.seglen[l];
-        let inside_seg = (0.0..=1.0).contains(&t);
-        let clear_lower = !g.lower[l] | ((t - 0.0).abs() * seglen >= radius);
-        let clear_upper = !g.upper[l] | ((t - 1.0).abs() * seglen >= radius);
-        g.near[l] = near;
-        g.plain[l] = near & inside_seg & clear_lower & clear_upper;
-        let (del, dist) = contact_vector(a, b, [dx, dy, rho, z], [rc, zc, d], false);
-        g.dist[l] = dist;
-        g.reff[l] = facet_reff(curvature, radius, rc, g.cosphi[l]);
-        for (q, &e) in del.iter().enumerate() {
-            g.del[q][l] = e;
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn geometry_avx512<const CURV: u8>(g: &mut WallLanes, m: usize) {
-    geometry_lanes::<CURV>(g, m);
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn geometry_avx2<const CURV: u8>(g: &mut WallLanes, m: usize) {
-    geometry_lanes::<CURV>(g, m);
-}
-
-pub(crate) fn geometry<const CURV: u8>(g: &mut WallLanes, m: usize) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the same code compiled for AVX-512F, which the CPU has (checked above).
-            unsafe { geometry_avx512::<CURV>(g, m) };
-            return;
-        }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: as above, for AVX2 (checked above).
-            unsafe { geometry_avx2::<CURV>(g, m) };
-            return;
-        }
-    }
-    geometry_lanes::<CURV>(g, m);
-}
+use crate::walls::{Curvature, Wall, WallHit, WallShape};
 
 /// The checks on a wall contact's law inputs, as both paths make them: a contact that
 /// begins (or exists at setup) must last enough steps at its approach speed `v_in`; the
@@ -489,17 +240,21 @@ pub(crate) fn wall_contacts(
     sc: &mut Scratch,
 ) -> PhaseReport {
     #[cfg(target_arch = "x86_64")]
-    if out.len() == cand.len() && crate::wall_simd::usable(c, table, cand, hist) {
+    if out.len() == cand.len() && crate::force::wall::avx512::usable(c, table, cand, hist) {
         // SAFETY: `usable` holds and `out` has an entry per candidate (both checked on
         // this line), which is what `wall_simd::wall_contacts` requires.
-        return unsafe { crate::wall_simd::wall_contacts(c, walls, table, cand, hist, out, sc) };
+        return unsafe {
+            crate::force::wall::avx512::wall_contacts(c, walls, table, cand, hist, out, sc)
+        };
     }
     #[cfg(target_arch = "x86_64")]
-    if out.len() == cand.len() && crate::wall_avx2::usable(c, table, cand, hist) {
+    if out.len() == cand.len() && crate::force::wall::avx2::usable(c, table, cand, hist) {
         // SAFETY: `usable` holds (so the CPU has AVX2) and `out` has an entry per
         // candidate (both checked on this line), which is what `wall_avx2::wall_contacts`
         // requires.
-        return unsafe { crate::wall_avx2::wall_contacts(c, walls, table, cand, hist, out, sc) };
+        return unsafe {
+            crate::force::wall::avx2::wall_contacts(c, walls, table, cand, hist, out, sc)
+        };
     }
     wall_contacts_chunked(c, walls, table, cand, hist, out, sc)
 }
@@ -708,9 +463,9 @@ pub(crate) fn wall_contacts_scalar(
 mod tests {
     use super::*;
     use crate::contact::LawParams;
+    use crate::domain::SimBox;
     use crate::neighbor::HalfList;
-    use crate::shared::Shared;
-    use crate::space::SimBox;
+    use crate::parallel::shared::Shared;
     use crate::vec3::V3;
 
     use crate::test_rng::Lcg;
@@ -853,12 +608,12 @@ mod tests {
                     }
                     _ => {
                         #[cfg(target_arch = "x86_64")]
-                        if crate::detect_avx2::usable() && table.shared.is_some() {
+                        if crate::cpu::avx2_usable() && table.shared.is_some() {
                             // SAFETY: the CPU has AVX2 and the walls share mu and curvature
                             // (checked on the line above); the grain arrays, `hist` and
                             // `out` are as long as `wall_avx2::usable` asks.
                             unsafe {
-                                crate::wall_avx2::wall_contacts(
+                                crate::force::wall::avx2::wall_contacts(
                                     &ctx, walls, &table, &cand, &mut ha, &mut oa, &mut sc,
                                 )
                             }

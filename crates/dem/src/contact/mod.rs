@@ -7,6 +7,10 @@
 //! input: history increment with the relative tangential velocity, projection onto the tangent
 //! plane, tangential force, Coulomb rescale of force and history.
 
+pub mod batch;
+pub mod history;
+pub(crate) mod memory;
+
 use crate::error::{out_of_range, Result};
 use crate::vec3::{cross, dot, V3};
 

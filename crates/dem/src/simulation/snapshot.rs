@@ -1,0 +1,155 @@
+//! Exact restarts: the state as id-keyed records, and back.
+
+use super::*;
+
+/// Everything needed to continue a run exactly: the grains in memory order, the positions of
+/// the last neighbor build (so that the lists are rebuilt identically), and the contact memory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Snapshot {
+    pub step: u64,
+    pub time: f64,
+    pub particles: Particles,
+    pub x_ref: Vec<V3>,
+    pub pairs: Vec<PairRecord>,
+    pub walls: Vec<WallRecord>,
+    /// The walls present, with their ids, and the next id to hand out.
+    pub wall_defs: Vec<(u64, Wall)>,
+    pub next_wall_id: u64,
+    pub law: LawParams,
+    /// dt, skin, gravity and max_overlap are restored; the thread count is not (results do
+    /// not depend on it).
+    pub settings: Settings,
+    pub flow_plane: Option<f64>,
+    pub n_passed: u64,
+    pub needs_setup: bool,
+    pub force_rebuild: bool,
+}
+
+impl Simulation {
+    pub fn snapshot(&self) -> Snapshot {
+        let (pairs, walls) = if let Some(p) = &self.pending {
+            p.clone()
+        } else if self.pair_mem.len() == self.list.nbr.len() {
+            self.records()
+        } else {
+            (vec![], vec![])
+        };
+        Snapshot {
+            step: self.step,
+            time: self.time,
+            particles: self.p.clone(),
+            x_ref: self.x_ref.clone(),
+            pairs,
+            walls,
+            wall_defs: self.walls.clone(),
+            next_wall_id: self.next_wall_id,
+            law: self.law,
+            settings: self.set,
+            flow_plane: self.flow_plane,
+            n_passed: self.n_passed,
+            needs_setup: self.needs_setup,
+            force_rebuild: self.force_rebuild,
+        }
+    }
+
+    /// Continue exactly from a snapshot: grains, contact memory, walls, law and settings
+    /// (all but the thread count) become the snapshot's.
+    pub fn restore(&mut self, s: Snapshot) -> Result<()> {
+        s.law.validate()?;
+        let settings = Settings {
+            threads: self.set.threads,
+            ..s.settings
+        };
+        settings.validate()?;
+        for (_, w) in &s.wall_defs {
+            w.validate()?;
+        }
+        if let Some(&(id, _)) = s.wall_defs.iter().find(|w| w.0 >= s.next_wall_id) {
+            return Err(DemError::BadSnapshot(format!(
+                "wall id {id} is not below next_wall_id {}",
+                s.next_wall_id
+            )));
+        }
+        let n = s.particles.len();
+        for (name, len) in [
+            ("passes", s.particles.passes.len()),
+            ("collisions", s.particles.collisions.len()),
+            ("last_collision", s.particles.last_collision.len()),
+        ] {
+            if len != n {
+                return Err(DemError::BadSnapshot(format!(
+                    "{name} has {len} entries for {n} grains"
+                )));
+            }
+        }
+        if !s.needs_setup && s.x_ref.len() != n {
+            return Err(DemError::BadSnapshot(format!(
+                "x_ref has {} entries for {} grains",
+                s.x_ref.len(),
+                n
+            )));
+        }
+        let cutoff = 2.0 * s.particles.max_radius() + settings.skin;
+        for a in 0..3 {
+            if self.sbox.periodic[a] && self.sbox.length(a) < 2.0 * cutoff {
+                return Err(DemError::BoxTooSmall {
+                    axis: a,
+                    length: self.sbox.length(a),
+                    cutoff,
+                });
+            }
+        }
+        self.p = s.particles;
+        self.step = s.step;
+        self.time = s.time;
+        self.walls = s.wall_defs;
+        self.next_wall_id = s.next_wall_id;
+        self.law = s.law;
+        self.set = settings;
+        self.flow_plane = s.flow_plane;
+        self.n_passed = s.n_passed;
+        self.needs_setup = s.needs_setup;
+        self.pending = None;
+        if s.needs_setup {
+            // Start over from the records alone: no list state of the old run survives.
+            self.force_rebuild = true;
+            self.list = HalfList {
+                start: vec![0; n + 1],
+                nbr: Vec::new(),
+            };
+            self.verlet = HalfList::default();
+            self.pair_mem = PairMem::default();
+            self.contact_f.clear();
+            self.owner.clear();
+            self.simd_ok = false;
+            self.wall_cand.clear();
+            self.wall_hist.clear();
+            self.wall_out.clear();
+            if !(s.pairs.is_empty() && s.walls.is_empty()) {
+                self.pending = Some((s.pairs, s.walls));
+            }
+            return Ok(());
+        }
+        self.x_ref = s.x_ref;
+        let pool = std::sync::Arc::clone(&self.pool);
+        pool.install(|| self.build_from_ref(s.pairs, WallStore::new(s.walls)));
+        self.force_rebuild = s.force_rebuild;
+        // Outputs of the last evaluation, so that diagnostics read the same after a restore.
+        self.refresh_outputs();
+        Ok(())
+    }
+
+    /// Recompute the per-contact output buffers from the stored state without advancing
+    /// history or touching the grains' forces.
+    fn refresh_outputs(&mut self) {
+        let saved_f = self.p.force.clone();
+        let saved_t = self.p.torque.clone();
+        let saved_mem = self.pair_mem.clone();
+        let saved_wall = self.wall_hist.clone();
+        let _ = self.compute_forces(false, true, None);
+        self.pair_mem = saved_mem;
+        self.wall_hist = saved_wall;
+        self.p.force = saved_f;
+        self.p.torque = saved_t;
+    }
+}
