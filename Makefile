@@ -59,9 +59,9 @@ check-rust: setup
 	cargo fmt --all --check
 	cargo clippy --workspace --all-targets -- -D warnings $(CLIPPY_ALLOW)
 	cargo test --workspace --release --exclude hopperflow-py
-	# Again with each vector path chosen, so that both are tested against the scalar ones on
-	# CPUs that have both: AVX2 only, and AVX-512 even where AVX2 is preferred (AMD cores;
-	# elsewhere one of these repeats what the line above ran).
+	# Again with the CPU path fixed by the override variables (the default times every path
+	# the CPU has; tests/determinism.rs also runs each path in turn), so that the variables'
+	# narrowing is tested too.
 	HOPPERFLOW_NO_AVX512=1 cargo test --release -p hopperflow-dem --test determinism --test wall_contacts
 	HOPPERFLOW_AVX512=1 cargo test --release -p hopperflow-dem --test determinism --test wall_contacts
 

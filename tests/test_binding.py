@@ -497,6 +497,24 @@ def test_timings_break_the_runs_down_by_phase() -> None:
     assert t["force_idle"] <= 2.0 * (t["pairs"] + t["gather"] + t["walls"]) + 1e-9
 
 
+def test_the_cpu_path_is_timed_or_chosen_and_never_changes_results() -> None:
+    runs = []
+    for path in [None, "scalar"]:
+        sim, _ = make_pile(80, threads=1)
+        if path is not None:
+            sim.set_tuning(cpu_path=path)
+        sim.run(300)
+        t = sim.timings
+        assert t["cpu_path"] in ("avx512", "avx2", "scalar")
+        assert set(t["cpu_trial"]) <= {"avx512", "avx2", "scalar"}
+        if path is not None:
+            assert t["cpu_path"] == path and sim.tuning["cpu_path"] == path
+        runs.append(all_state(sim))
+    assert_bitwise(runs[0], runs[1])
+    with pytest.raises(hf.ConfigError, match="cpu_path"):
+        sim.set_tuning(cpu_path="neon")
+
+
 def test_ctrl_c_interrupts_a_long_run() -> None:
     sim = construct()
     sim.set_gravity([0.0, 0.0, 0.0])

@@ -175,10 +175,12 @@ class Simulation:
     def n_builds(self) -> int:
         """Neighbor-list builds so far."""
     @property
-    def timings(self) -> dict[str, float]:
+    def timings(self) -> dict[str, Any]:
         """Seconds per part of the step since construction (integrate, neighbor, pairs,
-        gather, walls, force_idle: idle thread-seconds in the force phase) and the counts
-        steps, builds, candidate_builds."""
+        gather, walls, force_idle: idle thread-seconds in the force phase), the counts
+        steps, builds, candidate_builds, the CPU path running (cpu_path: "avx512", "avx2"
+        or "scalar") and the trial's quickest force phase per path tried (cpu_trial, a dict
+        of seconds; empty until the trial of the first steps ends)."""
     @property
     def threads(self) -> int: ...
     @property
@@ -226,7 +228,7 @@ class Simulation:
     @property
     def tuning(self) -> dict[str, Any]:
         """The knobs for tests and tuning: vector_overlap, candidate_margin, block_grains,
-        fused_combine, sort_grains, min_grains_per_thread."""
+        fused_combine, sort_grains, min_grains_per_thread, cpu_path (None: timed)."""
     def set_tuning(
         self,
         *,
@@ -236,12 +238,14 @@ class Simulation:
         fused_combine: bool | None = None,
         sort_grains: bool | None = None,
         min_grains_per_thread: int | None = None,
+        cpu_path: Literal["auto", "avx512", "avx2", "scalar"] | None = None,
     ) -> None:
         """Change knobs for tests and tuning (those not given keep their values). Results do
         not depend on them (block_grains and sort_grains: only in the last bits, never on the
         thread count). sort_grains: re-order grains by cell at each neighbor build (default
         on); min_grains_per_thread: below this many grains per thread `run` uses one thread
-        (default 4000; 0: always all)."""
+        (default 4000; 0: always all); cpu_path: run that vector path, or "auto" (the
+        default) to time the paths the CPU has on the first steps and keep the fastest."""
     def set_flow_plane(self, z: float | None = None) -> None:
         """Count grains crossing the plane z = `z` downwards (None: off)."""
     @property

@@ -5,6 +5,7 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use dem::contact::batch::{Batch, BATCH};
+use dem::cpu::Kernels;
 use dem::neighbor::build_half_list;
 use dem::{LawParams, Particles, Settings, SimBox, Simulation};
 
@@ -120,7 +121,15 @@ fn law(c: &mut Criterion) {
         bch.iter(|| {
             // The history as it was, so that every evaluation sees the same contacts.
             b.s = std::hint::black_box(input.s);
-            b.evaluate(&law, law.mu, 1e-4, true, Some((0.5, 0.52)), 0.1);
+            b.evaluate(
+                &law,
+                law.mu,
+                1e-4,
+                true,
+                Some((0.5, 0.52)),
+                0.1,
+                Kernels::preferred(),
+            );
             std::hint::black_box(&mut b);
         })
     });

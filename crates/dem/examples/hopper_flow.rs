@@ -5,8 +5,8 @@
 //! Also prints the time per phase and a hash of the final state's bits (two builds that must
 //! agree bitwise print the same). Environment: `HOPPERFLOW_CHUNK=k` times runs of k steps and
 //! prints the median one; `HOPPERFLOW_MARGIN_OF_SKIN=f` sets the contact candidates' margin
-//! (`Tuning::candidate_margin`); `HOPPERFLOW_NO_SIMD` turns the
-//! hand-written AVX-512 and AVX2 paths off (the compiler's vector loops stay).
+//! (`Tuning::candidate_margin`); `HOPPERFLOW_NO_SIMD`, `HOPPERFLOW_NO_AVX512` and
+//! `HOPPERFLOW_AVX512` narrow the CPU paths the simulation times (see `dem::cpu`).
 
 use dem::{Curvature, LawParams, Particles, Settings, SimBox, Simulation, Wall};
 use std::time::Instant;
@@ -171,5 +171,20 @@ fn main() {
         t.builds,
         t.candidate_builds,
         1e3 * t.force_idle / t.steps as f64
+    );
+    let trial: Vec<String> = dem::CpuPath::ALL
+        .iter()
+        .zip(t.cpu_trial)
+        .filter(|(_, s)| !s.is_nan())
+        .map(|(p, s)| format!("{} {:.3} ms", p.name(), 1e3 * s))
+        .collect();
+    println!(
+        "cpu path {} (trial, quickest force phase: {})",
+        t.cpu_path.name(),
+        if trial.is_empty() {
+            "none".to_string()
+        } else {
+            trial.join(", ")
+        }
     );
 }

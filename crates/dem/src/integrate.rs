@@ -2,6 +2,7 @@
 //! half kick (v, w), drift (x); forces; half kick (v, w). The same arithmetic as LAMMPS
 //! (dtf/m, dtf/(0.4 m R^2)) so that trajectories can be compared to round-off.
 
+use crate::cpu::Kernels;
 use crate::state::{Particles, INERTIA_SPHERE};
 use crate::vec3::{dot, V3};
 use rayon::prelude::*;
@@ -35,6 +36,8 @@ pub(crate) struct Drift {
     owed: bool,
     /// Every grain's kick coefficients, when all grains are alike.
     alike: Option<(f64, f64)>,
+    /// The CPU path: which compilation of the pass runs.
+    kernels: Kernels,
 }
 
 /// A grain's kick coefficients dtf/m and dtfrot/(R^2 m), as LAMMPS computes them.
@@ -70,8 +73,9 @@ pub fn initial_integrate_step(
     checks: DriftChecks,
     owed: bool,
     uniform: Option<(f64, f64)>,
+    kernels: Kernels,
 ) -> DriftReport {
-    let (k, x_ref, unref) = drift_constants(dt, &checks, owed, uniform, p.x.len());
+    let (k, x_ref, unref) = drift_constants(dt, &checks, owed, uniform, p.x.len(), kernels);
     let mut passes = std::mem::take(&mut p.passes);
     // The chunks by `team` (this phase is short, and a thread left waiting at its end by
     // rayon's split fell asleep).
@@ -116,6 +120,7 @@ pub(crate) fn drift_constants<'a>(
     owed: bool,
     uniform: Option<(f64, f64)>,
     n: usize,
+    kernels: Kernels,
 ) -> (Drift, Option<&'a [V3]>, bool) {
     let dtf = 0.5 * dt;
     let dtfrot = dtf / INERTIA_SPHERE;
@@ -128,6 +133,7 @@ pub(crate) fn drift_constants<'a>(
         vlim_sq: checks.vlim_sq,
         owed,
         alike: uniform.map(|(r, m)| kick_coefficients(dtf, dtfrot, m, r)),
+        kernels,
     };
     let (x_ref, unref) = match checks.x_ref {
         Some(r) if r.len() == n => (Some(r), false),
@@ -138,9 +144,9 @@ pub(crate) fn drift_constants<'a>(
 }
 
 /// Run the drift of one chunk (`xr` its grains' reference positions, if tested) compiled
-/// for the widest vector unit the CPU has: (crossings, moved, fast). The pass runs it per
+/// for the widest vector unit of the CPU path: (crossings, moved, fast). The pass runs it per
 /// chunk, the force phase on each block's grains as soon as their forces are complete (see
-/// `simulation::combine_block`).
+/// `simulation::forces::combine_block`).
 ///
 /// The slices are separate arguments on purpose, here and in the kick: bundled into one
 /// struct they measured about 5 % slower for the pass (0.238 against 0.226 ms per step on the
@@ -161,12 +167,13 @@ pub(crate) fn drift_dispatch(
 ) -> (u64, bool, u64) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the same code compiled for AVX-512F, which the CPU has (checked above).
+        if k.kernels.avx512() {
+            // SAFETY: the same code compiled for AVX-512F, which the CPU has (`Kernels` is
+            // made only for a path the CPU runs).
             return unsafe { drift_avx512(k, x, v, w, pass, f, t, m, r, xr) };
         }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: as above, for AVX2 (checked above).
+        if k.kernels.avx2() {
+            // SAFETY: as above, for AVX2.
             return unsafe { drift_avx2(k, x, v, w, pass, f, t, m, r, xr) };
         }
     }
@@ -364,18 +371,21 @@ pub fn displaced_sq(x: &V3, xr: &V3) -> f64 {
 }
 
 /// Second half: v += dt/2 F/m, w += dt/2 T/I.
-pub fn final_integrate(p: &mut Particles, dt: f64) {
+pub fn final_integrate(p: &mut Particles, dt: f64, kernels: Kernels) {
     let dtf = 0.5 * dt;
     let dtfrot = dtf / INERTIA_SPHERE;
     p.v.par_chunks_mut(CHUNK)
         .zip(p.omega.par_chunks_mut(CHUNK))
         .zip(p.force.par_chunks(CHUNK).zip(p.torque.par_chunks(CHUNK)))
         .zip(p.mass.par_chunks(CHUNK).zip(p.radius.par_chunks(CHUNK)))
-        .for_each(|(((v, w), (f, t)), (m, r))| kick_dispatch(dtf, dtfrot, v, w, f, t, m, r));
+        .for_each(|(((v, w), (f, t)), (m, r))| {
+            kick_dispatch(kernels, dtf, dtfrot, v, w, f, t, m, r)
+        });
 }
 
 #[allow(clippy::too_many_arguments)]
 fn kick_dispatch(
+    kernels: Kernels,
     dtf: f64,
     dtfrot: f64,
     v: &mut [V3],
@@ -387,8 +397,9 @@ fn kick_dispatch(
 ) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the same code compiled for AVX-512F, which the CPU has (checked above).
+        if kernels.avx512() {
+            // SAFETY: the same code compiled for AVX-512F, which the CPU has (`Kernels` is
+            // made only for a path the CPU runs).
             return unsafe { kick_avx512(dtf, dtfrot, v, w, f, t, m, r) };
         }
     }

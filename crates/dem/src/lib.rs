@@ -21,7 +21,7 @@
 //! - [`simulation`]: the public type, the step's plan, rebuilds, diagnostics, snapshots.
 
 pub mod contact;
-mod cpu;
+pub mod cpu;
 pub mod domain;
 pub mod error;
 mod force;
@@ -37,6 +37,7 @@ pub mod walls;
 
 pub use contact::history::{PairRecord, WallRecord};
 pub use contact::{ContactHist, LawParams};
+pub use cpu::CpuPath;
 pub use domain::SimBox;
 pub use error::{DemError, Result};
 pub use force::EndedContact;

@@ -28,6 +28,9 @@ pub struct Particles {
     pub collisions: Vec<u32>,
     /// Step at which the grain's last collision began (`NO_STEP` if none yet).
     pub last_collision: Vec<u64>,
+    /// How many of the grains, at the end of the arrays, are ghosts: copies of other
+    /// processes' grains (see `domain::Exchange`); the others are owned. Zero in one process.
+    ghosts: usize,
 }
 
 /// Marker for "no step recorded".
@@ -107,6 +110,7 @@ impl Particles {
             passes: vec![0; n],
             collisions: vec![0; n],
             last_collision: vec![NO_STEP; n],
+            ghosts: 0,
         })
     }
 
@@ -131,7 +135,26 @@ impl Particles {
     }
 
     /// Apply a permutation: `new[k] = old[perm[k]]`.
+    /// The owned grains' indices: the grains this process integrates.
+    pub fn owned(&self) -> std::ops::Range<usize> {
+        0..self.len() - self.ghosts.min(self.len())
+    }
+
+    /// The ghosts' indices, after the owned grains: they take part in contacts with owned
+    /// grains, and are replaced at every neighbor build.
+    pub fn ghosts(&self) -> std::ops::Range<usize> {
+        self.owned().end..self.len()
+    }
+
+    /// Mark the last `n` grains as ghosts (at most all).
+    pub fn set_ghosts(&mut self, n: usize) {
+        self.ghosts = n.min(self.len());
+    }
+
+    /// Re-order the grains: grain `k` becomes the one at `perm[k]`. Ghosts must stay ghosts
+    /// (a permutation of the owned grains, the ghosts in place after them).
     pub fn permute(&mut self, perm: &[usize]) {
+        debug_assert!(self.ghosts().all(|k| perm[k] == k), "ghosts moved");
         fn p<T: Copy>(a: &mut Vec<T>, perm: &[usize]) {
             let b: Vec<T> = perm.iter().map(|&k| a[k]).collect();
             *a = b;

@@ -279,6 +279,44 @@ fn vector_and_scalar_overlap_tests_agree_bitwise() {
 }
 
 #[test]
+fn every_cpu_path_and_the_timed_choice_agree_bitwise() {
+    // Each path the CPU has, run throughout, and the default: the paths timed in turn on
+    // the first steps, then the fastest (whichever it is, the same bits).
+    for (name, make) in [
+        ("poured, polydisperse", (|| poured(1)) as fn() -> Simulation),
+        ("periodic, alike", periodic_alike),
+    ] {
+        let mut timed = make();
+        timed.run(300).unwrap();
+        let t = timed.timings();
+        assert!(
+            dem::CpuPath::ALL
+                .iter()
+                .zip(t.cpu_trial)
+                .all(|(p, s)| s.is_nan() || p.supported()),
+            "{name}: only paths the CPU has are timed"
+        );
+        let want = bits(&fingerprint(&timed));
+        for path in dem::CpuPath::ALL.into_iter().filter(|p| p.supported()) {
+            let mut s = make();
+            s.tune(|t| t.cpu_path = Some(path)).unwrap();
+            s.run(300).unwrap();
+            assert_eq!(s.timings().cpu_path, path);
+            assert_eq!(
+                bits(&fingerprint(&s)),
+                want,
+                "{name}: {} differs",
+                path.name()
+            );
+        }
+    }
+    // A path the CPU lacks is refused.
+    if let Some(p) = dem::CpuPath::ALL.into_iter().find(|p| !p.supported()) {
+        assert!(poured(1).tune(|t| t.cpu_path = Some(p)).is_err());
+    }
+}
+
+#[test]
 fn a_run_of_many_steps_is_bitwise_those_steps_run_one_by_one() {
     // Within a run, each step's force phase also runs the next step's drift, block by
     // block (a run's last step does not): 150 steps in one run must be 150 runs of one

@@ -8,7 +8,7 @@ use crate::arrays::{self, out_1d, out_i32x3s, out_vec3s, Rows};
 use crate::errors::{config_error, IntoPy};
 use crate::{contacts, snapshot, walls};
 use dem::vec3::V3;
-use dem::{LawParams, Particles, Settings, SimBox, Wall};
+use dem::{CpuPath, LawParams, Particles, Settings, SimBox, Wall};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -394,6 +394,16 @@ impl PySimulation {
         ] {
             d.set_item(k, v)?;
         }
+        // The CPU path running, and the trial's quickest force phase per path (seconds;
+        // paths not tried, or before the trial ends, left out).
+        d.set_item("cpu_path", t.cpu_path.name())?;
+        let trial = PyDict::new(py);
+        for (p, s) in CpuPath::ALL.iter().zip(t.cpu_trial) {
+            if !s.is_nan() {
+                trial.set_item(p.name(), s)?;
+            }
+        }
+        d.set_item("cpu_trial", trial)?;
         Ok(d)
     }
 
@@ -556,6 +566,7 @@ impl PySimulation {
         d.set_item("fused_combine", t.fused_combine)?;
         d.set_item("sort_grains", t.sort_grains)?;
         d.set_item("min_grains_per_thread", t.min_grains_per_thread)?;
+        d.set_item("cpu_path", t.cpu_path.map(CpuPath::name))?;
         Ok(d)
     }
 
@@ -563,9 +574,12 @@ impl PySimulation {
     /// `sort_grains`: re-order grains by cell at each neighbor build (default on; results
     /// differ in the last bits between the two); `min_grains_per_thread`: below this many
     /// grains per thread `run` uses one thread (default 4000; 0: always all); the others as
-    /// in the engine's `Tuning` (none changes results beyond the last bits).
+    /// in the engine's `Tuning` (none changes results beyond the last bits); `cpu_path`:
+    /// "avx512", "avx2" or "scalar" runs that path, "auto" times them again (the
+    /// default: the fastest of the first steps is kept; results are bitwise the same).
     #[pyo3(signature = (*, vector_overlap = None, candidate_margin = None, block_grains = None,
-                        fused_combine = None, sort_grains = None, min_grains_per_thread = None))]
+                        fused_combine = None, sort_grains = None, min_grains_per_thread = None,
+                        cpu_path = None))]
     #[allow(clippy::too_many_arguments)]
     fn set_tuning(
         &mut self,
@@ -575,7 +589,18 @@ impl PySimulation {
         fused_combine: Option<bool>,
         sort_grains: Option<bool>,
         min_grains_per_thread: Option<usize>,
+        cpu_path: Option<&str>,
     ) -> PyResult<()> {
+        // "auto": time the candidates again; a path's name: run it.
+        let path = match cpu_path {
+            None => None,
+            Some("auto") => Some(None),
+            Some(name) => Some(Some(CpuPath::from_name(name).ok_or_else(|| {
+                config_error(format!(
+                    "cpu_path = {name:?} is invalid: must be \"auto\", \"avx512\", \"avx2\" or \"scalar\""
+                ))
+            })?)),
+        };
         self.inner
             .tune(|t| {
                 t.vector_overlap = vector_overlap.unwrap_or(t.vector_overlap);
@@ -584,6 +609,7 @@ impl PySimulation {
                 t.fused_combine = fused_combine.unwrap_or(t.fused_combine);
                 t.sort_grains = sort_grains.unwrap_or(t.sort_grains);
                 t.min_grains_per_thread = min_grains_per_thread.unwrap_or(t.min_grains_per_thread);
+                t.cpu_path = path.unwrap_or(t.cpu_path);
             })
             .py_err()
     }

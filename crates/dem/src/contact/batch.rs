@@ -6,9 +6,10 @@
 //! its branches turned into selects. The results are bitwise identical to the scalar law:
 //! IEEE addition, multiplication, division and square root round the same way in vector and
 //! scalar units, and Rust never contracts `a * b + c` into a fused multiply-add. The tests
-//! below and `tests/law_batch_props.rs` check it on random contacts, sliding ones included.
+//! below check it on random contacts, sliding ones included.
 
 use crate::contact::LawParams;
+use crate::cpu::Kernels;
 use crate::vec3::cross;
 
 /// Contacts per batch: enough to amortise the set-up of a batch, few enough that a batch
@@ -123,8 +124,9 @@ impl Batch {
     /// m_eff are computed once for the batch, by the same operations as per lane, and the
     /// lanes' `ri`, `rj`, `mi`, `mj`, `radsum`, `reff` and `meff` are neither read nor
     /// written (the callers skip them too): seven arrays of the batch less in the L1 cache,
-    /// which the grains' rows and velocities share (a batch of 128 lanes instead of 64 made
-    /// a step 16 % slower).
+    /// which the grains' rows and velocities share (hence also 64 lanes, not more). `k` is
+    /// the CPU path whose compilation of the loops runs.
+    #[allow(clippy::too_many_arguments)]
     pub fn evaluate(
         &mut self,
         p: &LawParams,
@@ -133,33 +135,43 @@ impl Batch {
         update: bool,
         uniform: Option<(f64, f64)>,
         overlap_limit: f64,
+        k: Kernels,
     ) {
         let eff = match uniform {
             Some((r, m)) => Eff::Uniform(uniform_eff(r, m), r),
             None => Eff::Lanes,
         };
-        self.run(&Consts::new(p, mu, dt, update, eff, overlap_limit));
+        self.run(&Consts::new(p, mu, dt, update, eff, overlap_limit, k));
     }
 
     /// Evaluate the law on the first `n` lanes with each lane's R_eff and m_eff given in
     /// `reff` and `meff` (a wall contact: R_eff from the wall's curvature, m_eff the grain's
     /// mass). `radsum` is then the grain's radius (delta = R_i - r), and the overlap flag is
     /// not computed.
-    pub fn evaluate_given(&mut self, p: &LawParams, mu: f64, dt: f64, update: bool) {
-        self.run(&Consts::new(p, mu, dt, update, Eff::Given, f64::INFINITY));
+    pub fn evaluate_given(&mut self, p: &LawParams, mu: f64, dt: f64, update: bool, k: Kernels) {
+        self.run(&Consts::new(
+            p,
+            mu,
+            dt,
+            update,
+            Eff::Given,
+            f64::INFINITY,
+            k,
+        ));
     }
 
     fn run(&mut self, c: &Consts) {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx512f") {
+            if c.kernels.avx512() {
                 // SAFETY: `evaluate_avx512` only differs from `evaluate_lanes` in being
-                // compiled for AVX-512F, which the CPU has (checked on the line above).
+                // compiled for AVX-512F, which the CPU has (`Kernels` is made only for a
+                // path the CPU runs).
                 unsafe { evaluate_avx512(self, c) };
                 return;
             }
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: as above, for AVX2 (checked on the line above).
+            if c.kernels.avx2() {
+                // SAFETY: as above, for AVX2.
                 unsafe { evaluate_avx2(self, c) };
                 return;
             }
@@ -187,7 +199,15 @@ enum Eff {
 }
 
 impl Consts {
-    fn new(p: &LawParams, mu: f64, dt: f64, update: bool, eff: Eff, olim: f64) -> Self {
+    fn new(
+        p: &LawParams,
+        mu: f64,
+        dt: f64,
+        update: bool,
+        eff: Eff,
+        olim: f64,
+        kernels: Kernels,
+    ) -> Self {
         Self {
             kn: p.kn,
             kt: p.kt,
@@ -198,6 +218,7 @@ impl Consts {
             update,
             eff,
             olim,
+            kernels,
         }
     }
 }
@@ -215,6 +236,8 @@ struct Consts {
     eff: Eff,
     /// A lane overlaps too much if delta > olim min(R_i, R_j).
     olim: f64,
+    /// The CPU path: which compilation of the loops runs.
+    kernels: Kernels,
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -397,12 +420,13 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
 /// The Coulomb limit on the lanes where |F_t| > mu |F_n|: F_t rescaled onto the cone, and s
 /// set back to match (as `hertz_history`, operation for operation). Out of line (rarely
 /// needed for a whole batch, it would crowd the law's loop), and compiled for the widest
-/// vector unit the CPU has: its test of the lanes is then a few vector compares.
+/// vector unit of the CPU path: its test of the lanes is then a few vector compares.
 #[inline(never)]
 fn slide_lanes<const NO_GT: bool>(b: &mut Batch, c: &Consts) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the same code compiled for AVX-512F, which the CPU has (checked above).
+    if c.kernels.avx512() {
+        // SAFETY: the same code compiled for AVX-512F, which the CPU has (`Kernels` is
+        // made only for a path the CPU runs).
         return unsafe { slide_lanes_avx512::<NO_GT>(b, c) };
     }
     slide_lanes_any::<NO_GT>(b, c)
@@ -543,9 +567,13 @@ mod tests {
                 want.push((o, s2));
             }
             let input = b.clone();
-            for uniform in [None, Some((0.5, 0.52))] {
+            let paths = crate::cpu::CpuPath::ALL
+                .into_iter()
+                .filter(|p| p.supported());
+            let kernels = paths.filter_map(Kernels::new);
+            for (uniform, k) in kernels.flat_map(|k| [(None, k), (Some((0.5, 0.52)), k)]) {
                 let mut b = input.clone();
-                b.evaluate(&law, 0.5, 1e-4, update, uniform, 0.1);
+                b.evaluate(&law, 0.5, 1e-4, update, uniform, 0.1, k);
                 slid = 0;
                 for (k, (o, s2)) in want.iter().enumerate() {
                     for a in 0..3 {

@@ -1,9 +1,17 @@
-//! The simulation box and its boundary conditions: displacement (minimum image) and wrapping.
-//! Nothing else in the engine knows about periodicity. A later domain decomposition replaces
-//! the minimum image by ghost grains; the neighbor builder only asks this module for
-//! displacements, so that change stays here.
+//! The simulation box and its boundary conditions: displacement (the one minimum image,
+//! scalar and in vector lanes) and wrapping; and the seam for a box split across processes
+//! ([`Exchange`]). Nothing else in the engine knows about periodicity.
+//!
+//! A later domain decomposition (slabs along z, exchanged over MPI) gives each process the
+//! grains of its slab (owned) and copies of its neighbours' grains within the cutoff of its
+//! faces (ghosts, after the owned ones: `Particles::ghosts`), through [`Exchange`], which
+//! every neighbor build calls after wrapping the grains into the box. The neighbor builder
+//! and the force pass do not ask whether a grain is a ghost, and the minimum image stays
+//! for the axes a process holds whole. In one process ([`SingleProcess`]) there is nothing
+//! to exchange.
 
-use crate::error::{out_of_range, Result};
+use crate::error::{out_of_range, DemError, Result};
+use crate::state::Particles;
 use crate::vec3::V3;
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
@@ -27,6 +35,21 @@ impl SimBox {
             }
         }
         Ok(Self { lo, hi, periodic })
+    }
+
+    /// Whether a neighbor cutoff fits the box: a periodic axis must be at least two cutoffs
+    /// long (else a grain could meet two images of one neighbor).
+    pub fn check_cutoff(&self, cutoff: f64) -> Result<()> {
+        for a in 0..3 {
+            if self.periodic[a] && self.length(a) < 2.0 * cutoff {
+                return Err(DemError::BoxTooSmall {
+                    axis: a,
+                    length: self.length(a),
+                    cutoff,
+                });
+            }
+        }
+        Ok(())
     }
 
     #[inline(always)]
@@ -144,6 +167,29 @@ pub(crate) unsafe fn min_image_256(v: __m256d, l: f64) -> __m256d {
     let lt = _mm256_cmp_pd::<_CMP_LT_OQ>(v, _mm256_set1_pd(-half));
     let v1 = _mm256_blendv_pd(v, _mm256_add_pd(v, lv), lt);
     _mm256_blendv_pd(v1, _mm256_sub_pd(v, lv), gt)
+}
+
+/// Where the grains of other processes come from (see the module documentation).
+///
+/// [`Exchange::exchange`] runs at every neighbor build, after the wrap and before the grains
+/// are re-ordered and the lists built: it would send the owned grains that left this
+/// process's part of the box to their new owners, take in the grains that entered it, and
+/// replace the ghosts (`Particles::set_ghosts`) by copies of the neighbours' grains within
+/// `cutoff` of its faces. Contact memory is carried by grain ids across it, as across the
+/// re-ordering.
+pub trait Exchange: std::fmt::Debug + Send + Sync {
+    fn exchange(&mut self, sbox: &SimBox, p: &mut Particles, cutoff: f64) -> Result<()>;
+}
+
+/// One process holds the whole box: every grain is owned, none is a ghost.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SingleProcess;
+
+impl Exchange for SingleProcess {
+    fn exchange(&mut self, _sbox: &SimBox, p: &mut Particles, _cutoff: f64) -> Result<()> {
+        p.set_ghosts(0);
+        Ok(())
+    }
 }
 
 #[cfg(test)]

@@ -8,6 +8,7 @@
 
 pub mod candidates;
 
+use crate::cpu::Kernels;
 use crate::domain::SimBox;
 use crate::vec3::{dot, V3};
 use rayon::prelude::*;
@@ -143,14 +144,15 @@ pub fn cell_order(b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> Vec<usize>
     perm
 }
 
-/// Build the half list of all pairs with |x_i - x_j| < R_i + R_j + skin.
+/// Build the half list of all pairs with |x_i - x_j| < R_i + R_j + skin (on the first CPU
+/// path of `cpu::candidates`).
 pub fn build_half_list(b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> HalfList {
-    build_half_list_with(b, x, radius, skin, true)
+    build_half_list_on(Kernels::preferred(), b, x, radius, skin)
 }
 
-/// [`build_half_list`], with the vector distance tests only if `vector` (and the CPU has
-/// them): the same list either way (the tests below compare them).
-fn build_half_list_with(b: &SimBox, x: &[V3], radius: &[f64], skin: f64, vector: bool) -> HalfList {
+/// [`build_half_list`] on the CPU path `k` (its vector distance tests where it has them):
+/// the same list on every path (the tests below compare them).
+pub fn build_half_list_on(k: Kernels, b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> HalfList {
     let n = x.len();
     let rmax = radius.iter().cloned().fold(0.0, f64::max);
     let grid = Grid::new(b, 2.0 * rmax + skin);
@@ -171,7 +173,7 @@ fn build_half_list_with(b: &SimBox, x: &[V3], radius: &[f64], skin: f64, vector:
         fill[c] += 1;
     }
     if cells.windows(2).all(|w| w[0] <= w[1]) {
-        return half_list_sorted(b, x, radius, skin, &grid, &cstart, vector);
+        return half_list_sorted(b, x, radius, skin, &grid, &cstart, k);
     }
     let lists: Vec<Vec<u32>> = (0..n)
         .into_par_iter()
@@ -230,17 +232,15 @@ fn half_list_sorted(
     skin: f64,
     grid: &Grid,
     cstart: &[u32],
-    vector: bool,
+    kernels: Kernels,
 ) -> HalfList {
     let nc = grid.n_cells();
     let [dx, dy, dz] = grid.dims;
     // The distance tests eight at a time where the CPU can (the same list).
     #[cfg(target_arch = "x86_64")]
-    // (`available`: the CPU's AVX-512 F, VL and BW, unless `HOPPERFLOW_NO_SIMD`; cached.)
-    let simd = vector
-        && crate::cpu::avx512_preferred()
-        && radius.len() == x.len()
-        && 3 * x.len() + 23 <= i32::MAX as usize;
+    let simd = kernels.avx512() && radius.len() == x.len() && 3 * x.len() + 23 <= i32::MAX as usize;
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = kernels;
     // (At least four cells along a periodic axis, three along any, for the inner path.)
     let inner_ok = (0..3).all(|a| grid.dims[a] >= if grid.periodic[a] { 4 } else { 3 });
     let chunks: Vec<(Vec<u32>, Vec<u32>)> = (0..nc)
@@ -466,8 +466,9 @@ mod tests {
         }
         let perm = cell_order(&b, &x, &r, 0.2);
         let (x, r): (Vec<V3>, Vec<f64>) = perm.iter().map(|&k| (x[k], r[k])).unzip();
-        let vector = build_half_list_with(&b, &x, &r, 0.2, true);
-        let scalar = build_half_list_with(&b, &x, &r, 0.2, false);
+        let avx512 = Kernels::new(crate::cpu::CpuPath::Avx512).unwrap_or(Kernels::scalar());
+        let vector = build_half_list_on(avx512, &b, &x, &r, 0.2);
+        let scalar = build_half_list_on(Kernels::scalar(), &b, &x, &r, 0.2);
         assert!(vector.n_pairs() > 2 * x.len(), "{} pairs", vector.n_pairs());
         assert_eq!(vector, scalar);
     }

@@ -1,7 +1,7 @@
 //! A grain array that the force phase reads everywhere and writes block by block.
 //!
 //! Each block's combine ends with the next step's drift of the block's grains (see
-//! `simulation::combine_block`): their positions, velocities and spins change while other
+//! `simulation::forces::combine_block`): their positions, velocities and spins change while other
 //! blocks' jobs still run. A shared slice (`&[V3]`) of the whole array held by those jobs
 //! would assert that no part of it changes while it lives, so the jobs hold this instead:
 //! a pointer and a length, read element by element (or by the vector gathers, through the

@@ -80,14 +80,15 @@ impl Simulation {
             )
         };
         let drift_next = next.map(|nd| {
-            integrate::drift_constants(dt, &nd.checks(&self.x_ref), true, self.uniform, n_x)
+            let checks = nd.checks(&self.x_ref);
+            integrate::drift_constants(dt, &checks, true, self.uniform, n_x, self.kernels)
         });
 
-        // Pair phase (see `pair_phase`): blocks of grains in parallel, each writing only its
+        // Pair phase (see `force::pair`): blocks of grains in parallel, each writing only its
         // own grains and its spill buffer.
         let n_grains = self.list.start.len().saturating_sub(1);
         self.began.resize(x.len(), false);
-        let ctx = pair_phase::Ctx {
+        let ctx = pair::Ctx {
             sbox,
             law,
             list,
@@ -110,8 +111,9 @@ impl Simulation {
                 && n_x == n_grains
                 && radius.len() == n_grains
                 && self.owner.len() == list.nbr.len(),
+            kernels: self.kernels,
         };
-        // Each block's job: its pairs (see `pair_phase`), then its grains' wall contacts;
+        // Each block's job: its pairs (see `force::pair`), then its grains' wall contacts;
         // then the combines (spills, gravity, walls) of the blocks it was the last to wait
         // for: usually its own, while its grains are still in cache (see `run_block_job`).
         // The combine's arithmetic is the same wherever it runs, so results do not depend on
@@ -194,6 +196,7 @@ impl Simulation {
             mass,
             radius,
             g: self.set.gravity,
+            kernels: self.kernels,
             step,
             want_intervals: self.record_intervals && update,
             fuse: self.tuning.fused_combine,
@@ -362,8 +365,8 @@ impl Simulation {
 
 thread_local! {
     /// The pair phase's per-thread scratch (a block's job never re-enters another's).
-    static SCRATCH: std::cell::RefCell<pair_phase::Scratch> =
-        std::cell::RefCell::new(pair_phase::Scratch::default());
+    static SCRATCH: std::cell::RefCell<pair::Scratch> =
+        std::cell::RefCell::new(pair::Scratch::default());
 }
 
 /// What the combine of a block reads besides the block's own outputs.
@@ -373,6 +376,7 @@ pub(super) struct Combine<'a> {
     mass: &'a [f64],
     radius: &'a [f64],
     g: V3,
+    kernels: Kernels,
     step: u64,
     want_intervals: bool,
     /// Combine a block inside the jobs, once it and its sources are done (else all after).
@@ -441,7 +445,7 @@ pub(super) struct GrainsOut<'a> {
     wall_out: &'a mut [ContactOut],
 }
 
-/// What a block's combine works on: the block's own rows of sums (`pair_phase::Acc`) and
+/// What a block's combine works on: the block's own rows of sums (`force::pair::Acc`) and
 /// its grains' outputs, kept until whichever job completes the last of what the block
 /// waits for combines it (see `run_block_job`).
 pub(super) struct Pending<'a> {
@@ -467,13 +471,13 @@ pub(super) struct BlockResult {
 /// last to wait for.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn run_block_job<'a>(
-    ctx: &pair_phase::Ctx,
+    ctx: &pair::Ctx,
     comb: &Combine,
     sched: &Schedule<'a>,
     walls: &[(u64, Wall)],
     table: &wall::FacetTable,
     published: &[OnceLock<Spill<'a>>],
-    sc: &mut pair_phase::Scratch,
+    sc: &mut pair::Scratch,
     j: BlockJob<'a>,
 ) -> BlockResult {
     let t_job = std::time::Instant::now();
@@ -489,7 +493,7 @@ pub(super) fn run_block_job<'a>(
     }
     let rows_b = &mut rows[..need];
     let (pairs, kept) = {
-        let mut o = pair_phase::BlockOut {
+        let mut o = pair::BlockOut {
             g0,
             g1,
             hot: j.hot,
@@ -501,7 +505,7 @@ pub(super) fn run_block_job<'a>(
             began: &mut *j.out.began,
             spill_pos: j.spill_pos,
         };
-        pair_phase::run_block(ctx, &mut o, sc)
+        pair::run_block(ctx, &mut o, sc)
     };
     let tw = std::time::Instant::now();
     let walls_rep = if ctx.simd_ok {
@@ -688,7 +692,7 @@ pub(super) fn combine_block<'a>(
     let (fc, tc, cc, lc) = (&mut *o.f, &mut *o.t, &mut *o.coll, &mut *o.last);
     let pass = &mut *o.pass;
     let mut found = Vec::new();
-    let nbegan = pair_phase::add_spills(c.blocks, spill_of, bi, acc);
+    let nbegan = pair::add_spills(c.blocks, spill_of, bi, acc);
     let k0 = c.blocks.range[bi].0;
     let len = fc.len();
     let (mass, radius) = (&c.mass[k0..k0 + len], &c.radius[k0..k0 + len]);
@@ -701,7 +705,8 @@ pub(super) fn combine_block<'a>(
     let mut w = 0;
     for c0 in (0..len).step_by(COMBINE_CHUNK) {
         let c1 = (c0 + COMBINE_CHUNK).min(len);
-        finite &= pair_phase::add_gravity(
+        finite &= pair::add_gravity(
+            c.kernels,
             &acc[c0..c1],
             &mut fc[c0..c1],
             &mut tc[c0..c1],

@@ -5,11 +5,11 @@
 //! 2. if a grain moved more than skin/2 since the last build (or walls changed): wrap into the
 //!    periodic box, rebuild the Verlet half list and the wall candidates; then, and whenever
 //!    a grain may have moved half the candidates' margin since, rebuild the contact
-//!    candidates (`contact_list`), carrying histories over (by id at a neighbor build);
-//! 3. forces (`pair_phase`): blocks of consecutive grains in parallel, each testing
+//!    candidates (`neighbor::candidates`), carrying histories over (by id at a neighbor build);
+//! 3. forces (`force::pair`): blocks of consecutive grains in parallel, each testing
 //!    its grains' candidate pairs, evaluating the touching ones in vector batches, and adding each force
 //!    to its grains and each reaction to its partner (or to the block's spill buffer when the
-//!    partner lies beyond the block), then its grains' wall contacts (`wall_phase`); then
+//!    partner lies beyond the block), then its grains' wall contacts (`force::wall`); then
 //!    every grain adds the spills that reach it (in block order), gravity, then its wall
 //!    contacts, run by whichever job completes the last of what the block waits for (its own
 //!    and those of the earlier blocks that spill into it) (deterministic: no atomics in the
@@ -24,15 +24,16 @@
 
 use crate::contact::history::{PairRecord, WallRecord, WallStore};
 use crate::contact::{ContactHist, ContactOut, LawParams};
-use crate::domain::SimBox;
+use crate::cpu::{Kernels, Trial};
+use crate::domain::{Exchange, SimBox, SingleProcess};
 use crate::error::{out_of_range, DemError, Result};
-use crate::force::pair::{self as pair_phase, Acc, Blocks, Hot, PairMem, Spill};
+use crate::force::pair::{self, Acc, Blocks, Hot, PairMem, Spill};
 use crate::force::wall;
 use crate::force::{PhaseReport, WallCand};
 use crate::integrate;
 use crate::integrate::DriftReport;
 use crate::neighbor::candidates;
-use crate::neighbor::{build_half_list, cell_order, HalfList};
+use crate::neighbor::{build_half_list_on, cell_order, HalfList};
 use crate::parallel::shared::Shared;
 use crate::parallel::team::{lock, take};
 use crate::state::Particles;
@@ -92,16 +93,22 @@ pub struct Simulation {
     set: Settings,
     /// The knobs for tests and tuning (see [`Tuning`]).
     tuning: Tuning,
+    /// The CPU path the phases run (see `cpu`), and while the paths are timed on the first
+    /// steps, their trial.
+    kernels: Kernels,
+    trial: Option<Trial>,
+    /// The grains of other processes, at each neighbor build (see `domain::Exchange`).
+    exchange: Box<dyn Exchange>,
     walls: Vec<(u64, Wall)>,
     next_wall_id: u64,
     x_ref: Vec<V3>,
     /// The Verlet list (pairs within the skin at `x_ref`), rebuilt when a grain has moved
     /// half the skin.
     verlet: HalfList,
-    /// The contact candidates (see `contact_list`): the pairs of `verlet` within a thin
+    /// The contact candidates (see `neighbor::candidates`): the pairs of `verlet` within a thin
     /// margin at their build. Everything per pair below is indexed by this list's slots.
     list: HalfList,
-    /// Each candidate slot's entry in its block's spill (see `pair_phase::Blocks`, built on
+    /// Each candidate slot's entry in its block's spill (see `force::pair::Blocks`, built on
     /// the Verlet list).
     cand_spill_pos: Vec<u32>,
     /// Each candidate slot's slot in the Verlet list.
@@ -131,7 +138,7 @@ pub struct Simulation {
     /// average, see `compute_forces`): the weights of the threads' runs. Empty after a
     /// neighbor build (the runs are then weighed by grains).
     block_cost: Vec<f64>,
-    /// The pair phase's spill rows: per block, a row per spill entry (`pair_phase::Acc`;
+    /// The pair phase's spill rows: per block, a row per spill entry (`force::pair::Acc`;
     /// its own grains' rows live in the scratch of the thread that runs it), and per spill
     /// entry the spilled contacts that began.
     acc: Vec<Acc>,
@@ -188,15 +195,7 @@ impl Simulation {
         law.validate()?;
         settings.validate()?;
         let cutoff = 2.0 * particles.max_radius() + settings.skin;
-        for a in 0..3 {
-            if sbox.periodic[a] && sbox.length(a) < 2.0 * cutoff {
-                return Err(DemError::BoxTooSmall {
-                    axis: a,
-                    length: sbox.length(a),
-                    cutoff,
-                });
-            }
-        }
+        sbox.check_cutoff(cutoff)?;
         let pool = shared_pool(settings.threads)?;
         let n = particles.len();
         Ok(Self {
@@ -247,7 +246,14 @@ impl Simulation {
             n_passed: 0,
             record_intervals: false,
             intervals: Vec::new(),
-            timings: Timings::default(),
+            timings: Timings {
+                cpu_path: Kernels::preferred().path(),
+                cpu_trial: [f64::NAN; 3],
+                ..Timings::default()
+            },
+            kernels: Kernels::preferred(),
+            trial: Trial::new(crate::cpu::candidates()),
+            exchange: Box::new(SingleProcess),
             pool,
         })
     }
@@ -332,6 +338,16 @@ impl Simulation {
     pub fn set_tuning(&mut self, tuning: Tuning) -> Result<()> {
         tuning.validate()?;
         let old = std::mem::replace(&mut self.tuning, tuning);
+        if old.cpu_path != tuning.cpu_path {
+            // A path given is run from now on; none given: the candidates are timed again.
+            self.trial = match tuning.cpu_path {
+                Some(_) => None,
+                None => Trial::new(crate::cpu::candidates()),
+            };
+            let k = tuning.cpu_path.and_then(Kernels::new);
+            self.set_kernels(k.unwrap_or_else(Kernels::preferred));
+            self.timings.cpu_trial = [f64::NAN; 3];
+        }
         if old.candidate_margin.to_bits() != tuning.candidate_margin.to_bits() {
             self.travel = f64::INFINITY;
         }

@@ -105,6 +105,9 @@ impl Simulation {
                 return Err(self.unstable(k, what));
             }
         }
+        // The grains that other processes hold (none in one process).
+        let cutoff = 2.0 * self.p.max_radius() + self.set.skin;
+        self.exchange.exchange(&self.sbox, &mut self.p, cutoff)?;
         if self.tuning.sort_grains {
             // Cell order (z slowest): a grain's list partners then lie a few hundred
             // indices above it, so the pair phase reads them from cache, and spills are
@@ -258,7 +261,8 @@ impl Simulation {
     /// positions) and attach the given memory.
     pub(super) fn build_from_ref(&mut self, pairs: Vec<PairRecord>, walls: WallStore) {
         let n = self.p.len();
-        self.verlet = build_half_list(&self.sbox, &self.x_ref, &self.p.radius, self.set.skin);
+        let (x_ref, radius) = (&self.x_ref, &self.p.radius);
+        self.verlet = build_half_list_on(self.kernels, &self.sbox, x_ref, radius, self.set.skin);
         // Blocks and spills are the Verlet list's: a candidate's spill entry is its Verlet
         // slot's, so they need no rebuild with the candidates.
         self.blocks = Blocks::build(&self.verlet, n, self.tuning.block_grains);

@@ -1,6 +1,7 @@
 //! What a run is asked to do: the numerical settings, the tuning and test knobs, and the
 //! time it reports per phase.
 
+use crate::cpu::CpuPath;
 use crate::error::{out_of_range, Result};
 use crate::vec3::{is_finite, V3};
 
@@ -74,8 +75,15 @@ pub struct Timings {
     pub force_idle: f64,
     pub steps: u64,
     pub builds: u64,
-    /// Rebuilds of the contact candidates between neighbor builds (see `contact_list`).
+    /// Rebuilds of the contact candidates between neighbor builds (see `neighbor::candidates`).
     pub candidate_builds: u64,
+    /// The CPU path running now: during the trial of the first steps each candidate in
+    /// turn, then the fastest (see `cpu`).
+    pub cpu_path: CpuPath,
+    /// Per path of [`CpuPath::ALL`] (AVX-512, AVX2, scalar), its quickest force phase in
+    /// the trial, in seconds; NaN for a path not tried (not on this CPU, excluded by an
+    /// override variable or by [`Tuning::cpu_path`]) and before the trial ends.
+    pub cpu_trial: [f64; 3],
 }
 
 /// Default of [`Tuning::min_grains_per_thread`].
@@ -113,6 +121,9 @@ pub struct Tuning {
     /// Below this many grains per thread, `run` uses one thread: for small systems the
     /// fork-join overhead of each parallel phase outweighs the work. 0: always every thread.
     pub min_grains_per_thread: usize,
+    /// Run this CPU path instead of timing the candidates (None: time them; see `cpu`). It
+    /// must be one the CPU has.
+    pub cpu_path: Option<CpuPath>,
 }
 
 impl Default for Tuning {
@@ -124,6 +135,7 @@ impl Default for Tuning {
             fused_combine: true,
             sort_grains: true,
             min_grains_per_thread: MIN_GRAINS_PER_THREAD,
+            cpu_path: None,
         }
     }
 }
@@ -136,6 +148,13 @@ impl Tuning {
                 "candidate_margin",
                 m,
                 "a fraction of the skin in (0, 1]",
+            ));
+        }
+        if let Some(p) = self.cpu_path.filter(|p| !p.supported()) {
+            return Err(out_of_range(
+                "cpu_path",
+                p.name(),
+                "a path this CPU has (see cpu::CpuPath::supported)",
             ));
         }
         if self.block_grains == 0 {

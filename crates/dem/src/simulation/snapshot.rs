@@ -90,15 +90,7 @@ impl Simulation {
             )));
         }
         let cutoff = 2.0 * s.particles.max_radius() + settings.skin;
-        for a in 0..3 {
-            if self.sbox.periodic[a] && self.sbox.length(a) < 2.0 * cutoff {
-                return Err(DemError::BoxTooSmall {
-                    axis: a,
-                    length: self.sbox.length(a),
-                    cutoff,
-                });
-            }
-        }
+        self.sbox.check_cutoff(cutoff)?;
         self.p = s.particles;
         self.step = s.step;
         self.time = s.time;

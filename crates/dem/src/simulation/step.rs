@@ -1,6 +1,17 @@
+            // A failed step returns before its closing kick: the state on error is
+            // mid-step (as documented), some blocks' grains drifted a step further.
 //! The plan of one step: drift, rebuild (and exchange), forces, kick.
 
 use super::*;
+use std::time::Instant;
+
+/// What the drift says of the lists: a grain moved far enough from its place at the
+/// neighbor build to need a new one (`far`), or one broke the candidates' speed limit.
+#[derive(Debug, Clone, Copy)]
+struct Moved {
+    far: bool,
+    fast: bool,
+}
 
 impl Simulation {
     /// Advance `nsteps` timesteps.
@@ -28,23 +39,25 @@ impl Simulation {
         let mut drifted = None;
         for k in 0..nsteps {
             let last = k + 1 == nsteps;
-            // A failed step returns before its closing kick: the state on error is
-            // mid-step (as documented), some blocks' grains drifted a step further.
+            if let Some(trial) = &self.trial {
+                self.set_kernels(trial.next());
+            }
             drifted = self.step_once(last, k > 0, !last, drifted)?;
         }
         Ok(())
     }
 
     /// Forces at the current state without advancing history (LAMMPS' setup).
-    fn setup(&mut self) -> Result<()> {
+    pub(super) fn setup(&mut self) -> Result<()> {
         self.rebuild(true, true)?;
         self.compute_forces(false, true, None)?;
         self.needs_setup = false;
         Ok(())
     }
 
-    /// One step; `keep` keeps each contact's force for the diagnostics (the last step of a
-    /// `run`).
+    /// One step: drift, rebuild (with the exchange) or refresh the candidates, forces, kick.
+    ///
+    /// `keep` keeps each contact's force for the diagnostics (the last step of a `run`).
     /// `owed`: the previous step's closing half kick is still to be applied (it is fused
     /// into this step's drift); `defer`: leave this step's closing half kick to the next
     /// step (every step of a `run` but its last, so that between runs the state is whole):
@@ -56,16 +69,39 @@ impl Simulation {
         defer: bool,
         drifted: Option<NextDrift>,
     ) -> Result<Option<NextDrift>> {
+        let t0 = Instant::now();
+        // 1. Half kick and drift, unless the last force phase ran them block by block.
+        let moved = self.drift(owed, drifted);
+        let t1 = Instant::now();
+        // 2. The lists, where a grain may have moved too far for them.
+        let built = self.refresh_lists(moved)?;
+        let t2 = Instant::now();
+        // 3. Forces (and inside a run the next step's drift, block by block).
+        let next = defer.then(|| self.next_drift(self.trigger()));
+        let drifted = self.compute_forces(true, keep, next)?;
+        let t3 = Instant::now();
+        // 4. Closing half kick (inside a run: left to the next step's drift).
+        if !defer {
+            integrate::final_integrate(&mut self.p, self.set.dt, self.kernels);
+        }
+        self.step += 1;
+        self.time += self.set.dt;
+        self.count_step([t0, t1, t2, t3, Instant::now()], built);
+        Ok(drifted)
+    }
+
+    /// Step 1: the drift (or what the last force phase's drift saw), and what it means for
+    /// the lists.
+    fn drift(&mut self, owed: bool, drifted: Option<NextDrift>) -> Moved {
         let dt = self.set.dt;
-        let t0 = std::time::Instant::now();
-        let trigger = 0.25 * self.set.skin * self.set.skin;
+        let trigger = self.trigger();
         let (drift, test_all, exempt) = match drifted {
             Some(d) => (d.report, d.test_all, d.exempt),
             None => {
                 let nd = self.next_drift(trigger);
                 let checks = nd.checks(&self.x_ref);
-                let drift =
-                    integrate::initial_integrate_step(&mut self.p, dt, checks, owed, self.uniform);
+                let (p, uniform, k) = (&mut self.p, self.uniform, self.kernels);
+                let drift = integrate::initial_integrate_step(p, dt, checks, owed, uniform, k);
                 (drift, nd.test_all, None)
             }
         };
@@ -78,38 +114,61 @@ impl Simulation {
         // there their grains were in cache, here the other threads would wait.)
         let exempt = exempt.unwrap_or_else(|| self.exempt_tests(trigger));
         let fast = drift.fast > 0 && drift.fast > exempt.0;
-        let moved = if test_all {
+        let far = if test_all {
             drift.moved
         } else if fast {
             self.any_moved(trigger)
         } else {
             exempt.1
         };
-        let rebuild = self.force_rebuild || moved;
-        let t1 = std::time::Instant::now();
-        if rebuild {
+        Moved { far, fast }
+    }
+
+    /// Step 2: a neighbor build where a grain moved half the skin (or the walls changed),
+    /// else new contact candidates where one may have moved half their margin. Whether it
+    /// was a neighbor build.
+    fn refresh_lists(&mut self, moved: Moved) -> Result<bool> {
+        if self.force_rebuild || moved.far {
             self.rebuild(true, false)?;
             self.timings.builds += 1;
-        } else if fast || self.travel > 0.49 * self.margin() {
-            // (0.49, not 0.5, for the rounding of the sums above.)
+            return Ok(true);
+        }
+        // (0.49, not 0.5, for the rounding of the travel's sums.)
+        if moved.fast || self.travel > 0.49 * self.margin() {
             self.rebuild_candidates();
             self.timings.candidate_builds += 1;
         }
-        let t2 = std::time::Instant::now();
-        let next = defer.then(|| self.next_drift(trigger));
-        let drifted = self.compute_forces(true, keep, next)?;
-        let t3 = std::time::Instant::now();
-        if !defer {
-            integrate::final_integrate(&mut self.p, dt);
-        }
-        self.step += 1;
-        self.time += dt;
-        let t4 = std::time::Instant::now();
+        Ok(false)
+    }
+
+    /// A grain that moved farther than the root of this since the neighbor build (half the
+    /// skin) calls for a rebuild.
+    fn trigger(&self) -> f64 {
+        0.25 * self.set.skin * self.set.skin
+    }
+
+    /// The step's times (`t`: its start, and the ends of its four parts), and the CPU
+    /// path's trial (which leaves out the steps of a neighbor build: their force phase is
+    /// a first pass over new lists).
+    fn count_step(&mut self, t: [Instant; 5], built: bool) {
+        let secs = |a: usize, b: usize| (t[b] - t[a]).as_secs_f64();
         let tm = &mut self.timings;
-        tm.integrate += (t1 - t0).as_secs_f64() + (t4 - t3).as_secs_f64();
-        tm.neighbor += (t2 - t1).as_secs_f64();
+        tm.integrate += secs(0, 1) + secs(3, 4);
+        tm.neighbor += secs(1, 2);
         tm.steps += 1;
-        Ok(drifted)
+        if let Some(trial) = &mut self.trial {
+            if let Some((k, best)) = trial.record((!built).then(|| secs(2, 3))) {
+                self.trial = None;
+                self.timings.cpu_trial = best;
+                self.set_kernels(k);
+            }
+        }
+    }
+
+    /// Run the CPU path `k` from now on.
+    pub(super) fn set_kernels(&mut self, k: Kernels) {
+        self.kernels = k;
+        self.timings.cpu_path = k.path();
     }
 
     /// The checks of the next drift, as the state stands.
@@ -118,7 +177,7 @@ impl Simulation {
     /// stays within `ref_gap + travel` of its place at the neighbor build. While that is
     /// well inside half the skin the drift need not read the reference positions: the
     /// exempt grains are tested after it (all grains, if one broke the limit).
-    fn next_drift(&self, trigger: f64) -> NextDrift {
+    pub(super) fn next_drift(&self, trigger: f64) -> NextDrift {
         let bound = self.ref_gap + self.travel + self.vlim * self.set.dt;
         NextDrift {
             test_all: self.force_rebuild || bound.is_nan() || bound >= 0.49 * self.set.skin,

@@ -3,7 +3,7 @@
 //! pairs compressed into the batch by a permutation looked up from the touch mask, and the
 //! batch's load, history write-back and row sums by 4 x 4 transposes of grain rows.
 //!
-//! They mirror `detect_simd` (AVX-512) and the scalar loops of `pair_phase`, operation for
+//! They mirror `force::pair::avx512` (AVX-512) and the scalar loops of `force::pair`, operation for
 //! operation (separate multiplies and adds, never fused), so results are bitwise those of
 //! either (`tests/determinism.rs` compares the vector and the scalar paths). A grain row
 //! (three f64) is read as two f64 and a broadcast of the third (`row3`): never past the end
@@ -98,8 +98,8 @@ pub(crate) unsafe fn columns3(p: *const f64, k: [usize; 4]) -> [__m256d; 3] {
     [c[0], c[1], c[2]]
 }
 
-/// One block of the pair phase (as `pair_phase::run_block_scalar` and
-/// `detect_simd::run_block`).
+/// One block of the pair phase (as `force::pair::run_block_scalar` and
+/// `pair::avx512::run_block`).
 ///
 /// # Safety
 /// The CPU must have AVX2, and `c.simd_ok` must hold: every partner index in `c.list` is
@@ -257,7 +257,7 @@ unsafe fn lane_indices(lanes: &Lanes, k: usize, n: usize) -> ([u32; W], [u32; W]
     (ld(&lanes.i), ld(&lanes.j), ld(&lanes.slot))
 }
 
-/// Fill the kinematic lanes of a batch (as `pair_phase::load_lanes`): per contact, the
+/// Fill the kinematic lanes of a batch (as `force::pair::load_lanes`): per contact, the
 /// rows v_i - v_j and R_i w_i + R_j w_j (row-wise, the same operations per component) and
 /// the slot's history row, then each set of four rows transposed into the lanes.
 ///
@@ -323,7 +323,7 @@ pub(crate) unsafe fn load_batch(c: &Ctx, hot: &[Hot], b: &mut Batch, lanes: &Lan
     }
 }
 
-/// `pair_phase`'s `store_hot` four lanes at a time: s (three vectors) and the impulse (the
+/// `force::pair`'s `store_hot` four lanes at a time: s (three vectors) and the impulse (the
 /// old one, as [`load_batch`] left it, plus fnorm dt) transposed into four `Hot` rows, each
 /// stored to its slot with one store.
 ///
@@ -352,7 +352,7 @@ pub(crate) unsafe fn store_hot(hot: &mut [Hot], b: &Batch, lanes: &Lanes, dt: f6
     }
 }
 
-/// `pair_phase`'s `add_rows` four lanes at a time: the lanes' forces and n x F_t
+/// `force::pair`'s `add_rows` four lanes at a time: the lanes' forces and n x F_t
 /// transposed into rows of the [`Acc`] layout (force, 0, n x F_t, 0), each half added to
 /// the first grain's row with one vector addition, and the reaction to the second grain's
 /// row (a - f for the force, a + n x F_t), in lane order.
@@ -391,7 +391,7 @@ pub(crate) unsafe fn add_rows(o: &mut BlockOut, b: &Batch, lanes: &Lanes) {
     }
 }
 
-/// `pair_phase::add_gravity` grain by grain in vector registers: the row's force half plus
+/// `force::pair::add_gravity` grain by grain in vector registers: the row's force half plus
 /// m g (a multiply and an add per component, as the plain pass) and its n x F_t half times
 /// -R. Each result is stored as four f64, the fourth landing on the next grain's first
 /// (which the next grain's store then writes), the last grain's with a masked store of
@@ -445,7 +445,7 @@ mod tests {
 
     #[test]
     fn transpose4_is_a_transpose() {
-        if !is_x86_feature_detected!("avx2") {
+        if !crate::cpu::CpuPath::Avx2.supported() {
             return;
         }
         let m: [[f64; 4]; 4] =

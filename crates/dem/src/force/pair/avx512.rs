@@ -1,7 +1,7 @@
 //! The overlap test of the pair phase on CPUs with AVX-512 (F, VL, BW): eight listed pairs
 //! per instruction, positions and radii gathered, and the touching pairs compressed into the
 //! next lanes of the batch (`vcompress`), with no branch per pair. The scalar loop in
-//! `pair_phase` does the same pair by pair; both produce the same lanes in the same order
+//! `force::pair` does the same pair by pair; both produce the same lanes in the same order
 //! with the same arithmetic (separate multiplies and adds, never fused), so results are
 //! bitwise identical whichever runs (`tests/determinism.rs` compares them).
 
@@ -15,7 +15,7 @@ use crate::force::PhaseReport;
 use crate::vec3::V3;
 use std::arch::x86_64::*;
 
-/// One block of the pair phase (see `pair_phase::run_block_scalar`, which this mirrors).
+/// One block of the pair phase (see `force::pair::run_block_scalar`, which this mirrors).
 ///
 /// # Safety
 /// The CPU must have AVX-512 F, VL and BW, and `c.simd_ok` must hold: every partner index
@@ -195,7 +195,7 @@ pub(crate) unsafe fn load_batch(c: &Ctx, hot: &[Hot], b: &mut Batch, lanes: &Lan
     }
 }
 
-/// [`crate::pair_phase`]'s `store_hot` eight lanes at a time: the lanes' new s (three
+/// [`crate::force::pair`]'s `store_hot` eight lanes at a time: the lanes' new s (three
 /// vectors) and impulse (the old one, read by [`load_batch`], plus fnorm dt) transposed
 /// into eight `Hot` rows of four f64, each stored to its slot with one store. Same
 /// operations per lane.
@@ -251,7 +251,7 @@ pub(crate) unsafe fn store_hot(hot: &mut [Hot], b: &Batch, lanes: &Lanes, dt: f6
     }
 }
 
-/// [`crate::pair_phase`]'s `add_rows` eight lanes at a time: the lanes' forces and n x F_t
+/// [`crate::force::pair`]'s `add_rows` eight lanes at a time: the lanes' forces and n x F_t
 /// (six vectors of eight) transposed into eight rows of the [`Acc`] layout, each added to
 /// its first grain's row with one vector addition, and its reaction to its second grain's
 /// row with one addition and one masked subtraction (the force lanes: a - f, as the scalar
@@ -339,7 +339,7 @@ mod tests {
 
     #[test]
     fn transpose8_is_a_transpose() {
-        if !is_x86_feature_detected!("avx512f") {
+        if !crate::cpu::CpuPath::Avx512.supported() {
             return;
         }
         let mut m = [[0.0f64; 8]; 8];

@@ -20,6 +20,7 @@
 
 pub(crate) use crate::contact::memory::{Hot, PairMem};
 use crate::contact::LawParams;
+use crate::cpu::Kernels;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod avx2;
 #[cfg(target_arch = "x86_64")]
@@ -42,7 +43,13 @@ pub(crate) struct Acc(pub [f64; 8]);
 /// m g, its torque -R times its row's sum of n x F_t. Returns whether every result is finite
 /// (a non-finite value stays so through the additions after, so the caller then need test
 /// only the grains it adds to). With AVX2, see `avx2::add_gravity`.
-pub(crate) fn add_gravity(rows: &[Acc], f: &mut [V3], t: &mut [V3], grains: BlockGrains) -> bool {
+pub(crate) fn add_gravity(
+    k: Kernels,
+    rows: &[Acc],
+    f: &mut [V3],
+    t: &mut [V3],
+    grains: BlockGrains,
+) -> bool {
     #[inline(always)]
     fn pass(rows: &[Acc], f: &mut [V3], t: &mut [V3], (mass, radius, g): BlockGrains) -> bool {
         let mut ok = true;
@@ -56,8 +63,8 @@ pub(crate) fn add_gravity(rows: &[Acc], f: &mut [V3], t: &mut [V3], grains: Bloc
         ok
     }
     #[cfg(target_arch = "x86_64")]
-    if crate::cpu::avx2_usable() {
-        // SAFETY: the CPU has AVX2 (checked on this line).
+    if k.avx2() {
+        // SAFETY: the CPU has AVX2 (`Kernels` says so only then).
         return unsafe { avx2::add_gravity(rows, f, t, grains) };
     }
     pass(rows, f, t, grains)
@@ -221,6 +228,8 @@ pub(crate) struct Ctx<'a> {
     /// every grain array holds n grains, and 3 n + 2 fits an i32: the vector path may then gather without bounds
     /// checks (set by the caller, which checks it once per neighbor build).
     pub simd_ok: bool,
+    /// The CPU path the phase runs (see `cpu`).
+    pub kernels: Kernels,
 }
 
 /// The parts of the state one block writes: its own slices.
@@ -286,15 +295,16 @@ pub(crate) fn run_block(c: &Ctx, o: &mut BlockOut, sc: &mut Scratch) -> (PhaseRe
     o.spill_began.fill(0);
     o.began.fill(false);
     #[cfg(target_arch = "x86_64")]
-    if c.simd_ok && crate::cpu::avx512_preferred() {
+    if c.simd_ok && c.kernels.avx512() {
         // SAFETY: `simd_ok` says that every partner index of the list is below the grain
         // count, that the grain arrays hold that many grains, and that 3 n fits an i32 (see
-        // `Ctx::simd_ok`); the CPU has the features (checked on this line).
+        // `Ctx::simd_ok`); the CPU has the features (`c.kernels`, tested on this line, is made only for a path
+        // the CPU runs).
         return unsafe { avx512::run_block(c, o, sc) };
     }
     #[cfg(target_arch = "x86_64")]
-    if c.simd_ok && crate::cpu::avx2_preferred() {
-        // SAFETY: as above (`simd_ok`); the CPU has AVX2 (checked on this line).
+    if c.simd_ok && c.kernels.avx2_only() {
+        // SAFETY: as above (`simd_ok`); the CPU has AVX2 (`c.kernels`, as above).
         return unsafe { avx2::run_block(c, o, sc) };
     }
     run_block_scalar(c, o, sc)
@@ -444,7 +454,7 @@ pub(crate) fn apply(
 ) {
     // The rest of each touching contact's input.
     #[cfg(target_arch = "x86_64")]
-    if c.simd_ok && crate::cpu::avx512_preferred() {
+    if c.simd_ok && c.kernels.avx512() {
         // SAFETY: `simd_ok` (see `Ctx`) bounds the lanes' grain indices, which come from
         // the list, and their slots are the block's own (below `o.hot.len()`); the CPU has
         // the features (checked on this line).
@@ -452,8 +462,8 @@ pub(crate) fn apply(
         return evaluate_and_apply(c, o, b, lanes, rep, kept);
     }
     #[cfg(target_arch = "x86_64")]
-    if c.simd_ok && crate::cpu::avx2_preferred() {
-        // SAFETY: as above; the CPU has AVX2 (checked on this line).
+    if c.simd_ok && c.kernels.avx2_only() {
+        // SAFETY: as above; the CPU has AVX2 (`c.kernels`, as above).
         unsafe { avx2::load_batch(c, o.hot, b, lanes) };
         return evaluate_and_apply(c, o, b, lanes, rep, kept);
     }
@@ -500,6 +510,7 @@ fn evaluate_and_apply(
         c.update,
         c.uniform,
         c.max_overlap * 2.0,
+        c.kernels,
     );
     store_hot(c, o.hot, b, lanes);
     let (g0, g1) = (o.g0, o.g1);
@@ -544,16 +555,17 @@ fn evaluate_and_apply(
         }
     }
     #[cfg(target_arch = "x86_64")]
-    if c.simd_ok && crate::cpu::avx512_preferred() {
-        // SAFETY: the CPU has the features (checked on this line); the function indexes
+    if c.simd_ok && c.kernels.avx512() {
+        // SAFETY: the CPU has the features (`c.kernels`, tested on this line, is made only for a path
+        // the CPU runs); the function indexes
         // the block's rows with bounds checks.
         unsafe { avx512::add_rows(o, b, lanes) };
         b.n = 0;
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if c.simd_ok && crate::cpu::avx2_preferred() {
-        // SAFETY: the CPU has AVX2 (checked on this line); bounds-checked rows, as above.
+    if c.simd_ok && c.kernels.avx2_only() {
+        // SAFETY: the CPU has AVX2 (`c.kernels`, as above); bounds-checked rows, as above.
         unsafe { avx2::add_rows(o, b, lanes) };
         b.n = 0;
         return;
@@ -565,15 +577,16 @@ fn evaluate_and_apply(
 /// Write each lane's new tangential history back to its slot, and add its normal impulse.
 fn store_hot(c: &Ctx, hot: &mut [Hot], b: &Batch, lanes: &Lanes) {
     #[cfg(target_arch = "x86_64")]
-    if c.simd_ok && crate::cpu::avx512_preferred() {
-        // SAFETY: the CPU has the features (checked on this line). Under the same test,
+    if c.simd_ok && c.kernels.avx512() {
+        // SAFETY: the CPU has the features (`c.kernels`, tested on this line, is made only for a path
+        // the CPU runs). Under the same test,
         // `apply` loaded the batch with `avx512::load_batch`, which read the impulses
         // this writes back; the stores are bounds-checked.
         unsafe { avx512::store_hot(hot, b, lanes, c.dt, c.update) };
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if c.simd_ok && crate::cpu::avx2_preferred() {
+    if c.simd_ok && c.kernels.avx2_only() {
         // SAFETY: as above, for AVX2 and `avx2::load_batch`.
         unsafe { avx2::store_hot(hot, b, lanes, c.dt, c.update) };
         return;
@@ -734,7 +747,7 @@ mod gravity_tests {
     /// non-finite rows.
     #[test]
     fn vector_gravity_is_the_plain_pass() {
-        if !crate::cpu::avx2_usable() {
+        if !crate::cpu::CpuPath::Avx2.supported() {
             return;
         }
         let mut g = crate::test_rng::Lcg(11);

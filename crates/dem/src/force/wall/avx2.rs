@@ -1,12 +1,12 @@
-//! The wall phase of a block on CPUs with AVX2 but not AVX-512: [`crate::wall_phase`]'s
+//! The wall phase of a block on CPUs with AVX2 but not AVX-512: [`crate::force::wall`]'s
 //! chunked path with the per-candidate work of the common case done four candidates at a
-//! time, as [`crate::wall_simd`] does it eight at a time, but without gathers (slow on the
+//! time, as [`crate::force::wall::avx512`] does it eight at a time, but without gathers (slow on the
 //! AMD cores this path is for):
 //! - the geometry's lanes are filled candidate by candidate, by the chunked path's
 //!   [`fill_lanes`];
 //! - a group of four whose candidates are all on revolution facets, each either out of
 //!   reach or touching with a plain foot, has its touching ones compressed into the law's
-//!   lanes by a permutation looked up from the touch mask (`detect_avx2`'s tables), in
+//!   lanes by a permutation looked up from the touch mask (`force::pair::avx2`'s tables), in
 //!   candidate order; any other group takes the chunked path's per-candidate choice;
 //! - the law's velocity, spin and history lanes are read as grain rows and transposed
 //!   when the lanes are evaluated, and the checks of a contact are made only for the lanes
@@ -15,7 +15,7 @@
 //!
 //! Every value is the chunked path's, by the same operations, and every report is made in
 //! the same order (candidate order), so the results are bitwise those of
-//! [`crate::force::wall::wall_contacts_scalar`] (`wall_phase`'s tests compare the paths).
+//! [`crate::force::wall::wall_contacts_scalar`] (`force::wall`'s tests compare the paths).
 
 use crate::contact::batch::{Batch, BATCH};
 use crate::contact::{ContactHist, ContactOut};
@@ -33,11 +33,11 @@ use std::arch::x86_64::*;
 const W: usize = 4;
 
 /// Whether [`wall_contacts`] may run for this block: the CPU has AVX2 (and no AVX-512, for
-/// `wall_simd`), every wall shares one mu and curvature convention (`table.shared`), and
+/// `force::wall::avx512`), every wall shares one mu and curvature convention (`table.shared`), and
 /// the grain arrays are as long as the positions (the rows read below are those of grains
 /// whose position was read, bounds-checked).
 pub(crate) fn usable(c: &Ctx, table: &FacetTable, cand: &[WallCand], hist: &[ContactHist]) -> bool {
-    crate::cpu::avx2_preferred()
+    c.kernels.avx2_only()
         && table.shared.is_some()
         && cand.len() == hist.len()
         && c.v.len() == c.x.len()
@@ -82,9 +82,9 @@ pub(crate) unsafe fn wall_contacts(
         // (One convention: `table.shared`.)
         fill_lanes(c, table, &cand[c0..c1], g, &mut rev);
         match curv {
-            1 => geometry::<1>(g, m),
-            2 => geometry::<2>(g, m),
-            _ => geometry::<0>(g, m),
+            1 => geometry::<1>(c.kernels, g, m),
+            2 => geometry::<2>(c.kernels, g, m),
+            _ => geometry::<0>(c.kernels, g, m),
         }
         for k in (0..m).step_by(W) {
             let cnt = (m - k).min(W);
@@ -209,7 +209,7 @@ unsafe fn flush(
         k += W;
     }
     b.n = n;
-    b.evaluate_given(c.law, mu, dt, update);
+    b.evaluate_given(c.law, mu, dt, update, c.kernels);
     // The lanes whose checks can note something (as `check_wall_contact` decides them:
     // an impact to check, a centre beyond the wall, an overlap over the limit).
     let mut flagged = 0u64;

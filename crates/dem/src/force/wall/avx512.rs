@@ -1,4 +1,4 @@
-//! The wall phase of a block on CPUs with AVX-512 (F, VL, BW): [`crate::wall_phase`]'s
+//! The wall phase of a block on CPUs with AVX-512 (F, VL, BW): [`crate::force::wall`]'s
 //! chunked path with its per-candidate scalar work moved into vector lanes.
 //!
 //! The chunked path computes the geometry in vector lanes but fills those lanes, picks each
@@ -7,9 +7,9 @@
 //! law together. Here, eight candidates at a time:
 //! - their grains' positions and their facets' constants are gathered into the geometry's
 //!   lanes (the facet table is a few entries, in cache);
-//! - the geometry is [`wall_phase::geometry`], unchanged;
+//! - the geometry is [`force::wall::geometry`], unchanged;
 //! - a group whose candidates are all on revolution facets, each either out of reach or
-//!   touching with a plain foot (see [`wall_phase::geometry`]), has its touching ones
+//!   touching with a plain foot (see [`force::wall::geometry`]), has its touching ones
 //!   compressed into the law's lanes (`vcompress`), in candidate order; any other group
 //!   takes the chunked path's per-candidate choice, candidate by candidate, into the same
 //!   lanes;
@@ -20,7 +20,7 @@
 //!
 //! Every value is the chunked path's, by the same operations, and every report is made in
 //! the same order (candidate order), so the results are bitwise those of
-//! [`wall_phase::wall_contacts_scalar`] (`wall_phase`'s tests compare the three paths).
+//! [`force::wall::wall_contacts_scalar`] (`force::wall`'s tests compare the three paths).
 
 use crate::contact::batch::{Batch, BATCH};
 use crate::contact::{ContactHist, ContactOut};
@@ -38,7 +38,7 @@ use std::arch::x86_64::*;
 /// curvature convention (`table.shared`), and the candidates' indices fit the gathers'
 /// 32-bit offsets.
 pub(crate) fn usable(c: &Ctx, table: &FacetTable, cand: &[WallCand], hist: &[ContactHist]) -> bool {
-    crate::cpu::avx512_preferred()
+    c.kernels.avx512()
         && c.simd_ok
         && table.shared.is_some()
         && cand.len() == hist.len()
@@ -161,9 +161,9 @@ pub(crate) unsafe fn wall_contacts(
             rev[q] = bit(1) & valid;
         }
         match curv {
-            1 => geometry::<1>(g, m),
-            2 => geometry::<2>(g, m),
-            _ => geometry::<0>(g, m),
+            1 => geometry::<1>(c.kernels, g, m),
+            2 => geometry::<2>(c.kernels, g, m),
+            _ => geometry::<0>(c.kernels, g, m),
         }
         for (q, k) in (0..m).step_by(8).enumerate() {
             let valid = lanes_below(m - k);
@@ -284,7 +284,7 @@ unsafe fn flush(
         k += 8;
     }
     b.n = n;
-    b.evaluate_given(c.law, mu, dt, update);
+    b.evaluate_given(c.law, mu, dt, update, c.kernels);
     // The lanes whose checks can note something (as `check_wall_contact` decides them:
     // an impact to check, a centre beyond the wall, an overlap over the limit).
     let mut flagged = 0u64;

@@ -2,6 +2,7 @@
 //! and the distance, contact vector and effective radius of a chunk of candidates.
 
 use crate::contact::batch::BATCH;
+use crate::cpu::Kernels;
 use crate::walls::{
     contact_vector, facet_reff, seg_foot, segment_cosphi, segment_len, Curvature, Wall, WallShape,
 };
@@ -31,7 +32,7 @@ pub(crate) struct FacetTable {
     first: Vec<usize>,
     facets: Vec<Facet>,
     /// The same constants as arrays by global facet index (`first[slot] + facet`), for the
-    /// AVX-512 path's gathers (see `wall_simd`).
+    /// AVX-512 path's gathers (see `force::wall::avx512`).
     pub(crate) soa: FacetSoa,
     /// `Some((mu, curvature code))` when every wall has the same friction coefficient and
     /// every revolution wall the same curvature convention (0 flat, 1 Hertz, 2 LAMMPS'):
@@ -243,16 +244,18 @@ fn geometry_avx2<const CURV: u8>(g: &mut WallLanes, m: usize) {
     geometry_lanes::<CURV>(g, m);
 }
 
-pub(crate) fn geometry<const CURV: u8>(g: &mut WallLanes, m: usize) {
+/// [`geometry_lanes`] compiled for the widest vector unit of the CPU path `k`.
+pub(crate) fn geometry<const CURV: u8>(k: Kernels, g: &mut WallLanes, m: usize) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the same code compiled for AVX-512F, which the CPU has (checked above).
+        if k.avx512() {
+            // SAFETY: the same code compiled for AVX-512F, which the CPU has (`k` is made
+            // only for a path the CPU runs).
             unsafe { geometry_avx512::<CURV>(g, m) };
             return;
         }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: as above, for AVX2 (checked above).
+        if k.avx2() {
+            // SAFETY: as above, for AVX2.
             unsafe { geometry_avx2::<CURV>(g, m) };
             return;
         }

@@ -2,8 +2,8 @@
 //!
 //! Three paths with bitwise the same results:
 //! - [`wall_contacts_scalar`]: [`Wall::hit`] and [`hertz_history`] per candidate (the
-//!   reference, and the path of `Simulation::set_vector_overlap(false)`);
-//! - `wall_simd::wall_contacts` (CPUs with AVX-512, walls sharing one mu and curvature
+//!   reference, and the path of `Tuning::vector_overlap` off);
+//! - `wall::avx512::wall_contacts` (CPUs with AVX-512, walls sharing one mu and curvature
 //!   convention): the chunked path below with its per-candidate work in vector lanes too;
 //! - [`wall_contacts_chunked`]: the candidates in chunks of [`BATCH`]. The geometry of a candidate on
 //!   a revolution wall (distance to its profile segment, the contact vector, R_eff) is
@@ -229,7 +229,7 @@ pub(crate) fn place_candidate(
     }
 }
 
-/// The block's wall contacts: by [`crate::wall_simd`] where it can run, else in chunks.
+/// The block's wall contacts: by [`crate::force::wall::avx512`] where it can run, else in chunks.
 pub(crate) fn wall_contacts(
     c: &Ctx,
     walls: &[(u64, Wall)],
@@ -242,7 +242,7 @@ pub(crate) fn wall_contacts(
     #[cfg(target_arch = "x86_64")]
     if out.len() == cand.len() && crate::force::wall::avx512::usable(c, table, cand, hist) {
         // SAFETY: `usable` holds and `out` has an entry per candidate (both checked on
-        // this line), which is what `wall_simd::wall_contacts` requires.
+        // this line), which is what `wall::avx512::wall_contacts` requires.
         return unsafe {
             crate::force::wall::avx512::wall_contacts(c, walls, table, cand, hist, out, sc)
         };
@@ -250,7 +250,7 @@ pub(crate) fn wall_contacts(
     #[cfg(target_arch = "x86_64")]
     if out.len() == cand.len() && crate::force::wall::avx2::usable(c, table, cand, hist) {
         // SAFETY: `usable` holds (so the CPU has AVX2) and `out` has an entry per
-        // candidate (both checked on this line), which is what `wall_avx2::wall_contacts`
+        // candidate (both checked on this line), which is what `wall::avx2::wall_contacts`
         // requires.
         return unsafe {
             crate::force::wall::avx2::wall_contacts(c, walls, table, cand, hist, out, sc)
@@ -333,7 +333,7 @@ pub(crate) fn wall_contacts_chunked(
                  out: &mut [ContactOut],
                  rep: &mut PhaseReport| {
         b.n = n;
-        b.evaluate_given(law, mu, dt, update);
+        b.evaluate_given(law, mu, dt, update, c.kernels);
         for q in 0..n.min(BATCH) {
             store_lane(c, (walls, cand), (b, g), q, (hist, out), rep, true);
         }
@@ -345,9 +345,9 @@ pub(crate) fn wall_contacts_chunked(
         let m = c1 - c0;
         let (curv, mixed) = fill_lanes(c, table, &cand[c0..c1], g, rev);
         match curv {
-            Some(Curvature::Hertz) => geometry::<1>(g, m),
-            Some(Curvature::Lammps) => geometry::<2>(g, m),
-            _ => geometry::<0>(g, m),
+            Some(Curvature::Hertz) => geometry::<1>(c.kernels, g, m),
+            Some(Curvature::Lammps) => geometry::<2>(c.kernels, g, m),
+            _ => geometry::<0>(c.kernels, g, m),
         }
         for (l, cd) in cand[c0..c1].iter().enumerate() {
             let ci = c0 + l;
@@ -463,6 +463,7 @@ pub(crate) fn wall_contacts_scalar(
 mod tests {
     use super::*;
     use crate::contact::LawParams;
+    use crate::cpu::{CpuPath, Kernels};
     use crate::domain::SimBox;
     use crate::neighbor::HalfList;
     use crate::parallel::shared::Shared;
@@ -559,7 +560,12 @@ mod tests {
         let list = HalfList::default();
         let sbox = SimBox::new([-20.0, -20.0, -10.0], [20.0, 20.0, 170.0], [false; 3]).unwrap();
         let law = LawParams::default();
-        for update in [true, false] {
+        // Every path the CPU has, for each of the two.
+        let paths = || CpuPath::ALL.into_iter().filter(|p| p.supported());
+        let cases = [true, false]
+            .into_iter()
+            .flat_map(|u| paths().map(move |p| (u, p)));
+        for (update, path) in cases {
             let ctx = Ctx {
                 sbox: &sbox,
                 law: &law,
@@ -579,6 +585,7 @@ mod tests {
                 keep: false,
                 max_overlap: 0.05,
                 simd_ok: true,
+                kernels: Kernels::new(path).unwrap(),
             };
             // Some candidates touching already, with history; some not.
             let mut h0 = vec![ContactHist::default(); cand.len()];
@@ -595,34 +602,15 @@ mod tests {
             let mut hb = h0.clone();
             let mut ob = vec![ContactOut::default(); cand.len()];
             let rb = wall_contacts_scalar(&ctx, walls, &cand, &mut hb, &mut ob);
-            // The dispatching path (AVX-512 or AVX2 where it can run), the chunked one, and
-            // the AVX2 one on CPUs with AVX2 (with AVX-512 too, where dispatch prefers
-            // `wall_simd`).
-            for path in 0..3 {
+            // The dispatching path (the vector one of `ctx.kernels` where it can run), and the
+            // chunked one.
+            for path in 0..2 {
                 let mut ha = h0.clone();
                 let mut oa = vec![ContactOut::default(); cand.len()];
-                let ra = match path {
-                    0 => wall_contacts(&ctx, walls, &table, &cand, &mut ha, &mut oa, &mut sc),
-                    1 => {
-                        wall_contacts_chunked(&ctx, walls, &table, &cand, &mut ha, &mut oa, &mut sc)
-                    }
-                    _ => {
-                        #[cfg(target_arch = "x86_64")]
-                        if crate::cpu::avx2_usable() && table.shared.is_some() {
-                            // SAFETY: the CPU has AVX2 and the walls share mu and curvature
-                            // (checked on the line above); the grain arrays, `hist` and
-                            // `out` are as long as `wall_avx2::usable` asks.
-                            unsafe {
-                                crate::force::wall::avx2::wall_contacts(
-                                    &ctx, walls, &table, &cand, &mut ha, &mut oa, &mut sc,
-                                )
-                            }
-                        } else {
-                            continue;
-                        }
-                        #[cfg(not(target_arch = "x86_64"))]
-                        continue;
-                    }
+                let ra = if path == 0 {
+                    wall_contacts(&ctx, walls, &table, &cand, &mut ha, &mut oa, &mut sc)
+                } else {
+                    wall_contacts_chunked(&ctx, walls, &table, &cand, &mut ha, &mut oa, &mut sc)
                 };
                 same(&cand, (&ha, &hb), (&oa, &ob), (&ra, &rb));
             }
