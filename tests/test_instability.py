@@ -145,11 +145,6 @@ def test_api_grain_beyond_a_wall() -> None:
     assert gid in (7, 9) and what == f"its centre is beyond wall {wall} (facet 0)"
 
 
-@pytest.mark.xfail(
-    reason="engine: after UnstableError the Simulation is left mid-step (positions drifted, velocities"
-    " half-kicked, step not advanced), so snapshot() then is not the last good state",
-    strict=False,
-)
 def test_api_state_after_the_error_is_the_last_good_step() -> None:
     sim = pair(0.02, 30.0, max_overlap=0.05)
     sim.run(1)

@@ -177,7 +177,8 @@ class Simulation:
     @property
     def timings(self) -> dict[str, Any]:
         """Seconds per part of the step since construction (integrate, neighbor, pairs,
-        gather, walls, force_idle: idle thread-seconds in the force phase), the counts
+        gather, walls, force_idle: idle thread-seconds in the force phase, keep_start: keeping
+        each run's starting state to go back to after a failed step), the counts
         steps, builds, candidate_builds, the CPU path running (cpu_path: "avx512", "avx2"
         or "scalar") and the trial's quickest force phase per path tried (cpu_trial, a dict
         of seconds; empty until the trial of the first steps ends)."""

@@ -179,6 +179,11 @@ fn main() {
         .map(|(p, s)| format!("{} {:.3} ms", p.name(), 1e3 * s))
         .collect();
     println!(
+        "keeping each run's start (to go back to after a failed step): {:.3} ms a run of {} steps",
+        1e3 * t.keep_start / chunks.len() as f64,
+        chunk
+    );
+    println!(
         "cpu path {} (trial, quickest force phase: {})",
         t.cpu_path.name(),
         if trial.is_empty() {

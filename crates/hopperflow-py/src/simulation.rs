@@ -384,6 +384,7 @@ impl PySimulation {
             ("gather", t.gather),
             ("walls", t.walls),
             ("force_idle", t.force_idle),
+            ("keep_start", t.keep_start),
         ] {
             d.set_item(k, v)?;
         }

@@ -84,6 +84,8 @@ pub struct Timings {
     /// the trial, in seconds; NaN for a path not tried (not on this CPU, excluded by an
     /// override variable or by [`Tuning::cpu_path`]) and before the trial ends.
     pub cpu_trial: [f64; 3],
+    /// Keeping each run's starting state, to go back to after a failed step.
+    pub keep_start: f64,
 }
 
 /// Default of [`Tuning::min_grains_per_thread`].

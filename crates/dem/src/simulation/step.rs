@@ -1,5 +1,3 @@
-            // A failed step returns before its closing kick: the state on error is
-            // mid-step (as documented), some blocks' grains drifted a step further.
 //! The plan of one step: drift, rebuild (and exchange), forces, kick.
 
 use super::*;
@@ -14,7 +12,8 @@ struct Moved {
 }
 
 impl Simulation {
-    /// Advance `nsteps` timesteps.
+    /// Advance `nsteps` timesteps. If a step fails (an error, usually `DemError::Unstable`),
+    /// the simulation is left at its last good step and the error returned.
     pub fn run(&mut self, nsteps: u64) -> Result<()> {
         // Small systems run on one thread: below a few thousand grains per thread the
         // fork-join overhead of each parallel phase outweighs the work. Results are the same
@@ -25,13 +24,36 @@ impl Simulation {
             } else {
                 std::sync::Arc::clone(&self.pool)
             };
+        // A step that fails leaves the state mid-step (drifted, half kicked, some blocks a
+        // step further): the run's start is kept, to go back to and replay the good steps.
+        let t0 = Instant::now();
+        let start = (nsteps > 0).then(|| (self.snapshot(), self.ended.len(), self.intervals.len()));
+        self.timings.keep_start += t0.elapsed().as_secs_f64();
+        let mut done = 0;
         // The pool's other threads wait for each step's parallel sections spinning (see
         // `team::with_crew`).
-        pool.install(|| crate::parallel::team::with_crew(|| self.run_steps(nsteps)))
+        let steps = |s: &mut Self, n: u64, done: &mut u64| {
+            pool.install(|| crate::parallel::team::with_crew(|| s.run_steps(n, done)))
+        };
+        let Err(e) = steps(self, nsteps, &mut done) else {
+            return Ok(());
+        };
+        if let Some((snap, ended, intervals)) = start {
+            // Back to the last good step: the run's start, and its good steps again (bitwise
+            // the same: a restored run continues exactly, and steps do not depend on how a
+            // run splits them).
+            self.restore(snap)?;
+            self.ended.truncate(ended);
+            self.intervals.truncate(intervals);
+            if done > 0 {
+                steps(self, done, &mut 0)?;
+            }
+        }
+        Err(e)
     }
 
-    /// `run`'s steps, on the pool's threads.
-    fn run_steps(&mut self, nsteps: u64) -> Result<()> {
+    /// `run`'s steps, on the pool's threads; `done` counts those completed.
+    fn run_steps(&mut self, nsteps: u64, done: &mut u64) -> Result<()> {
         if self.needs_setup {
             self.setup()?;
         }
@@ -43,6 +65,7 @@ impl Simulation {
                 self.set_kernels(trial.next());
             }
             drifted = self.step_once(last, k > 0, !last, drifted)?;
+            *done += 1;
         }
         Ok(())
     }
