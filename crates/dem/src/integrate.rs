@@ -149,9 +149,8 @@ pub(crate) fn drift_constants<'a>(
 /// `simulation::forces::combine_block`).
 ///
 /// The slices are separate arguments on purpose, here and in the kick: bundled into one
-/// struct they measured about 5 % slower for the pass (0.238 against 0.226 ms per step on the
-/// 40000-grain hopper), likely because the compiler then no longer knows that they do not
-/// alias (it knows it for reference arguments, not for references held in a struct).
+/// struct the pass is slower, as the compiler then no longer knows that they do not alias
+/// (it knows it for reference arguments, not for references held in a struct).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn drift_dispatch(
     k: Drift,

@@ -293,7 +293,7 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
     // First the square roots and divisions of every lane, in a loop of their own: they are
     // each lane's longest chain (|r|, then 1 / |r|, then sqrt(delta R_eff)), and in the
     // one loop of the law a lane's chain outlasted what the core could overlap of the next
-    // lanes (AVX2, on an AMD Zen 2 core: 3 % of the law in the bench of one batch). The
+    // lanes. The
     // values wait in the lanes of `r`, `rinv` and `fssq` (which the tangential loop
     // overwrites with |F_t|^2 once it has read them), R_eff and m_eff in `reff` and `meff`
     // (computed per lane: written anyway).

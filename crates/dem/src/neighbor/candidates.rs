@@ -20,11 +20,9 @@ use rayon::prelude::*;
 use std::mem::MaybeUninit;
 
 /// The margin of the candidates as a fraction of the Verlet skin: thinner means fewer
-/// candidates but more frequent rebuilds (each a pass over the Verlet list). On the shared
-/// 40000-grain hopper (AMD Zen 2, 2000-step runs of both margins at once, one per core), a
-/// 1-thread step took 2.5 % less at 0.15 than at 0.25 (47 against 31 rebuilds in 3000
-/// steps), as at 0.1 and 0.05, and about the same on 2 threads; 0.25 had been the fastest
-/// on an Intel machine with earlier code. Results do not depend on it.
+/// candidates but more frequent rebuilds (each a pass over the Verlet list); 0.15 was the
+/// fastest of 0.05-0.25 on the benchmark's hopper (`bench/results/`). Results do not depend
+/// on it.
 pub const MARGIN_OF_SKIN: f64 = 0.15;
 
 /// One grain in this many, the fastest at a build, is exempt from the speed limit that

@@ -21,13 +21,12 @@
 //! neighbouring blocks, and about half the blocks were combined by the other thread, far
 //! from the cache that held their grains: the drift took 1.7 times its one-thread time. In
 //! runs, a thread's blocks follow each other, and only the first of a run and the stolen
-//! ones are combined elsewhere (0.11 -> 0.06 ms a step for the drift on 2 threads, the
-//! step 1.24 -> 1.15 ms).
+//! ones are combined elsewhere.
 //!
 //! Why not a plain `par_iter`: rayon's split of an indexed iterator gave each thread a fixed
 //! half of the items, whose costs differ (the pair blocks by up to a block's time), and a
-//! thread that waited for the other at the join went to sleep within some 20 us; waking it
-//! took 45-80 us on this project's VM (measured in traces of both phases of the step). Which
+//! thread that waited for the other at the join went to sleep within some 20 us, and waking
+//! it takes longer than a short phase. Which
 //! thread runs which item never changes results: each item writes only its own outputs.
 
 use std::cell::Cell;

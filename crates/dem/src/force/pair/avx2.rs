@@ -1,5 +1,5 @@
-//! The pair phase's vector paths on CPUs with AVX2 but not AVX-512 (AMD Zen 2 and 3, Intel
-//! before Skylake-X): the overlap test four listed pairs per instruction, the touching
+//! The pair phase's AVX2 path (`cpu::CpuPath::Avx2`, where the trial finds it the
+//! fastest, or the CPU has no AVX-512): the overlap test four listed pairs per instruction, the touching
 //! pairs compressed into the batch by a permutation looked up from the touch mask, and the
 //! batch's load, history write-back and row sums by 4 x 4 transposes of grain rows.
 //!
@@ -8,8 +8,7 @@
 //! either (`tests/determinism.rs` compares the vector and the scalar paths). A grain row
 //! (three f64) is read as two f64 and a broadcast of the third (`row3`): never past the end
 //! of an array, and where the AVX-512 path gathers each component across eight grains, a
-//! few plain loads per grain (gathers and masked loads are slow on the AMD cores this path
-//! is for).
+//! few plain loads per grain (gathers and masked loads are slow on some cores).
 
 use crate::contact::batch::{Batch, BATCH};
 use crate::domain::min_image_256;

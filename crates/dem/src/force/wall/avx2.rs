@@ -1,7 +1,7 @@
-//! The wall phase of a block on CPUs with AVX2 but not AVX-512: [`crate::force::wall`]'s
+//! The wall phase of a block on the AVX2 path: [`crate::force::wall`]'s
 //! chunked path with the per-candidate work of the common case done four candidates at a
-//! time, as [`crate::force::wall::avx512`] does it eight at a time, but without gathers (slow on the
-//! AMD cores this path is for):
+//! time, as [`crate::force::wall::avx512`] does it eight at a time, but without gathers (slow on
+//! some cores):
 //! - the geometry's lanes are filled candidate by candidate, by the chunked path's
 //!   [`fill_lanes`];
 //! - a group of four whose candidates are all on revolution facets, each either out of
