@@ -482,7 +482,7 @@ def test_unstable_error_passes_the_engine_message() -> None:
 
 def test_timings_break_the_runs_down_by_phase() -> None:
     sim, _ = make_pile(80, threads=2)
-    sim.set_min_grains_per_thread(0)
+    sim.set_tuning(min_grains_per_thread=0)
     t0 = time.perf_counter()
     sim.run(50)
     sim.run(30)
@@ -495,6 +495,24 @@ def test_timings_break_the_runs_down_by_phase() -> None:
     assert 0.0 < sum(t[k] for k in phases) <= wall
     # Idle thread-seconds of 2 threads cannot exceed the force phase's thread-seconds.
     assert t["force_idle"] <= 2.0 * (t["pairs"] + t["gather"] + t["walls"]) + 1e-9
+
+
+def test_the_cpu_path_is_timed_or_chosen_and_never_changes_results() -> None:
+    runs = []
+    for path in [None, "scalar"]:
+        sim, _ = make_pile(80, threads=1)
+        if path is not None:
+            sim.set_tuning(cpu_path=path)
+        sim.run(300)
+        t = sim.timings
+        assert t["cpu_path"] in ("avx512", "avx2", "scalar")
+        assert set(t["cpu_trial"]) <= {"avx512", "avx2", "scalar"}
+        if path is not None:
+            assert t["cpu_path"] == path and sim.tuning["cpu_path"] == path
+        runs.append(all_state(sim))
+    assert_bitwise(runs[0], runs[1])
+    with pytest.raises(hf.ConfigError, match="cpu_path"):
+        sim.set_tuning(cpu_path="neon")
 
 
 def test_ctrl_c_interrupts_a_long_run() -> None:
@@ -519,8 +537,7 @@ def test_results_do_not_depend_on_threads_and_sorting_is_deterministic() -> None
     runs = []
     for threads, sort in [(1, True), (2, True), (1, False), (2, False)]:
         sim, _ = make_pile(80, threads=threads)
-        sim.set_sort_grains(sort)
-        sim.set_min_grains_per_thread(0)  # use both threads even for 80 grains
+        sim.set_tuning(sort_grains=sort, min_grains_per_thread=0)  # both threads even for 80 grains
         sim.run(3000)
         runs.append(all_state(sim))
     assert_bitwise(runs[0], runs[1])

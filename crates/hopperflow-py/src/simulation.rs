@@ -8,7 +8,7 @@ use crate::arrays::{self, out_1d, out_i32x3s, out_vec3s, Rows};
 use crate::errors::{config_error, IntoPy};
 use crate::{contacts, snapshot, walls};
 use dem::vec3::V3;
-use dem::{LawParams, Particles, Settings, SimBox, Wall};
+use dem::{CpuPath, LawParams, Particles, Settings, SimBox, Wall};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -384,6 +384,7 @@ impl PySimulation {
             ("gather", t.gather),
             ("walls", t.walls),
             ("force_idle", t.force_idle),
+            ("keep_start", t.keep_start),
         ] {
             d.set_item(k, v)?;
         }
@@ -394,6 +395,16 @@ impl PySimulation {
         ] {
             d.set_item(k, v)?;
         }
+        // The CPU path running, and the trial's quickest force phase per path (seconds;
+        // paths not tried, or before the trial ends, left out).
+        d.set_item("cpu_path", t.cpu_path.name())?;
+        let trial = PyDict::new(py);
+        for (p, s) in CpuPath::ALL.iter().zip(t.cpu_trial) {
+            if !s.is_nan() {
+                trial.set_item(p.name(), s)?;
+            }
+        }
+        d.set_item("cpu_trial", trial)?;
         Ok(d)
     }
 
@@ -544,10 +555,64 @@ impl PySimulation {
         self.inner.elastic_energy()
     }
 
-    /// Whether grains are re-ordered in memory by cell at each neighbor build (default on).
-    /// Results are deterministic either way, but differ in the last bits between the two.
-    fn set_sort_grains(&mut self, on: bool) {
-        self.inner.set_sort_grains(on);
+    /// The knobs for tests and tuning (results do not depend on them; see `set_tuning`), as
+    /// a dict.
+    #[getter]
+    fn tuning<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let t = self.inner.tuning();
+        let d = PyDict::new(py);
+        d.set_item("vector_overlap", t.vector_overlap)?;
+        d.set_item("candidate_margin", t.candidate_margin)?;
+        d.set_item("block_grains", t.block_grains)?;
+        d.set_item("fused_combine", t.fused_combine)?;
+        d.set_item("sort_grains", t.sort_grains)?;
+        d.set_item("min_grains_per_thread", t.min_grains_per_thread)?;
+        d.set_item("cpu_path", t.cpu_path.map(CpuPath::name))?;
+        Ok(d)
+    }
+
+    /// Change knobs for tests and tuning; those not given keep their values.
+    /// `sort_grains`: re-order grains by cell at each neighbor build (default on; results
+    /// differ in the last bits between the two); `min_grains_per_thread`: below this many
+    /// grains per thread `run` uses one thread (default 4000; 0: always all); the others as
+    /// in the engine's `Tuning` (none changes results beyond the last bits); `cpu_path`:
+    /// "avx512", "avx2" or "scalar" runs that path, "auto" times them again (the
+    /// default: the fastest of the first steps is kept; results are bitwise the same).
+    #[pyo3(signature = (*, vector_overlap = None, candidate_margin = None, block_grains = None,
+                        fused_combine = None, sort_grains = None, min_grains_per_thread = None,
+                        cpu_path = None))]
+    #[allow(clippy::too_many_arguments)]
+    fn set_tuning(
+        &mut self,
+        vector_overlap: Option<bool>,
+        candidate_margin: Option<f64>,
+        block_grains: Option<usize>,
+        fused_combine: Option<bool>,
+        sort_grains: Option<bool>,
+        min_grains_per_thread: Option<usize>,
+        cpu_path: Option<&str>,
+    ) -> PyResult<()> {
+        // "auto": time the candidates again; a path's name: run it.
+        let path = match cpu_path {
+            None => None,
+            Some("auto") => Some(None),
+            Some(name) => Some(Some(CpuPath::from_name(name).ok_or_else(|| {
+                config_error(format!(
+                    "cpu_path = {name:?} is invalid: must be \"auto\", \"avx512\", \"avx2\" or \"scalar\""
+                ))
+            })?)),
+        };
+        self.inner
+            .tune(|t| {
+                t.vector_overlap = vector_overlap.unwrap_or(t.vector_overlap);
+                t.candidate_margin = candidate_margin.unwrap_or(t.candidate_margin);
+                t.block_grains = block_grains.unwrap_or(t.block_grains);
+                t.fused_combine = fused_combine.unwrap_or(t.fused_combine);
+                t.sort_grains = sort_grains.unwrap_or(t.sort_grains);
+                t.min_grains_per_thread = min_grains_per_thread.unwrap_or(t.min_grains_per_thread);
+                t.cpu_path = path.unwrap_or(t.cpu_path);
+            })
+            .py_err()
     }
 
     /// Count grains crossing the plane z = `z` downwards (None: off): per grain in
@@ -589,12 +654,6 @@ impl PySimulation {
         d.set_item("steps", out_1d(py, iv.iter().map(|c| c.steps).collect()))?;
         d.set_item("step", out_1d(py, iv.iter().map(|c| c.step).collect()))?;
         Ok(d)
-    }
-
-    /// Below `n` grains per thread, `run` uses a single thread (default 4000; results do
-    /// not depend on it; 0 always uses every thread).
-    fn set_min_grains_per_thread(&mut self, n: usize) {
-        self.inner.set_min_grains_per_thread(n);
     }
 
     /// Record every contact that ends (drain with `take_ended`).

@@ -1,39 +1,23 @@
-//! The pair phase's vector paths on CPUs with AVX2 but not AVX-512 (AMD Zen 2 and 3, Intel
-//! before Skylake-X): the overlap test four listed pairs per instruction, the touching
+//! The pair phase's AVX2 path (`cpu::CpuPath::Avx2`, where the trial finds it the
+//! fastest, or the CPU has no AVX-512): the overlap test four listed pairs per instruction, the touching
 //! pairs compressed into the batch by a permutation looked up from the touch mask, and the
 //! batch's load, history write-back and row sums by 4 x 4 transposes of grain rows.
 //!
-//! They mirror `detect_simd` (AVX-512) and the scalar loops of `pair_phase`, operation for
+//! They mirror `force::pair::avx512` (AVX-512) and the scalar loops of `force::pair`, operation for
 //! operation (separate multiplies and adds, never fused), so results are bitwise those of
 //! either (`tests/determinism.rs` compares the vector and the scalar paths). A grain row
 //! (three f64) is read as two f64 and a broadcast of the third (`row3`): never past the end
 //! of an array, and where the AVX-512 path gathers each component across eight grains, a
-//! few plain loads per grain (gathers and masked loads are slow on the AMD cores this path
-//! is for).
+//! few plain loads per grain (gathers and masked loads are slow on some cores).
 
-use crate::law_batch::{Batch, BATCH};
-use crate::pair_phase::{
+use crate::contact::batch::{Batch, BATCH};
+use crate::domain::min_image_256;
+use crate::force::pair::{
     apply, block_slots, group_transitions, Acc, BlockOut, Ctx, Hot, Lanes, Scratch,
 };
-use crate::simulation::PhaseReport;
+use crate::force::PhaseReport;
 use crate::vec3::V3;
 use std::arch::x86_64::*;
-
-/// Whether this CPU has AVX2 and `HOPPERFLOW_NO_SIMD` is unset: [`add_gravity`] may run
-/// (on CPUs with AVX-512 too: it needs nothing wider). Checked once, then cached.
-pub(crate) fn usable() -> bool {
-    use std::sync::OnceLock;
-    static OK: OnceLock<bool> = OnceLock::new();
-    *OK.get_or_init(|| {
-        std::env::var_os("HOPPERFLOW_NO_SIMD").is_none() && is_x86_feature_detected!("avx2")
-    })
-}
-
-/// Whether the pair phase takes these paths: [`usable`], and no AVX-512 for the paths of
-/// `detect_simd` (which are then preferred).
-pub(crate) fn available() -> bool {
-    usable() && !crate::detect_simd::available()
-}
 
 /// Lanes per vector of f64.
 const W: usize = 4;
@@ -113,20 +97,8 @@ pub(crate) unsafe fn columns3(p: *const f64, k: [usize; 4]) -> [__m256d; 3] {
     [c[0], c[1], c[2]]
 }
 
-/// The minimum image of four separations along an axis of length `l`, as `SimBox::delta`:
-/// if d > L/2 { d - L } else if d < -L/2 { d + L } else { d } (the same two operations).
-#[inline(always)]
-unsafe fn min_image(v: __m256d, l: f64) -> __m256d {
-    let half = 0.5 * l;
-    let lv = _mm256_set1_pd(l);
-    let gt = _mm256_cmp_pd::<_CMP_GT_OQ>(v, _mm256_set1_pd(half));
-    let lt = _mm256_cmp_pd::<_CMP_LT_OQ>(v, _mm256_set1_pd(-half));
-    let v1 = _mm256_blendv_pd(v, _mm256_add_pd(v, lv), lt);
-    _mm256_blendv_pd(v1, _mm256_sub_pd(v, lv), gt)
-}
-
-/// One block of the pair phase (as `pair_phase::run_block_scalar` and
-/// `detect_simd::run_block`).
+/// One block of the pair phase (as `force::pair::run_block_scalar` and
+/// `pair::avx512::run_block`).
 ///
 /// # Safety
 /// The CPU must have AVX2, and `c.simd_ok` must hold: every partner index in `c.list` is
@@ -195,7 +167,11 @@ pub(crate) unsafe fn run_block(
         let mut d = [_mm256_setzero_pd(); 3];
         for a in 0..3 {
             let v = _mm256_sub_pd(xi[a], xj[a]);
-            d[a] = if periodic[a] { min_image(v, len[a]) } else { v };
+            d[a] = if periodic[a] {
+                min_image_256(v, len[a])
+            } else {
+                v
+            };
         }
         let rsq = _mm256_add_pd(
             _mm256_add_pd(_mm256_mul_pd(d[0], d[0]), _mm256_mul_pd(d[1], d[1])),
@@ -280,7 +256,7 @@ unsafe fn lane_indices(lanes: &Lanes, k: usize, n: usize) -> ([u32; W], [u32; W]
     (ld(&lanes.i), ld(&lanes.j), ld(&lanes.slot))
 }
 
-/// Fill the kinematic lanes of a batch (as `pair_phase::load_lanes`): per contact, the
+/// Fill the kinematic lanes of a batch (as `force::pair::load_lanes`): per contact, the
 /// rows v_i - v_j and R_i w_i + R_j w_j (row-wise, the same operations per component) and
 /// the slot's history row, then each set of four rows transposed into the lanes.
 ///
@@ -346,7 +322,7 @@ pub(crate) unsafe fn load_batch(c: &Ctx, hot: &[Hot], b: &mut Batch, lanes: &Lan
     }
 }
 
-/// `pair_phase`'s `store_hot` four lanes at a time: s (three vectors) and the impulse (the
+/// `force::pair`'s `store_hot` four lanes at a time: s (three vectors) and the impulse (the
 /// old one, as [`load_batch`] left it, plus fnorm dt) transposed into four `Hot` rows, each
 /// stored to its slot with one store.
 ///
@@ -375,7 +351,7 @@ pub(crate) unsafe fn store_hot(hot: &mut [Hot], b: &Batch, lanes: &Lanes, dt: f6
     }
 }
 
-/// `pair_phase`'s `add_rows` four lanes at a time: the lanes' forces and n x F_t
+/// `force::pair`'s `add_rows` four lanes at a time: the lanes' forces and n x F_t
 /// transposed into rows of the [`Acc`] layout (force, 0, n x F_t, 0), each half added to
 /// the first grain's row with one vector addition, and the reaction to the second grain's
 /// row (a - f for the force, a + n x F_t), in lane order.
@@ -414,7 +390,7 @@ pub(crate) unsafe fn add_rows(o: &mut BlockOut, b: &Batch, lanes: &Lanes) {
     }
 }
 
-/// `pair_phase::add_gravity` grain by grain in vector registers: the row's force half plus
+/// `force::pair::add_gravity` grain by grain in vector registers: the row's force half plus
 /// m g (a multiply and an add per component, as the plain pass) and its n x F_t half times
 /// -R. Each result is stored as four f64, the fourth landing on the next grain's first
 /// (which the next grain's store then writes), the last grain's with a masked store of
@@ -432,7 +408,7 @@ pub(crate) unsafe fn add_gravity(
     rows: &[Acc],
     f: &mut [V3],
     t: &mut [V3],
-    (mass, radius, g): crate::pair_phase::BlockGrains,
+    (mass, radius, g): crate::force::pair::BlockGrains,
 ) -> bool {
     let n = rows
         .len()
@@ -468,7 +444,7 @@ mod tests {
 
     #[test]
     fn transpose4_is_a_transpose() {
-        if !is_x86_feature_detected!("avx2") {
+        if !crate::cpu::CpuPath::Avx2.supported() {
             return;
         }
         let m: [[f64; 4]; 4] =

@@ -6,7 +6,10 @@
 //! The list is built in parallel but its content and order are a function of the positions
 //! alone (each grain's partners in ascending index), so results do not depend on threads.
 
-use crate::space::SimBox;
+pub mod candidates;
+
+use crate::cpu::Kernels;
+use crate::domain::SimBox;
 use crate::vec3::{dot, V3};
 use rayon::prelude::*;
 
@@ -141,14 +144,15 @@ pub fn cell_order(b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> Vec<usize>
     perm
 }
 
-/// Build the half list of all pairs with |x_i - x_j| < R_i + R_j + skin.
+/// Build the half list of all pairs with |x_i - x_j| < R_i + R_j + skin (on the first CPU
+/// path of `cpu::candidates`).
 pub fn build_half_list(b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> HalfList {
-    build_half_list_with(b, x, radius, skin, true)
+    build_half_list_on(Kernels::preferred(), b, x, radius, skin)
 }
 
-/// [`build_half_list`], with the vector distance tests only if `vector` (and the CPU has
-/// them): the same list either way (the tests below compare them).
-fn build_half_list_with(b: &SimBox, x: &[V3], radius: &[f64], skin: f64, vector: bool) -> HalfList {
+/// [`build_half_list`] on the CPU path `k` (its vector distance tests where it has them):
+/// the same list on every path (the tests below compare them).
+pub fn build_half_list_on(k: Kernels, b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> HalfList {
     let n = x.len();
     let rmax = radius.iter().cloned().fold(0.0, f64::max);
     let grid = Grid::new(b, 2.0 * rmax + skin);
@@ -169,7 +173,7 @@ fn build_half_list_with(b: &SimBox, x: &[V3], radius: &[f64], skin: f64, vector:
         fill[c] += 1;
     }
     if cells.windows(2).all(|w| w[0] <= w[1]) {
-        return half_list_sorted(b, x, radius, skin, &grid, &cstart, vector);
+        return half_list_sorted(b, x, radius, skin, &grid, &cstart, k);
     }
     let lists: Vec<Vec<u32>> = (0..n)
         .into_par_iter()
@@ -228,17 +232,15 @@ fn half_list_sorted(
     skin: f64,
     grid: &Grid,
     cstart: &[u32],
-    vector: bool,
+    kernels: Kernels,
 ) -> HalfList {
     let nc = grid.n_cells();
     let [dx, dy, dz] = grid.dims;
     // The distance tests eight at a time where the CPU can (the same list).
     #[cfg(target_arch = "x86_64")]
-    // (`available`: the CPU's AVX-512 F, VL and BW, unless `HOPPERFLOW_NO_SIMD`; cached.)
-    let simd = vector
-        && crate::detect_simd::available()
-        && radius.len() == x.len()
-        && 3 * x.len() + 23 <= i32::MAX as usize;
+    let simd = kernels.avx512() && radius.len() == x.len() && 3 * x.len() + 23 <= i32::MAX as usize;
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = kernels;
     // (At least four cells along a periodic axis, three along any, for the inner path.)
     let inner_ok = (0..3).all(|a| grid.dims[a] >= if grid.periodic[a] { 4 } else { 3 });
     let chunks: Vec<(Vec<u32>, Vec<u32>)> = (0..nc)
@@ -392,14 +394,14 @@ unsafe fn push_close_avx512(
     let z = _mm512_setzero_pd();
     let mut j = j0;
     while j < j1 {
-        let m = crate::detect_simd::lanes_below(j1 - j);
+        let m = crate::cpu::lanes_below(j1 - j);
         let base = x.as_ptr().add(j) as *const f64;
         let mut d = [z; 3];
         for (a, da) in d.iter_mut().enumerate() {
             let xj = _mm512_mask_i32gather_pd::<8>(z, m, off, base.add(a));
             let v = _mm512_sub_pd(_mm512_set1_pd(xi[a]), xj);
             *da = if !inner && b.periodic[a] {
-                crate::detect_simd::min_image(v, b.length(a))
+                crate::domain::min_image_512(v, b.length(a))
             } else {
                 v
             };
@@ -464,8 +466,9 @@ mod tests {
         }
         let perm = cell_order(&b, &x, &r, 0.2);
         let (x, r): (Vec<V3>, Vec<f64>) = perm.iter().map(|&k| (x[k], r[k])).unzip();
-        let vector = build_half_list_with(&b, &x, &r, 0.2, true);
-        let scalar = build_half_list_with(&b, &x, &r, 0.2, false);
+        let avx512 = Kernels::new(crate::cpu::CpuPath::Avx512).unwrap_or(Kernels::scalar());
+        let vector = build_half_list_on(avx512, &b, &x, &r, 0.2);
+        let scalar = build_half_list_on(Kernels::scalar(), &b, &x, &r, 0.2);
         assert!(vector.n_pairs() > 2 * x.len(), "{} pairs", vector.n_pairs());
         assert_eq!(vector, scalar);
     }
