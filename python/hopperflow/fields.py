@@ -6,7 +6,7 @@ Each grain i (mass m_i, centre r_i, velocity v_i) and each contact c (force f_c 
 branch vector b_c: from grain j to grain i for a pair, b = r_i - r_j; from the contact point
 on the wall to the grain centre for a wall contact) is smeared with a 3-D Gaussian of width w,
 
-    psi(x) = (2 pi w^2)^(-3/2) exp(-|x|^2 / (2 w^2))     (cut off at ``cutoff`` w),
+    psi(x) = (2 pi w^2)^(-3/2) exp(-|x|^2 / (2 w^2))     (optionally cut off at ``cutoff`` w),
 
 and the fields are averaged over the azimuth theta about the hopper axis, exactly: with
 kappa = r rho_i / w^2 (rho_i the grain's distance from the axis, r the field point's),
@@ -60,7 +60,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import sparse, special
+from scipy import special
 
 from hopperflow.measure import Measurement, Window
 from hopperflow.protocol import RunState
@@ -77,6 +77,7 @@ __all__ = [
     "janssen_fit",
     "load_fields",
     "momentum_residual",
+    "recorders",
     "sums_from_checkpoint",
     "wall_contact_points",
 ]
@@ -150,6 +151,26 @@ def _gauss_legendre(q: int) -> tuple[FloatArray, FloatArray]:
     return 0.5 * (s + 1.0), 0.5 * wq
 
 
+_BESSEL_U = np.linspace(0.0, 40.0, 80001)
+"""sqrt(kappa) of the tabulated exponentially scaled Bessel functions (kappa up to 1600)."""
+_BESSEL_TABLE = np.stack([special.ive(n, _BESSEL_U**2) for n in range(3)])
+_BESSEL_INV_DU = 1.0 / (_BESSEL_U[1] - _BESSEL_U[0])
+
+
+def _bessel(n: int, kappa: FloatArray) -> FloatArray:
+    """exp(-kappa) I_n(kappa), n = 0, 1, 2: linear interpolation in sqrt(kappa) of a table
+    (relative error below 1e-8; scipy's functions are 50x slower), scipy beyond it."""
+    x = np.sqrt(kappa) * _BESSEL_INV_DU
+    i = np.minimum(x.astype(np.int64), _BESSEL_U.size - 2)
+    t = x - i
+    tab = _BESSEL_TABLE[n]
+    out: FloatArray = tab[i] * (1.0 - t) + tab[i + 1] * t
+    far = x > _BESSEL_U.size - 1
+    if far.any():
+        out[far] = special.ive(n, kappa[far])
+    return out
+
+
 def _splat(
     grid: Grid,
     width: float,
@@ -157,56 +178,43 @@ def _splat(
     xs: FloatArray,
     coef: FloatArray,
     period: float | None,
-    chunk: int = 4096,
+    chunk: int = 2048,
 ) -> FloatArray:
     """Sum over source points s of the azimuth-averaged kernel times coefficients.
 
     ``xs``: (S, 3) source points; ``coef``: (3, S, C): for output component c the source adds
-    base * (coef[0] I0e + coef[1] I1e + coef[2] I2e)(kappa) to every cell within ``cutoff``
-    widths, base = (2 pi w^2)^(-3/2) exp(-((r - rho_s)^2 + (z - z_s)^2) / 2 w^2). Returns
-    (C, nr, nz)."""
+    base * (coef[0] I0e + coef[1] I1e + coef[2] I2e)(kappa) to every cell, base = (2 pi
+    w^2)^(-3/2) exp(-((r - rho_s)^2 + (z - z_s)^2) / 2 w^2), zero beyond ``cutoff`` widths in
+    r or z (``math.inf``: the whole Gaussian). The kernel is a product of a function of r and
+    one of z, so the sum is a matrix product per Bessel factor. Returns (C, nr, nz)."""
     nr, nz = grid.shape
     ncomp = coef.shape[2]
-    out = np.zeros((nr * nz, ncomp))
-    if xs.shape[0] == 0:
-        return out.T.reshape(ncomp, nr, nz)
+    out = np.zeros((nz, nr * ncomp))
     rho = np.hypot(xs[:, 0], xs[:, 1])
     z = xs[:, 2].astype(np.float64)
     if period is not None:
         z = grid.z_lo + np.mod(z - grid.z_lo, period)
-    h, w2 = grid.h, width * width
-    m = math.ceil(cutoff * width / h)
-    off = np.arange(-m, m + 1)
+    w2 = width * width
     norm = (2.0 * math.pi * w2) ** -1.5
+    rc, zc = grid.r, grid.z
     for a in range(0, xs.shape[0], chunk):
         b = min(a + chunk, xs.shape[0])
-        ir = np.floor(rho[a:b] / h).astype(np.int64)
-        iz = np.floor((z[a:b] - grid.z_lo) / h).astype(np.int64)
-        cr = ir[:, None] + off[None, :]  # (S, 2m+1)
-        cz = iz[:, None] + off[None, :]
-        rr = (cr + 0.5) * h
-        zz = grid.z_lo + (cz + 0.5) * h
-        gr = np.exp(-((rr - rho[a:b, None]) ** 2) / (2 * w2))  # (S, R)
-        gz = np.exp(-((zz - z[a:b, None]) ** 2) / (2 * w2))  # (S, Z)
-        kappa = rr * rho[a:b, None] / w2
-        a0, a1, a2 = special.i0e(kappa), special.i1e(kappa), special.ive(2, kappa)
-        okr = (cr >= 0) & (cr < nr)
-        okz = (cz >= 0) & (cz < nz)
-        s = b - a
-        k = off.size
-        # cells (S, R, Z)
-        valid = (okr[:, :, None] & okz[:, None, :]).reshape(s, k * k)
-        cell = (np.clip(cr, 0, nr - 1)[:, :, None] * nz + np.clip(cz, 0, nz - 1)[:, None, :]).reshape(s, k * k)
-        src = np.broadcast_to(np.arange(s)[:, None], (s, k * k))
-        rows, cols = cell[valid], src[valid]
-        for j, fac in enumerate((a0, a1, a2)):
-            c = coef[j, a:b]
+        dr = rc[None, :] - rho[a:b, None]
+        dz = zc[None, :] - z[a:b, None]
+        gr = norm * np.exp(-(dr * dr) / (2 * w2))  # (S, nr)
+        gz = np.exp(-(dz * dz) / (2 * w2))  # (S, nz)
+        if math.isfinite(cutoff):
+            gr[np.abs(dr) > cutoff * width] = 0.0
+            gz[np.abs(dz) > cutoff * width] = 0.0
+        kappa = rc[None, :] * rho[a:b, None] / w2
+        for j in range(3):
+            c = coef[j, a:b]  # (S, C)
             if not np.any(c):
                 continue
-            val = (norm * (gr * fac)[:, :, None] * gz[:, None, :]).reshape(s, k * k)[valid]
-            mat = sparse.csr_matrix((val, (rows, cols)), shape=(nr * nz, s))
-            out += mat @ c
-    return out.T.reshape(ncomp, nr, nz)
+            fac = gr * _bessel(j, kappa)  # (S, nr)
+            wgt = (fac[:, :, None] * c[:, None, :]).reshape(b - a, nr * ncomp)
+            out += gz.T @ wgt  # (nz, S) @ (S, nr C): this way round BLAS is fastest
+    return np.transpose(out.reshape(nz, nr, ncomp), (2, 1, 0))
 
 
 def _basis(xs: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -247,7 +255,7 @@ class Sums:
     data: dict[str, FloatArray]
     t_first: float = math.nan
     t_last: float = math.nan
-    cutoff: float = 4.0
+    cutoff: float = math.inf
 
     def __add__(self, other: Sums) -> Sums:
         if self.grid != other.grid or self.width != other.width:
@@ -318,7 +326,7 @@ def frame_sums(
     radius: FloatArray | None = None,
     mass: FloatArray | None = None,
     period: float | None = None,
-    cutoff: float = 4.0,
+    cutoff: float = math.inf,
     time: float = math.nan,
 ) -> Sums:
     """The sums of one frame: from a ``Simulation`` (grains, and the contacts of its last force
@@ -374,7 +382,7 @@ def frame_sums(
         if xi.shape[0] == 0:
             return
         length = float(np.max(np.linalg.norm(b, axis=1)))
-        q = max(2, math.ceil(2.5 * length / width) + 1)
+        q = max(2, math.ceil(1.5 * length / width) + 1)
         s, wq = _gauss_legendre(q)
         pts = (xi[None, :, :] - s[:, None, None] * b[None, :, :]).reshape(-1, 3)
         fr = np.broadcast_to(f[None], (q, *f.shape)).reshape(-1, 3)
@@ -407,14 +415,15 @@ def frame_sums(
     return Sums(grid, float(width), 1, out, float(time), float(time), float(cutoff))
 
 
-def sums_from_checkpoint(path: str | Path, grid: Grid, width: float = 0.5, cutoff: float = 4.0) -> Sums:
+def sums_from_checkpoint(path: str | Path, grid: Grid, width: float = 0.5, cutoff: float = math.inf) -> Sums:
     """The sums of the state in a checkpoint or packing file (:mod:`hopperflow.checkpoint`):
     the simulation is restored and one force evaluation (``run(0)``) gives its contacts."""
     from hopperflow.checkpoint import load_any
     from hopperflow.protocol import HopperRun
+    from hopperflow.scenario import Scenario
 
     ck = load_any(Path(path))
-    run = HopperRun._from_checkpoint(ck, ck.scenario, write=False, outputs=False)
+    run = HopperRun._from_checkpoint(ck, Scenario.loads(ck.scenario_toml), write=False, outputs=False)
     try:
         sim = run.sim
         sim.run(0)
@@ -689,7 +698,8 @@ class FieldRecorder(Measurement):
     phase, one chunk per ``block`` tau (and at each checkpoint and the end), each the sum of its
     frames (``n_frames``, ``t_first``, ``t_last``, absolute times), so that a part of the window
     (e.g. after a jam) can be averaged alone. ``grid``: default r up to the hopper's radius plus
-    2 w, z from -2 w to the box height, spacing w / 2."""
+    2 w, z from -2 w to the box height, spacing w / 2. ``at_end_only``: one frame, at the end of
+    the flow phase (a jammed hopper is at rest then)."""
 
     def __init__(
         self,
@@ -698,8 +708,9 @@ class FieldRecorder(Measurement):
         width: float = 0.5,
         grid: Grid | None = None,
         block: float = 2.5,
-        cutoff: float = 4.0,
+        cutoff: float = math.inf,
         name: str = "fields",
+        at_end_only: bool = False,
     ) -> None:
         from hopperflow.measure import Region
 
@@ -708,6 +719,7 @@ class FieldRecorder(Measurement):
         self.grid = grid
         self.block = float(block)
         self.cutoff = float(cutoff)
+        self.at_end_only = bool(at_end_only)
         self._acc: Sums | None = None
         self._last_step = -1
         self._period: float | None = None
@@ -721,6 +733,8 @@ class FieldRecorder(Measurement):
 
     def sample(self, sim: Any, state: RunState) -> None:
         assert self.grid is not None
+        if self.at_end_only and state.event != "end":
+            return
         step = int(state.step)
         if step <= self._last_step or (self.chunks and step <= self.chunks[-1][0]):
             return
@@ -782,6 +796,19 @@ def load_fields(
         Grid.from_array(d["grid"]), float(d["width"]), int(np.sum(d["n_frames"][keep])), data,
         float(np.min(d["t_first"][keep])), float(np.max(d["t_last"][keep])), float(d["cutoff"]),
     )
+
+
+def recorders(which: Iterable[str], window: Window | None = None, interval: float = 0.5) -> list[FieldRecorder]:
+    """The field recorders named in ``which`` (the measurement names of
+    :mod:`hopperflow.reproduce`): ``fields`` (every ``interval`` over ``window``) and
+    ``fields_end`` (one frame at the end of the flow, e.g. of a jammed hopper)."""
+    want = set(which)
+    out: list[FieldRecorder] = []
+    if "fields" in want:
+        out.append(FieldRecorder(interval, window))
+    if "fields_end" in want:
+        out.append(FieldRecorder(interval, Window(at_criterion=False, start_after=0.0), at_end_only=True, name="fields_end"))
+    return out
 
 
 def sums_of_frames(frames: Iterable[Sums]) -> Sums:

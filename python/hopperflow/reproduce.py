@@ -180,7 +180,7 @@ class Plan:
                 RunSpec(
                     f"stiff/r_f-{r:g}", "sweep", "stiff", r, changes,
                     self.transient_max, event is None, self.measure_time,
-                    (*every, "tracers") if tracers else every, self.force_interval, tracers,
+                    (*every, "tracers", "fields") if tracers else every, self.force_interval, tracers,
                     window_event=event, check=check,
                 )
             )
@@ -195,7 +195,8 @@ class Plan:
                     RunSpec(
                         f"stiff/jam-r_f-{r:g}{'-' + packing if packing else ''}", "jam", "stiff", r,
                         {**jam_changes, "geometry.r_f": r},
-                        0.0, False, None, ("forces", "impulses"), self.jam_force_interval, packing=packing,
+                        0.0, False, None, ("forces", "impulses", "fields_end"), self.jam_force_interval,
+                        packing=packing,
                     )
                 )
         poured_changes = {**jam_changes, "protocol.run_time": self.poured_run_time}
@@ -518,6 +519,8 @@ def packing_for(
 
 
 def _observers(spec: RunSpec, sc: Scenario) -> list[ms.Measurement]:
+    from hopperflow import fields
+
     out = ms.paper_measurements(
         sc,
         window=spec.window(),
@@ -534,6 +537,7 @@ def _observers(spec: RunSpec, sc: Scenario) -> list[ms.Measurement]:
             which=spec.check,
             suffix="-cycled",
         )
+    out += fields.recorders(spec.measurements, spec.window(), interval=1.0)
     return out
 
 
