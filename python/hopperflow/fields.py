@@ -74,6 +74,7 @@ __all__ = [
     "Sums",
     "binned_velocity",
     "frame_sums",
+    "grid_for",
     "janssen_fit",
     "load_fields",
     "momentum_residual",
@@ -415,9 +416,21 @@ def frame_sums(
     return Sums(grid, float(width), 1, out, float(time), float(time), float(cutoff))
 
 
-def sums_from_checkpoint(path: str | Path, grid: Grid, width: float = 0.5, cutoff: float = math.inf) -> Sums:
+def grid_for(sim: Any, width: float = 0.5, h: float | None = None) -> Grid:
+    """A grid over every grain of ``sim`` with 2 w to spare (spacing ``h``, default w / 4)."""
+    x = np.asarray(sim.get("x"), dtype=np.float64)
+    a = float(np.max(sim.get("radius"))) if x.size else 0.5
+    r_max = float(np.max(np.hypot(x[:, 0], x[:, 1]))) + a + 2 * width
+    return Grid(r_max, float(np.min(x[:, 2])) - a - 2 * width, float(np.max(x[:, 2])) + a + 2 * width,
+                width / 4 if h is None else h)
+
+
+def sums_from_checkpoint(
+    path: str | Path, grid: Grid | None = None, width: float = 0.5, cutoff: float = math.inf
+) -> Sums:
     """The sums of the state in a checkpoint or packing file (:mod:`hopperflow.checkpoint`):
-    the simulation is restored and one force evaluation (``run(0)``) gives its contacts."""
+    the simulation is restored and one force evaluation (``run(0)``) gives its contacts.
+    ``grid``: default :func:`grid_for` the state."""
     from hopperflow.checkpoint import load_any
     from hopperflow.protocol import HopperRun
     from hopperflow.scenario import Scenario
@@ -427,7 +440,8 @@ def sums_from_checkpoint(path: str | Path, grid: Grid, width: float = 0.5, cutof
     try:
         sim = run.sim
         sim.run(0)
-        return frame_sums(grid, width, sim=sim, cutoff=cutoff, time=float(sim.time))
+        g = grid if grid is not None else grid_for(sim, width)
+        return frame_sums(g, width, sim=sim, cutoff=cutoff, time=float(sim.time))
     finally:
         run.close()
 

@@ -669,6 +669,10 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
 
     _sec_tau_c()
 
+    from hopperflow import report_fields
+
+    report_fields.add_to(outp, plan, findings, summary)
+
     _write_csv(data / "findings.csv", ["finding", "paper", "found", "verdict"], [[f.name, f.paper, f.found, f.verdict] for f in findings])
     (data / "summary.json").write_text(json.dumps(summary, indent=2, default=_jsonable) + "\n")
     return findings, summary
@@ -762,7 +766,7 @@ def _check_lines(outp: Path, runs: list[RunData], plan: Any) -> list[str]:
 def write_report(out: str | Path, plan: Any, wall_s: float | None = None) -> Path:
     """Analyse the study in ``out`` and write ``out/report.md``; returns its path."""
     outp = Path(out)
-    findings, _summary = analyse(outp, plan)
+    findings, summary = analyse(outp, plan)
     runs = _load_runs(outp, plan)
     lines = [
         "# Reproduction of Landry & Grest, \"Jamming in granular hopper flow\"",
@@ -805,6 +809,7 @@ def write_report(out: str | Path, plan: Any, wall_s: float | None = None) -> Pat
         "- P(tau_c): steps between successive contacts begun by a grain, for grains in the funnel when recorded.",
         "",
     ]
+    lines += summary.get("fields_markdown", [])
     path = outp / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
