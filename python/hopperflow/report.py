@@ -812,4 +812,7 @@ def write_report(out: str | Path, plan: Any, wall_s: float | None = None) -> Pat
     lines += summary.get("fields_markdown", [])
     path = outp / "report.md"
     path.write_text("\n".join(lines) + "\n")
+    from hopperflow.report_html import write_html
+
+    write_html(outp, plan, findings, plan.notes)
     return path
