@@ -2,9 +2,10 @@
 # need first (a virtual environment with the Python dependencies and the extension built in
 # release mode); stamp files inside the environment make re-runs skip finished steps.
 #
-#   make setup   create $(VENV) if missing, install the Python deps, build the extension
+#   make setup   create $(VENV) if missing, install the Python deps (and the readers ovito, vtk),
+#                build the extension; as root with apt-get, the Debian packages $(SYS_DEPS)
 #   make run     `hopperflow reproduce`: the paper's study at a reduced scale (about 10 min on
-#                2 cores) into runs/reproduce/ (figures, CSV, report.md); continues an
+#                2 cores) into runs/reproduce/ (figures, CSV, report.md, report.html); continues an
 #                interrupted one, skips finished runs
 #   make test    cargo fmt --check, clippy -D warnings, cargo test, ruff, pytest
 #   make bench   criterion kernels, cost per grain-step against N, hopperflow against LAMMPS
@@ -16,11 +17,20 @@
 VENV    ?= .venv
 PYTHON  ?= python3.11
 PY_DEPS ?= numpy scipy matplotlib h5py tqdm pyevtk lammps mpich hypothesis ruff pytest maturin
+# The real readers of the snapshot formats (tests/test_readers.py; OVITO also renders the tracer
+# figure of `make run`), with a stamp of their own so that adding them rebuilds nothing.
+PY_READERS ?= ovito vtk
+# Debian packages, installed as root where apt-get exists: headless Chromium for the report.html
+# test; the Vulkan loader and driver that OVITO 3.17 loads at import (its Tachyon renderer draws
+# the tracer figure without a display).
+SYS_DEPS ?= chromium fonts-dejavu-core libvulkan1 mesa-vulkan-drivers
 
 VENV_ABS  := $(abspath $(VENV))
 VPY       := $(VENV_ABS)/bin/python
 DEPS_OK   := $(VENV_ABS)/.hopperflow-deps.stamp
 EXT_OK    := $(VENV_ABS)/.hopperflow-ext.stamp
+SYS_OK    := $(VENV_ABS)/.hopperflow-sys.stamp
+READERS_OK := $(VENV_ABS)/.hopperflow-readers.stamp
 RUST_SRC  := $(shell find crates -path '*/src/*.rs' 2>/dev/null) \
              Cargo.toml Cargo.lock $(wildcard crates/*/Cargo.toml)
 
@@ -49,7 +59,22 @@ $(EXT_OK): $(DEPS_OK) $(RUST_SRC) pyproject.toml
 	VIRTUAL_ENV=$(VENV_ABS) PATH="$(VENV_ABS)/bin:$$PATH" $(VENV_ABS)/bin/maturin develop --release --quiet
 	touch $@
 
-setup: $(EXT_OK)
+$(READERS_OK): | $(VPY)
+	$(VPY) -m pip install --quiet --disable-pip-version-check $(PY_READERS)
+	touch $@
+
+# Not root, or no apt-get: a message, no stamp (tried again next time); the tests that need these
+# then skip, each saying why.
+$(SYS_OK): | $(VPY)
+	@if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(SYS_DEPS) \
+	  && touch $@; \
+	else \
+	  echo "make setup: not root or no apt-get: the Debian packages $(SYS_DEPS) are not installed"; \
+	  echo "  (install them to run the report.html browser test and OVITO's rendering)"; \
+	fi
+
+setup: $(EXT_OK) $(READERS_OK) $(SYS_OK)
 
 
 run: setup

@@ -281,6 +281,25 @@ def add_to(out: Path, plan: Any, findings: list[Any], summary: dict[str, Any]) -
                                 "; ".join(found), "beyond the paper"))
         md += ["### Steady flow", "", "- " + "\n- ".join(found), "", "![fields in steady flow](figures/fields_flow.png)", ""]
 
+    # ---- the tracer band rendered by OVITO (Fig. 1) ----
+    tr = flow / "measure" / "tracers.npz"
+    if tr.exists():
+        from hopperflow import render
+        from hopperflow.report_html import _id_rows
+
+        t = ms.load(flow, "tracers")
+        why = render.available()
+        if why is None and "x_all" in t and t["x"].shape[0] > 0:
+            x_all = np.asarray(t["x_all"], dtype=np.float64)
+            rows = _id_rows(flow, np.asarray(t["ids"], dtype=np.int64), x_all.shape[0])
+            frames = [(float(tt), np.asarray(t["x"][k], dtype=np.float64)) for k, tt in enumerate(t["time"])]
+            render.render_tracers(figs / "tracers_ovito.png", x_all, rows, frames, radius=R, height=float(sc.geometry.height),
+                                  title=f"tracer band (Fig. 1), r_f = {plan.tracer_r_f:g} d, rendered by OVITO (Tachyon);"
+                                        " first panel: a slab |y| < 1 d of every grain")
+            md += ["### The tracer band rendered by OVITO (Fig. 1)", "", "![tracers, OVITO](figures/tracers_ovito.png)", ""]
+        elif why is not None:
+            md += ["### The tracer band rendered by OVITO (Fig. 1)", "", f"Not rendered: OVITO is not usable here ({why}).", ""]
+
     # ---- a jam: the first jam run that jammed (else the last one measured) ----
     import json
 
