@@ -108,6 +108,23 @@ def test_the_study_writes_figures_data_and_report(study: tuple[Path, Lines]) -> 
     assert set(summary["runs"]) == {s.key for s in tiny_plan().runs()}
 
 
+def test_the_report_has_the_fields_and_its_html(study: tuple[Path, Lines]) -> None:
+    out, _ = study
+    from hopperflow import render
+
+    figs = {p.stem for p in (out / "figures").glob("*.png")}
+    assert {"fields_packing", "fields_flow", "fields_jam"} <= figs
+    if render.available() is None:
+        assert "tracers_ovito" in figs
+    report = (out / "report.md").read_text()
+    assert "## Continuum fields" in report and "| Continuum fields of the settled packing" in report
+    summary = json.loads((out / "data" / "summary.json").read_text())
+    assert abs(summary["fields"]["packing"]["mass_error"]) < 1e-3
+    page = (out / "report.html").read_text()
+    assert "<table>" in page and page.count("data:image/png;base64,") == len(figs)
+    assert "Continuum fields of the settled packing" in page
+
+
 def test_a_second_call_skips_finished_runs(study: tuple[Path, Lines]) -> None:
     out, _ = study
     pr = Lines()
