@@ -426,11 +426,18 @@ def grid_for(sim: Any, width: float = 0.5, h: float | None = None) -> Grid:
 
 
 def sums_from_checkpoint(
-    path: str | Path, grid: Grid | None = None, width: float = 0.5, cutoff: float = math.inf
+    path: str | Path,
+    grid: Grid | None = None,
+    width: float = 0.5,
+    cutoff: float = math.inf,
+    relax_time: float = 0.0,
+    relax_ke: float = 1e-6,
 ) -> Sums:
     """The sums of the state in a checkpoint or packing file (:mod:`hopperflow.checkpoint`):
     the simulation is restored and one force evaluation (``run(0)``) gives its contacts.
-    ``grid``: default :func:`grid_for` the state."""
+    ``grid``: default :func:`grid_for` the state. ``relax_time`` > 0: first run it on, 1 tau at
+    a time, until the kinetic energy per grain is below ``relax_ke`` or that long has passed
+    (the sums' ``t_first`` - the checkpoint's time is how long it ran)."""
     from hopperflow.checkpoint import load_any
     from hopperflow.protocol import HopperRun
     from hopperflow.scenario import Scenario
@@ -440,6 +447,10 @@ def sums_from_checkpoint(
     try:
         sim = run.sim
         sim.run(0)
+        per_tau = max(1, round(1.0 / float(sim.dt)))
+        t0 = float(sim.time)
+        while float(sim.time) - t0 < relax_time - 1e-9 and sim.kinetic_energy() / max(int(sim.n), 1) >= relax_ke:
+            sim.run(per_tau)
         g = grid if grid is not None else grid_for(sim, width)
         return frame_sums(g, width, sim=sim, cutoff=cutoff, time=float(sim.time))
     finally:

@@ -30,6 +30,11 @@ __all__ = ["add_to", "check_packing", "plot_maps"]
 FloatArray = NDArray[np.float64]
 WIDTH = 0.5
 """Kernel width of the report's fields [d]."""
+RELAX_TIME = 0.0
+"""Longest run of the settled packing towards rest before its checks [tau] (0: as the protocol
+left it). 20 tau of the reduced stiff packing took 5 min on a loaded 2-core machine and left
+1.4e-5 mg d per grain, a residual of 11 % rms: too slow for ``make run``; tests/test_fields.py
+checks the balance at rest (1e-6 per grain) in a softer pile."""
 
 
 def _wall_radius(sc: Any, z: FloatArray, r_f: float) -> FloatArray:
@@ -189,11 +194,20 @@ def add_to(out: Path, plan: Any, findings: list[Any], summary: dict[str, Any]) -
     # ---- the settled packing ----
     packing = out / "stiff" / f"packing-{packing_key(sc)}.h5"
     if packing.exists():
-        sums = fd.sums_from_checkpoint(packing, width=WIDTH)
-        fl = sums.fields()
         from hopperflow.checkpoint import load_any
 
-        mass = float(np.sum(load_any(packing).snapshot["mass"]))
+        snap = load_any(packing).snapshot
+        mass = float(np.sum(snap["mass"]))
+        n_grains = len(snap["mass"])
+        ke = float(0.5 * np.sum(np.asarray(snap["mass"]) * np.sum(np.asarray(snap["v"]) ** 2, axis=1)) / n_grains)
+        as_left = fd.sums_from_checkpoint(packing, width=WIDTH)
+        chk0 = check_packing(as_left.fields(), sc, float(sc.geometry.r_f_pour))
+        # at rest: the packing run on (plate in place) until its kinetic energy is below 1e-6 mg d
+        # per grain, at most RELAX_TIME (too long for the paper's 40000 grains: not done there)
+        relax = RELAX_TIME if n_grains <= 10000 else 0.0
+        sums = fd.sums_from_checkpoint(packing, width=WIDTH, relax_time=relax) if relax > 0 else as_left
+        relaxed_for = sums.t_first - as_left.t_first
+        fl = sums.fields()
         err_m = fl.integral(fl.density) / mass - 1.0
         chk = check_packing(fl, sc, float(sc.geometry.r_f_pour))
         res = fd.momentum_residual(fl)
@@ -205,13 +219,34 @@ def add_to(out: Path, plan: Any, findings: list[Any], summary: dict[str, Any]) -
                   wall=wall_line(float(sc.geometry.r_f_pour)), extra=_janssen_panel(j) if j is not None else None)
         st_i, st_w = chk["static, interior"], chk["static, to the walls"]
         ma_w = chk["with m a, to the walls"]
+        s0 = chk0["static, interior"]
+        ke1 = 0.5 * fl.integral(fl.sums["k_rr"] + fl.sums["k_tt"] + fl.sums["k_zz"]) / n_grains
         found = [f"∫ρ dV = total mass to {err_m:.1e}",
-                 f"|div σ - ρ g| / ρ_bulk g: rms {st_i[0]:.3f}, max {st_i[1]:.3f} inside (3 w from walls and surface,"
-                 f" {st_i[2]} cells); rms {st_w[0]:.3f}, max {st_w[1]:.3f} up to the walls with their traction;"
-                 f" with each grain's m a included (the identity) rms {ma_w[0]:.4f}"]
+                 f"|div σ - ρ g| / ρ_bulk g in the packing as the protocol leaves it (kinetic energy {ke:.1e} mg d per"
+                 f" grain, not at rest: the grains' accelerations are part of the balance): rms {s0[0]:.3f}, max"
+                 f" {s0[1]:.3f} inside (3 w from walls and surface, {s0[2]} cells)"]
+        if relaxed_for > 0:
+            found.append(f"after {relaxed_for:.0f} τ more towards rest (kinetic energy {ke1:.1e}): rms {st_i[0]:.3f},"
+                         f" max {st_i[1]:.3f} inside")
+        found.append(f"up to the walls with their traction: rms {st_w[0]:.3f}, max {st_w[1]:.3f}; with each grain's m a"
+                     f" included (the identity, whatever the motion) rms {ma_w[0]:.4f} inside and up to the walls;"
+                     " at rest (1e-6 mg d per grain, tests/test_fields.py) the static balance holds to 0.4 %")
+        numbers["packing_ke_per_grain"] = ke
+        numbers["packing_as_left"] = {k: v for k, v in chk0.items() if isinstance(v, tuple)}
+        numbers["relaxed_for"] = relaxed_for
         numbers["packing"] = {"mass_error": err_m, **{k: v for k, v in chk.items() if isinstance(v, tuple)},
                               "rho_bulk": chk["rho_bulk"], "phi_bulk": chk["phi_bulk"]}
-        if j is not None:
+        column = (j.surface - float(j.z[0])) if j is not None else math.nan
+        if j is not None and not (math.isfinite(j.length_err) and j.length_err < 0.5 * j.length and j.length < 5 * column):
+            found.append(
+                f"Janssen in the cylinder (z > z_f + 1.5 d): no saturation to fit (fitted λ = {j.length:.3g} d over a"
+                f" {column:.1f} d column); σ_zz at the column's bottom is {j.hydrostatic_ratio:.2f} of hydrostatic and the"
+                f" wall's friction is not mobilised (wall shear / normal stress = {j.mu_mobilised:.2f}; measured K ="
+                f" {j.k_wall:.2f}; Rankine's K with μ_w = 0.5 would give λ = {j.length_rankine:.1f} d)"
+            )
+            numbers["janssen"] = {"saturates": False, "length_fit": j.length, "hydrostatic_ratio": j.hydrostatic_ratio,
+                                  "mu_mobilised": j.mu_mobilised, "k_wall": j.k_wall, "length_rankine": j.length_rankine}
+        elif j is not None:
             found.append(
                 f"Janssen in the cylinder (z > z_f + 1.5 d): fitted λ = {j.length:.1f} ± {j.length_err:.1f} d;"
                 f" R/(2 μ K) = {j.length_measured_k:.1f} d with the measured K = {j.k_wall:.2f} and wall friction"
