@@ -272,7 +272,8 @@ def add_to(out: Path, plan: Any, findings: list[Any], summary: dict[str, Any]) -
         temp = np.where(fl.density > 0.05, (ks["rr"] + ks["tt"] + ks["zz"]) / (3 * np.where(fl.density > 0.05, fl.density, 1)), np.nan)
         _write_csv(data / "fields_flow.csv", fl, {"T": temp})
         speed = np.hypot(vel["r"], vel["z"])
-        panels = [("|V| [d/τ] and (V_r, V_z)", speed, "viridis"), ("volume fraction φ", fl.volume_fraction, "viridis"),
+        dense = fl.volume_fraction > 0.3  # the packing, not the grains falling back onto it
+        panels = [("|V| [d/τ] where φ > 0.3, and (V_r, V_z)", np.where(dense, speed, np.nan), "viridis"), ("volume fraction φ", fl.volume_fraction, "viridis"),
                   ("pressure p [mg/d²]", fl.pressure(), "magma"), ("granular temperature T [d²/τ²]", np.log10(np.clip(temp, 1e-6, None)), "inferno")]
         panels[3] = ("log10 granular temperature T [d²/τ²]", panels[3][1], "inferno")
         plot_maps(figs / "fields_flow.png", fl, panels,
