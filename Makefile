@@ -23,7 +23,10 @@ PY_READERS ?= ovito vtk
 # Debian packages, installed as root where apt-get exists: headless Chromium for the report.html
 # test; the Vulkan loader and driver that OVITO 3.17 loads at import (its Tachyon renderer draws
 # the tracer figure without a display).
-SYS_DEPS ?= chromium fonts-dejavu-core libvulkan1 mesa-vulkan-drivers
+# OVITO's wheel also links these (ldd of its libraries, on Debian 12); most come with chromium.
+SYS_DEPS ?= chromium fonts-dejavu-core libvulkan1 mesa-vulkan-drivers \
+            libegl1 libgl1 libopengl0 libglx0 libfontconfig1 libglib2.0-0 libxkbcommon0 \
+            libxcb-image0 libxcb-render-util0 libxcb-util1 libxcb-xkb1
 
 VENV_ABS  := $(abspath $(VENV))
 VPY       := $(VENV_ABS)/bin/python
