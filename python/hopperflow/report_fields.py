@@ -170,7 +170,8 @@ def _janssen_panel(j: fd.Janssen) -> Any:
 
 
 def add_to(out: Path, plan: Any, findings: list[Any], summary: dict[str, Any]) -> None:
-    """Compute the fields' part of the report (see the module doc)."""
+    """Compute the fields' part of the report (see the module doc). The findings' texts hold no
+    "|": they go into a Markdown table."""
     from hopperflow import measure as ms
     from hopperflow.protocol import packing_key
     from hopperflow.report import Finding
@@ -222,7 +223,7 @@ def add_to(out: Path, plan: Any, findings: list[Any], summary: dict[str, Any]) -
         s0 = chk0["static, interior"]
         ke1 = 0.5 * fl.integral(fl.sums["k_rr"] + fl.sums["k_tt"] + fl.sums["k_zz"]) / n_grains
         found = [f"∫ρ dV = total mass to {err_m:.1e}",
-                 f"|div σ - ρ g| / ρ_bulk g in the packing as the protocol leaves it (kinetic energy {ke:.1e} mg d per"
+                 f"the residual of div σ = ρ g, its magnitude over ρ_bulk g, in the packing as the protocol leaves it (kinetic energy {ke:.1e} mg d per"
                  f" grain, not at rest: the grains' accelerations are part of the balance): rms {s0[0]:.3f}, max"
                  f" {s0[1]:.3f} inside (3 w from walls and surface, {s0[2]} cells)"]
         if relaxed_for > 0:
@@ -296,7 +297,7 @@ def add_to(out: Path, plan: Any, findings: list[Any], summary: dict[str, Any]) -
                 worst = max(diffs, key=lambda t: t[1])
                 cyl = [d for z, d in diffs if z > z_f]
                 found.append(f"V_z over the v_z(r) profile's bins against the binned means: within {100 * worst[1]:.0f} % of the"
-                             f" level's largest |v_z| (worst at z = {worst[0]:.1f} d)"
+                             f" level's largest speed (worst at z = {worst[0]:.1f} d)"
                              + (f", {100 * max(cyl):.0f} % in the cylinder" if cyl else ""))
                 numbers["flow_velocity_vs_profile"] = diffs
         res = fd.momentum_residual(fl)
