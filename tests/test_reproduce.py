@@ -118,6 +118,8 @@ def test_the_report_has_the_fields_and_its_html(study: tuple[Path, Lines]) -> No
         assert "tracers_ovito" in figs
     report = (out / "report.md").read_text()
     assert "## Continuum fields" in report and "| Continuum fields of the settled packing" in report
+    rows = [ln for ln in report.splitlines() if ln.startswith("| Continuum fields")]
+    assert rows and all(ln.count("|") == 5 for ln in rows)  # four cells: no stray "|" in the texts
     summary = json.loads((out / "data" / "summary.json").read_text())
     assert abs(summary["fields"]["packing"]["mass_error"]) < 1e-3
     page = (out / "report.html").read_text()

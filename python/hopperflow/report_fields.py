@@ -160,7 +160,10 @@ def _janssen_panel(j: fd.Janssen) -> Any:
         depth = j.surface - j.z
         ax.plot(j.sigma_zz, j.z, "k.", ms=3, label="fields")
         fit = j.density * j.length * (1.0 - np.exp(-depth / j.length))
-        ax.plot(fit, j.z, "r-", label=f"Janssen fit, λ = {j.length:.1f} d")
+        column = j.surface - float(j.z[0])
+        saturates = math.isfinite(j.length_err) and j.length_err < 0.5 * j.length and j.length < 5 * column
+        ax.plot(fit, j.z, "r-", label=f"Janssen fit, λ = {j.length:.1f} d" if saturates else "Janssen fit: no saturation")
+        ax.yaxis.tick_right()
         ax.plot(j.density * depth, j.z, "b--", label="hydrostatic ρ g h")
         ax.set_xlabel("<σ_zz> over the section [mg/d²]")
         ax.set_title("the cylinder's column", fontsize=9)
