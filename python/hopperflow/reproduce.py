@@ -663,17 +663,33 @@ def reproduce(
     return path
 
 
+#: Largest file :func:`publish` copies [bytes]; larger ones are listed in ``not-published.txt``.
+PUBLISH_MAX_BYTES = 2 * 2**20
+
+
 def publish(out: str | Path, dest: str | Path, plan: Plan) -> Path:
     """Copy what a study's report is made of, small, into ``dest`` (e.g. ``docs/paper-scale``):
     ``report.md``, ``figures/*.png``, ``data/*.csv`` and ``summary.json``, the plan and the
     estimates, and per run its scenario as run, ``done.json`` and ``flow.csv`` (under
-    ``runs/<key>/``). No checkpoints, frames or measurement arrays. Returns the copied report."""
+    ``runs/<key>/``). No checkpoints, frames or measurement arrays, and no file over
+    ``PUBLISH_MAX_BYTES`` (e.g. a field map's full grid: those are named with their size in
+    ``dest/not-published.txt``). Returns the copied report."""
     src, dst = Path(out), Path(dest)
     dst.mkdir(parents=True, exist_ok=True)
+    left: list[str] = []
     for sub, pattern in (("figures", "*.png"), ("data", "*.csv"), ("data", "summary.json")):
         (dst / sub).mkdir(exist_ok=True)
         for f in sorted((src / sub).glob(pattern)):
+            if f.stat().st_size > PUBLISH_MAX_BYTES:
+                left.append(f"{sub}/{f.name} ({f.stat().st_size / 2**20:.1f} MiB)")
+                (dst / sub / f.name).unlink(missing_ok=True)
+                continue
             shutil.copy2(f, dst / sub / f.name)
+    note = dst / "not-published.txt"
+    if left:
+        note.write_text("Too large for the repository, kept in the study's output folder:\n" + "\n".join(left) + "\n")
+    else:
+        note.unlink(missing_ok=True)
     for name in ("report.md", "plan.json", "estimate.txt", "estimate.json"):
         if (src / name).exists():
             shutil.copy2(src / name, dst / name)
@@ -749,12 +765,13 @@ def main(args: argparse.Namespace) -> int:
         reproduce(args.scale, out, threads=args.threads, only=only, report_only=args.report_only, printer=pr)
     except RunInterrupted as e:
         pr.say(f"stopped: {e}\nrun the same command again to continue")
-        return 130
-    finally:
-        if args.publish:
+        if args.publish:  # what has finished, reported
             from hopperflow.report import write_report
 
             write_report(Path(out), plan)
             pr.say(f"published: {publish(out, args.publish, plan)}")
+        return 130
+    if args.publish:
+        pr.say(f"published: {publish(out, args.publish, plan)}")
     return 0
 
