@@ -40,3 +40,22 @@ def test_both_codes_are_counted_on_the_same_samples(tmp_path: Path) -> None:
 def test_bad_window_is_refused(tmp_path: Path) -> None:
     mod = _load()
     assert mod.main(["--time", "1", "--transient", "2", "--out", str(tmp_path)]) == 2  # type: ignore[attr-defined]
+
+
+@pytest.mark.skipif(not DATA.is_file(), reason="shared/reference packing not present")
+def test_finished_cases_are_read_back_not_run_again(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    mod = _load()
+    args = ["--rf", "5", "--mu-wall", "0", "--time", "0.02", "--transient", "0", "--sample", "0.01",
+            "--out", str(tmp_path)]
+    assert mod.main(args) == 0  # type: ignore[attr-defined]
+    first = (tmp_path / "discharge.csv").read_text()
+
+    def no_run(code: str, argv: list[str]) -> object:
+        raise AssertionError("a finished case was run again")
+
+    monkeypatch.setattr(mod, "_start", no_run)
+    assert mod.main(args) == 0  # type: ignore[attr-defined]
+    assert (tmp_path / "discharge.csv").read_text() == first
+    # a longer window than the samples hold is not finished: it must run again
+    with pytest.raises(AssertionError, match="run again"):
+        mod.main([*args[:4], "--time", "0.03", *args[6:]])  # type: ignore[attr-defined]

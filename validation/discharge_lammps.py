@@ -9,7 +9,9 @@ cone and a cylinder, hopperflow with ``add_hopper(..., curvature="lammps")``, th
 are read and the passages one diameter below the aperture counted the same way
 (``hopperflow.protocol.passages``); the rate over ``[--transient, --time]`` after the opening
 and its block-averaging error come from ``hopperflow.analysis.flow_rate``, the same estimator
-for both codes.
+for both codes. The two codes of a case run side by side, one process each; a case whose samples
+are already in ``--out`` (as long and as fine) is read back instead of run again (``--rerun``
+forces it), so an interrupted study continues where it stopped.
 
 With frictionless walls (mu_wall = 0) the two codes' laws are the same, so their rates must
 agree within their errors. With frictional walls LAMMPS 22 Jul 2025's wall history after a
@@ -123,11 +125,16 @@ print(json.dumps({"rows": rows}))
 """
 
 
-def _child(code: str, args: list[str]) -> dict[str, Any]:
-    proc = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, check=False)
+def _start(code: str, args: list[str]) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _finish(proc: subprocess.Popen[str]) -> dict[str, Any]:
+    stdout, stderr = proc.communicate()
     if proc.returncode != 0:
-        raise RuntimeError(f"child failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-    out: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
+        raise RuntimeError(f"child failed ({proc.returncode}):\n{stderr[-3000:]}")
+    out: dict[str, Any] = json.loads(stdout.strip().splitlines()[-1])
     return out
 
 
@@ -137,13 +144,53 @@ def counts(result: dict[str, Any]) -> tuple[list[float], list[float]]:
     return [float(r[0]) for r in rows], [float(r[1]) for r in rows]
 
 
-def run_case(rf: float, mu_wall: float, t_end: float, sample: float, threads: int, work: Path) -> dict[str, Any]:
-    """Both codes on one case; returns {code: (times, counts)}."""
-    out: dict[str, Any] = {}
+def samples_file(out: Path, rf: float, mu_wall: float, code: str) -> Path:
+    return out / f"samples-rf{rf:g}-mu{mu_wall:g}-{code}.csv"
+
+
+def read_samples(path: Path, t_end: float, sample: float) -> tuple[list[float], list[float]] | None:
+    """A finished case's samples, if ``path`` holds them up to ``t_end`` every ``sample`` tau."""
+    if not path.is_file():
+        return None
+    with open(path, newline="") as f:
+        rows = [r for r in csv.reader(f)][1:]
+    if len(rows) < 2:
+        return None
+    t = [float(r[0]) for r in rows]
+    n = [float(r[1]) for r in rows]
+    if abs((t[1] - t[0]) - sample) > 1e-9 * max(sample, 1.0) or t[-1] < t_end - 1e-9:
+        return None
+    keep = [k for k, x in enumerate(t) if x <= t_end + 1e-9]
+    return [t[k] for k in keep], [n[k] for k in keep]
+
+
+def run_case(rf: float, mu_wall: float, t_end: float, sample: float, threads: int, work: Path,
+             out: Path | None = None) -> dict[str, Any]:
+    """Both codes on one case, side by side (two processes); returns {code: (times, counts)}.
+
+    With ``out``, a code whose samples are already there (as long and as fine) is not run again,
+    so that an interrupted study continues with the cases it has not finished.
+    """
+    res: dict[str, Any] = {}
+    if out is not None:
+        for code in ("hopperflow", "lammps"):
+            got = read_samples(samples_file(out, rf, mu_wall, code), t_end, sample)
+            if got is not None:
+                res[code] = got
     common = [str(DATA), repr(rf), repr(mu_wall), repr(t_end), repr(sample), str(threads)]
-    out["hopperflow"] = counts(_child(HOPPERFLOW_CHILD, common))
-    out["lammps"] = counts(_child(LAMMPS_CHILD, [*common, str(work / f"log-{rf:g}-{mu_wall:g}.lammps")]))
-    return out
+    procs: dict[str, subprocess.Popen[str]] = {}
+    if "hopperflow" not in res:
+        procs["hopperflow"] = _start(HOPPERFLOW_CHILD, common)
+    if "lammps" not in res:
+        procs["lammps"] = _start(LAMMPS_CHILD, [*common, str(work / f"log-{rf:g}-{mu_wall:g}.lammps")])
+    try:
+        for code, proc in procs.items():
+            res[code] = counts(_finish(proc))
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+    return {code: res[code] for code in ("hopperflow", "lammps")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -157,6 +204,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sample", type=float, default=0.25, help="time between counts [tau]")
     ap.add_argument("--threads", type=int, default=1, help="threads of each code")
     ap.add_argument("--out", type=Path, default=Path("runs/discharge"), help="output folder")
+    ap.add_argument("--rerun", action="store_true",
+                    help="run every case again, even those whose samples are already in --out")
     a = ap.parse_args(argv)
     if not DATA.exists():
         print(f"discharge_lammps: the shared packing {DATA} is missing", file=sys.stderr)
@@ -169,10 +218,11 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for rf in a.rf:
             for mu in a.mu_wall:
-                res = run_case(rf, mu, a.time, a.sample, a.threads, Path(tmp))
+                res = run_case(rf, mu, a.time, a.sample, a.threads, Path(tmp),
+                               None if a.rerun else a.out)
                 rates = {}
                 for code, (t, n) in res.items():
-                    with open(a.out / f"samples-rf{rf:g}-mu{mu:g}-{code}.csv", "w", newline="") as f:
+                    with open(samples_file(a.out, rf, mu, code), "w", newline="") as f:
                         w = csv.writer(f)
                         w.writerow(["t_since_open", "passages"])
                         w.writerows([[f"{x:.6g}", f"{y:.0f}"] for x, y in zip(t, n, strict=True)])
