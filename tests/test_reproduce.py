@@ -209,6 +209,25 @@ def test_publish_copies_the_report_small(study: tuple[Path, Lines], tmp_path: Pa
     assert sum(p.stat().st_size for p in files) < 5e6
 
 
+def test_publish_points_links_of_files_left_out_at_the_note(
+    study: tuple[Path, Lines], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import re
+
+    out, _ = study
+    csvs = sorted((out / "data").glob("*.csv"))
+    linked = [f for f in csvs if f"](data/{f.name})" in (out / "report.md").read_text()]
+    assert linked, "the report links none of its CSV files"
+    big = max(linked, key=lambda f: f.stat().st_size)
+    monkeypatch.setattr(rp, "PUBLISH_MAX_BYTES", big.stat().st_size - 1)
+    dest = tmp_path / "pub"
+    text = rp.publish(out, dest, tiny_plan()).read_text()
+    assert f"data/{big.name}" in (dest / "not-published.txt").read_text()
+    assert f"](data/{big.name})" not in text and "](not-published.txt)" in text
+    for target in re.findall(r"\]\(([^)#:]+)\)", text):
+        assert (dest / target).exists(), f"dead link {target}"
+
+
 def test_command_line_parses() -> None:
     import argparse
 

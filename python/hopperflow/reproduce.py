@@ -673,15 +673,18 @@ def publish(out: str | Path, dest: str | Path, plan: Plan) -> Path:
     estimates, and per run its scenario as run, ``done.json`` and ``flow.csv`` (under
     ``runs/<key>/``). No checkpoints, frames or measurement arrays, and no file over
     ``PUBLISH_MAX_BYTES`` (e.g. a field map's full grid: those are named with their size in
-    ``dest/not-published.txt``). Returns the copied report."""
+    ``dest/not-published.txt``, and the report's links to them point there). Returns the copied
+    report."""
     src, dst = Path(out), Path(dest)
     dst.mkdir(parents=True, exist_ok=True)
     left: list[str] = []
+    unpublished: list[str] = []
     for sub, pattern in (("figures", "*.png"), ("data", "*.csv"), ("data", "summary.json")):
         (dst / sub).mkdir(exist_ok=True)
         for f in sorted((src / sub).glob(pattern)):
             if f.stat().st_size > PUBLISH_MAX_BYTES:
                 left.append(f"{sub}/{f.name} ({f.stat().st_size / 2**20:.1f} MiB)")
+                unpublished.append(f"{sub}/{f.name}")
                 (dst / sub / f.name).unlink(missing_ok=True)
                 continue
             shutil.copy2(f, dst / sub / f.name)
@@ -690,9 +693,15 @@ def publish(out: str | Path, dest: str | Path, plan: Plan) -> Path:
         note.write_text("Too large for the repository, kept in the study's output folder:\n" + "\n".join(left) + "\n")
     else:
         note.unlink(missing_ok=True)
-    for name in ("report.md", "plan.json", "estimate.txt", "estimate.json"):
+    for name in ("plan.json", "estimate.txt", "estimate.json"):
         if (src / name).exists():
             shutil.copy2(src / name, dst / name)
+    if (src / "report.md").exists():
+        text = (src / "report.md").read_text()
+        for rel in unpublished:
+            # a link to a file left out would be dead in the published copy
+            text = text.replace(f"]({rel})", "](not-published.txt)")
+        (dst / "report.md").write_text(text)
     for spec in plan.runs():
         folder = src / spec.key
         if not (folder / "scenario.toml").exists():
