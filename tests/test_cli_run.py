@@ -159,6 +159,7 @@ def _same_folder(a: Path, b: Path) -> None:
     for r in (ra, rb):
         for ph in ("pour", "settle", "flow"):
             r[ph].pop("wall_s")
+        r["flow"].pop("cpu_s")
     assert ra == rb
 
 

@@ -73,8 +73,8 @@ checkpoint_keep = 4
 #: Steps of the whole micro run (pour 4.5 tau, settle 5.0, flow 1.5, at dt = 1e-3).
 TOTAL_STEPS = 11000
 
-#: Result fields that hold wall-clock times (they differ between any two runs).
-WALL_KEYS = ("wall_s",)
+#: Result fields that describe the machine's work (times, threads), not the results.
+WALL_KEYS = ("wall_s", "cpu_s", "threads")
 
 Runner = Callable[..., subprocess.CompletedProcess[str]]
 

@@ -290,6 +290,12 @@ class FlowResult:
     wall_s: float
     events: dict[str, float] = field(default_factory=dict)
     """Time from the opening at which each flow criterion was first met (``CRITERIA``)."""
+    cpu_s: float | None = None
+    """Processor seconds of the flow phase, every thread's, summed over resumes (None when it
+    resumed from a checkpoint written before they were kept): with ``wall_s``, what a machine
+    shared with other work took from the run."""
+    threads: int | None = None
+    """Engine threads of the run."""
 
 
 @dataclass
@@ -700,6 +706,8 @@ class _State:
     settle: dict[str, Any] | None = None
     flow: dict[str, Any] | None = None
     wall_s: dict[str, float] = field(default_factory=dict)
+    cpu_s: dict[str, float | None] = field(default_factory=dict)
+    """Processor seconds per phase (None: the phase resumed from a checkpoint without them)."""
     open_time: float | None = None
     last_passage: float | None = None
     criterion_time: float | None = None
@@ -767,6 +775,7 @@ class HopperRun:
         self._mass: FloatArray | None = None
         self._samples: list[tuple[float, int, int, float]] = []
         self._funnel: list[tuple[float, float, float, float]] = []
+        self._cpu0: float | None = None
         """Per flow sample: (time since opening, grains in the funnel, contacts per funnel grain,
         mean normal force of the funnel's grain-grain contacts [mg])."""
         self._ckpts: CheckpointSeries | None = None
@@ -840,6 +849,8 @@ class HopperRun:
         if "phase_start_step" not in saved:  # checkpoints written before observers existed
             saved["phase_start_step"] = round(float(saved.get("phase_start", 0.0)) / scenario.numerics.dt)
             saved.setdefault("started", saved.get("phase", ""))
+        if "cpu_s" not in saved:  # checkpoints written before the processor time was kept
+            saved["cpu_s"] = {str(saved.get("phase", "")): None}
         st = _State(**saved)
         for op in st.wall_log:
             _apply_wall(run.sim, op)
@@ -952,6 +963,7 @@ class HopperRun:
         ph = self.state.phase
         step0 = int(self.sim.step)
         t0 = last_tick = _time.perf_counter()
+        self._cpu0 = _time.process_time()
         while int(self.sim.step) < end:
             s = int(self.sim.step)
             target = min(end, s + self._substeps)
@@ -974,8 +986,18 @@ class HopperRun:
                     self.progress(p)
         wall = _time.perf_counter() - t0
         self.state.wall_s[ph] = self.state.wall_s.get(ph, 0.0) + wall
+        self._add_cpu(ph)
         self.state.pending_end = None
         return end - step0, wall
+
+    def _add_cpu(self, phase: str) -> None:
+        """Add the processor time since the chunk began to ``phase``'s (unless unknown)."""
+        cpu0 = self._cpu0
+        if cpu0 is None:
+            return
+        self._cpu0 = None
+        had = self.state.cpu_s.get(phase, 0.0)
+        self.state.cpu_s[phase] = None if had is None else had + _time.process_time() - cpu0
 
     def _check_stop(self, t0: float | None = None, phase: str | None = None) -> None:
         if self.stop_at_step is not None and int(self.sim.step) >= self.stop_at_step:
@@ -985,6 +1007,7 @@ class HopperRun:
             return
         if t0 is not None and phase is not None:
             self.state.wall_s[phase] = self.state.wall_s.get(phase, 0.0) + _time.perf_counter() - t0
+            self._add_cpu(phase)
         reason, self._stop_reason = self._stop_reason, None
         path = self.checkpoint()
         self._detach()
@@ -1558,6 +1581,8 @@ class HopperRun:
             duration=t_end,
             wall_s=self.state.wall_s.get("flow", 0.0),
             events=dict(self.state.events),
+            cpu_s=self.state.cpu_s.get("flow", 0.0),
+            threads=int(self.sim.threads),
         )
 
     def _write_flow_csv(self, header_only: bool = False) -> None:

@@ -756,10 +756,16 @@ def _check_lines(outp: Path, runs: list[RunData], plan: Any) -> list[str]:
     if est is not None and est[0]:
         erows, e_tot, w_tot = est
         lines += ["", "## The first estimate against the wall time", "",
-                  "| run | estimated | took | took / estimated |", "|---|---|---|---|"]
-        lines += [f"| {k} | {e / 60:.1f} min | {w / 60:.1f} min | {w / e:.2f} |" for k, e, w in erows if e > 0]
+                  "| run | estimated | took | took / estimated | processor time / threads | that / estimated |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {k} | {e / 60:.1f} min | {w / 60:.1f} min | {w / e:.2f} | "
+                  + ("-" if math.isnan(c) else f"{c / 60:.1f} min") + " | "
+                  + ("-" if math.isnan(c) else f"{c / e:.2f}") + " |" for k, e, w, c in erows if e > 0]
         lines += ["", f"Finished runs: estimated {e_tot / 3600:.2f} h, took {w_tot / 3600:.2f} h"
-                  f" ({w_tot / e_tot:.2f} of the estimate; flow phases only, the packings are not counted)."]
+                  f" ({w_tot / e_tot:.2f} of the estimate; flow phases only, the packings are not counted)."
+                  " The processor time over the threads is what a run had of the machine: where it is"
+                  " below the wall time, other work shared the machine; '-' where a run resumed from a"
+                  " checkpoint older than that record."]
     return lines
 
 

@@ -145,9 +145,14 @@ def criteria_times(runs: list[Any]) -> list[tuple[str, dict[str, float]]]:
     return out
 
 
-def estimate_check(out: Path, runs: list[Any]) -> tuple[list[tuple[str, float, float]], float, float] | None:
-    """(rows of (run, estimated s, wall s), estimated total, wall total) over the finished runs,
-    from ``estimate.json``; None without it."""
+def estimate_check(
+    out: Path, runs: list[Any]
+) -> tuple[list[tuple[str, float, float, float]], float, float] | None:
+    """(rows of (run, estimated s, wall s, processor s per thread), estimated total, wall total)
+    over the finished runs, from ``estimate.json``; None without it. The processor seconds per
+    thread (every thread's processor time over the run's threads; NaN where unknown) are what
+    the run would have taken on a machine it had to itself, which the wall time is not on a
+    shared one."""
     path = out / "estimate.json"
     if not path.exists():
         return None
@@ -158,5 +163,7 @@ def estimate_check(out: Path, runs: list[Any]) -> tuple[list[tuple[str, float, f
         if r.key in by and not r.record.get("skipped"):
             # the flow phase's wall time, summed over resumes (done.json's wall_s is the last one's)
             wall = r.flow.get("wall_s") or r.record.get("wall_s", math.nan)
-            rows.append((r.key, by[r.key], float(wall)))
-    return rows, sum(e for _, e, _ in rows), sum(w for _, _, w in rows)
+            cpu, threads = r.flow.get("cpu_s"), r.flow.get("threads")
+            per_thread = float(cpu) / int(threads) if cpu is not None and threads else math.nan
+            rows.append((r.key, by[r.key], float(wall), per_thread))
+    return rows, sum(r[1] for r in rows), sum(r[2] for r in rows)
