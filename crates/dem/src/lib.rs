@@ -15,6 +15,7 @@
 //! - [`contact`]: the contact law (one contact, and a batch in vector lanes), the
 //!   per-contact memory and its records keyed by grain ids;
 //! - [`walls`]: wall shapes and the curvature convention;
+//! - [`motion`]: walls that move (a prescribed translation in time) and their velocities;
 //! - [`neighbor`]: cell list, Verlet half list, the contact candidates;
 //! - [`integrate`]: velocity Verlet;
 //! - `force`: the force pass (pairs by blocks, walls), with its vector paths beneath it;
@@ -26,6 +27,7 @@ pub mod domain;
 pub mod error;
 mod force;
 pub mod integrate;
+pub mod motion;
 pub mod neighbor;
 mod parallel;
 pub mod simulation;
@@ -41,6 +43,7 @@ pub use cpu::CpuPath;
 pub use domain::SimBox;
 pub use error::{DemError, Result};
 pub use force::EndedContact;
+pub use motion::{WallMotion, Waveform};
 pub use simulation::{
     CollisionInterval, PairContact, Settings, Simulation, Snapshot, Timings, WallContact,
 };

@@ -108,6 +108,7 @@ impl Simulation {
     /// The grain-wall contacts of the last force evaluation.
     pub fn wall_contacts(&self) -> Vec<WallContact> {
         let mut out = Vec::new();
+        let (walls, _) = crate::motion::walls_at(&self.walls, &self.motions, self.time);
         for ((c, h), o) in self
             .wall_cand
             .iter()
@@ -118,7 +119,7 @@ impl Simulation {
                 continue;
             }
             let k = c.grain as usize;
-            let (wid, wall) = &self.walls[c.slot as usize];
+            let (wid, wall) = &walls[c.slot as usize];
             let overlap = wall
                 .hit(c.facet, self.p.x[k], self.p.radius[k], self.p.radius[k])
                 .map(|hit| self.p.radius[k] - dot(hit.del, hit.del).sqrt())
@@ -162,16 +163,14 @@ impl Simulation {
                 }
             }
         }
+        let (walls, _) = crate::motion::walls_at(&self.walls, &self.motions, self.time);
         for (c, h) in self.wall_cand.iter().zip(&self.wall_hist) {
             if !h.touching {
                 continue;
             }
             let k = c.grain as usize;
             let r = self.p.radius[k];
-            if let Some(hit) = self.walls[c.slot as usize]
-                .1
-                .hit(c.facet, self.p.x[k], r, r)
-            {
+            if let Some(hit) = walls[c.slot as usize].1.hit(c.facet, self.p.x[k], r, r) {
                 let delta = r - dot(hit.del, hit.del).sqrt();
                 if delta > 0.0 {
                     e += spring(delta, hit.reff, h.s);

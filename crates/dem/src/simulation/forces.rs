@@ -47,6 +47,10 @@ impl Simulation {
         // The forces of a step belong to the step being completed; setup's to the current one.
         let step = if update { self.step + 1 } else { self.step };
         let record = self.record_ended && update;
+        // The walls where they stand at the time of these positions, and their velocities
+        // (none where no wall moves: then the walls as stored).
+        let (walls_now, wall_v) =
+            crate::motion::walls_at(&self.walls, &self.motions, self.force_time(update));
         let sbox = &self.sbox;
         let law = &self.law;
         let list = &self.list;
@@ -112,6 +116,7 @@ impl Simulation {
                 && radius.len() == n_grains
                 && self.owner.len() == list.nbr.len(),
             kernels: self.kernels,
+            wall_v: &wall_v,
         };
         // Each block's job: its pairs (see `force::pair`), then its grains' wall contacts;
         // then the combines (spills, gravity, walls) of the blocks it was the last to wait
@@ -211,7 +216,7 @@ impl Simulation {
                     .map(|nd| (&self.exempt[..], &self.x_ref[..], nd.trigger, nd.vlim_sq)),
             }),
         };
-        let walls = &self.walls;
+        let walls = &walls_now[..];
         // The walls' facet constants, once per evaluation (a few values per wall).
         let table = &wall::FacetTable::new(walls);
         let sched = Schedule::new(&self.blocks);

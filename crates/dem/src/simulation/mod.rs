@@ -32,6 +32,7 @@ use crate::force::wall;
 use crate::force::{PhaseReport, WallCand};
 use crate::integrate;
 use crate::integrate::DriftReport;
+use crate::motion::{self, WallMotion};
 use crate::neighbor::candidates;
 use crate::neighbor::{build_half_list_on, cell_order, HalfList};
 use crate::parallel::shared::Shared;
@@ -99,8 +100,14 @@ pub struct Simulation {
     trial: Option<Trial>,
     /// The grains of other processes, at each neighbor build (see `domain::Exchange`).
     exchange: Box<dyn Exchange>,
+    /// The walls at their base position (see `motion`), and the motions of those that
+    /// move, by wall id.
     walls: Vec<(u64, Wall)>,
     next_wall_id: u64,
+    motions: Vec<(u64, WallMotion)>,
+    /// The time of the walls' positions at the last neighbor build (their candidates were
+    /// chosen there; a wall that has moved half the skin since calls for a new build).
+    wall_build_time: f64,
     x_ref: Vec<V3>,
     /// The Verlet list (pairs within the skin at `x_ref`), rebuilt when a grain has moved
     /// half the skin.
@@ -206,6 +213,8 @@ impl Simulation {
             tuning: Tuning::default(),
             walls: Vec::new(),
             next_wall_id: 0,
+            motions: Vec::new(),
+            wall_build_time: 0.0,
             x_ref: Vec::new(),
             verlet: HalfList::default(),
             travel: 0.0,
@@ -439,6 +448,7 @@ impl Simulation {
             .position(|w| w.0 == id)
             .ok_or(DemError::NoSuchWall(id as usize))?;
         self.walls.remove(k);
+        self.motions.retain(|m| m.0 != id);
         // Drop that wall's candidates and re-index the rest, so that the lists stay valid
         // (for diagnostics and for the records taken at the next rebuild).
         let k = k as u32;
@@ -462,7 +472,54 @@ impl Simulation {
         Ok(())
     }
 
+    /// The walls at their base position (where a moving one stands at a time:
+    /// [`Simulation::walls_now`]).
     pub fn walls(&self) -> &[(u64, Wall)] {
         &self.walls
+    }
+
+    /// Make the wall `id` move (`Some`) or stop at its base position (`None`). The motion
+    /// is a function of simulation time (see `motion`); the lists are rebuilt at the next
+    /// step.
+    pub fn set_wall_motion(&mut self, id: u64, motion: Option<WallMotion>) -> Result<()> {
+        if !self.walls.iter().any(|w| w.0 == id) {
+            return Err(DemError::NoSuchWall(id as usize));
+        }
+        if let Some(m) = &motion {
+            m.validate()?;
+        }
+        self.motions.retain(|m| m.0 != id);
+        if let Some(m) = motion {
+            self.motions.push((id, m));
+            self.motions.sort_by_key(|m| m.0);
+        }
+        self.force_rebuild = true;
+        Ok(())
+    }
+
+    /// The motions of the walls that move, by wall id (ascending).
+    pub fn wall_motions(&self) -> &[(u64, WallMotion)] {
+        &self.motions
+    }
+
+    /// The walls where they stand at the current time, and their velocities.
+    pub fn walls_now(&self) -> (Vec<(u64, Wall)>, Vec<V3>) {
+        let (w, v) = motion::walls_at(&self.walls, &self.motions, self.time);
+        let v = if v.is_empty() {
+            vec![[0.0; 3]; w.len()]
+        } else {
+            v
+        };
+        (w.into_owned(), v)
+    }
+
+    /// The time of the positions a force evaluation sees: the step's end inside a step
+    /// (`update`), the current time at setup (the same sum as the step's `time += dt`).
+    fn force_time(&self, update: bool) -> f64 {
+        if update {
+            self.time + self.set.dt
+        } else {
+            self.time
+        }
     }
 }

@@ -119,6 +119,8 @@ impl Simulation {
         }
         self.x_ref.clear();
         self.x_ref.extend_from_slice(&self.p.x);
+        // (The walls where they stand for these positions.)
+        self.wall_build_time = self.force_time(!setup);
         self.build_from_ref(pairs, WallStore::new(walls));
         Ok(())
     }
@@ -293,8 +295,11 @@ impl Simulation {
         self.pair_mem = attach_pairs(&self.list, &self.p.id, pairs, c_mem);
         let id = &self.p.id;
 
-        // Wall candidates: grains within R + skin of a facet, sorted by grain then wall.
-        let walls_ref = &self.walls;
+        // Wall candidates: grains within R + skin of a facet (the walls where they stood
+        // at the build), sorted by grain then wall.
+        let (walls_then, _) =
+            crate::motion::walls_at(&self.walls, &self.motions, self.wall_build_time);
+        let walls_ref = &walls_then[..];
         let x_ref = &self.x_ref;
         let radius = &self.p.radius;
         let skin = self.set.skin;

@@ -15,6 +15,10 @@ pub struct Snapshot {
     /// The walls present, with their ids, and the next id to hand out.
     pub wall_defs: Vec<(u64, Wall)>,
     pub next_wall_id: u64,
+    /// The motions of the walls that move (by wall id), and the time of the walls'
+    /// positions at the last neighbor build (the lists are rebuilt with the walls there).
+    pub wall_motions: Vec<(u64, WallMotion)>,
+    pub wall_build_time: f64,
     pub law: LawParams,
     /// dt, skin, gravity and max_overlap are restored; the thread count is not (results do
     /// not depend on it).
@@ -43,6 +47,8 @@ impl Simulation {
             walls,
             wall_defs: self.walls.clone(),
             next_wall_id: self.next_wall_id,
+            wall_motions: self.motions.clone(),
+            wall_build_time: self.wall_build_time,
             law: self.law,
             settings: self.set,
             flow_plane: self.flow_plane,
@@ -63,6 +69,20 @@ impl Simulation {
         settings.validate()?;
         for (_, w) in &s.wall_defs {
             w.validate()?;
+        }
+        for (id, m) in &s.wall_motions {
+            m.validate()?;
+            if !s.wall_defs.iter().any(|w| w.0 == *id) {
+                return Err(DemError::BadSnapshot(format!(
+                    "a motion is given for wall {id}, which is not among the walls"
+                )));
+            }
+        }
+        if !s.wall_build_time.is_finite() {
+            return Err(DemError::BadSnapshot(format!(
+                "wall_build_time {} is not finite",
+                s.wall_build_time
+            )));
         }
         if let Some(&(id, _)) = s.wall_defs.iter().find(|w| w.0 >= s.next_wall_id) {
             return Err(DemError::BadSnapshot(format!(
@@ -96,6 +116,9 @@ impl Simulation {
         self.time = s.time;
         self.walls = s.wall_defs;
         self.next_wall_id = s.next_wall_id;
+        self.motions = s.wall_motions;
+        self.motions.sort_by_key(|m| m.0);
+        self.wall_build_time = s.wall_build_time;
         self.law = s.law;
         self.set = settings;
         self.flow_plane = s.flow_plane;

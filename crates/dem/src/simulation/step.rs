@@ -147,11 +147,20 @@ impl Simulation {
         Moved { far, fast }
     }
 
-    /// Step 2: a neighbor build where a grain moved half the skin (or the walls changed),
+    /// Step 2: a neighbor build where a grain or a moving wall moved half the skin (or the
+    /// walls changed),
     /// else new contact candidates where one may have moved half their margin. Whether it
     /// was a neighbor build.
     fn refresh_lists(&mut self, moved: Moved) -> Result<bool> {
-        if self.force_rebuild || moved.far {
+        // A wall that moved half the skin since the build may reach grains that are not
+        // its candidates (a grain moves at most half the skin before a build too).
+        let walls_far = !self.motions.is_empty()
+            && crate::motion::max_shift_sq(
+                &self.motions,
+                self.wall_build_time,
+                self.force_time(true),
+            ) > self.trigger();
+        if self.force_rebuild || moved.far || walls_far {
             self.rebuild(true, false)?;
             self.timings.builds += 1;
             return Ok(true);

@@ -230,6 +230,9 @@ pub(crate) struct Ctx<'a> {
     pub simd_ok: bool,
     /// The CPU path the phase runs (see `cpu`).
     pub kernels: Kernels,
+    /// Per wall slot, the wall's velocity (see `motion`); empty when no wall moves, and the
+    /// wall contacts then take the grain's velocity as it is.
+    pub wall_v: &'a [V3],
 }
 
 /// The parts of the state one block writes: its own slices.

@@ -22,8 +22,8 @@ use crate::contact::{ContactHist, ContactOut};
 use crate::force::pair::avx2::{columns3, PERM_F64};
 use crate::force::pair::{Ctx, Scratch};
 use crate::force::wall::{
-    begin_wall_contact, clear_lanes, fill_lanes, geometry, place_candidate, store_lane, FacetTable,
-    WallLanes,
+    begin_wall_contact, clear_lanes, fill_lanes, geometry, place_candidate, relative_lanes,
+    store_lane, FacetTable, WallLanes,
 };
 use crate::force::{PhaseReport, WallCand};
 use crate::walls::Wall;
@@ -208,6 +208,8 @@ unsafe fn flush(
         _mm256_storeu_pd(b.meff.as_mut_ptr().add(k), mass);
         k += W;
     }
+    // (Where walls move: the velocity relative to the wall's surface.)
+    relative_lanes(c, cand, b, g, n);
     b.n = n;
     b.evaluate_given(c.law, mu, dt, update, c.kernels);
     // The lanes whose checks can note something (as `check_wall_contact` decides them:

@@ -32,7 +32,7 @@ use crate::contact::batch::{Batch, BATCH};
 use crate::contact::{hertz_history, ContactHist, ContactIn, ContactOut};
 use crate::force::pair::{Ctx, Scratch};
 use crate::force::{EndedContact, PhaseReport, WallCand};
-use crate::vec3::{dot, scale};
+use crate::vec3::{dot, scale, sub, V3};
 use crate::walls::{Curvature, Wall, WallHit, WallShape};
 
 /// The checks on a wall contact's law inputs, as both paths make them: a contact that
@@ -113,6 +113,30 @@ pub(crate) fn store_lane(
             b.radsum[q] - b.r[q],
             g.ldist[q],
         );
+    }
+}
+
+/// The grain's velocity `v` relative to the surface of the wall in `slot` (the wall's
+/// velocity subtracted where walls move: `Ctx::wall_v`), the velocity the law takes.
+#[inline(always)]
+pub(crate) fn relative_velocity(c: &Ctx, slot: u32, v: V3) -> V3 {
+    match c.wall_v.get(slot as usize) {
+        Some(&w) => sub(v, w),
+        None => v,
+    }
+}
+
+/// The vector paths' law lanes `0..n` hold the grains' velocities: where walls move,
+/// subtract each lane's wall velocity (the operation `relative_velocity` makes).
+pub(crate) fn relative_lanes(c: &Ctx, cand: &[WallCand], b: &mut Batch, g: &WallLanes, n: usize) {
+    if c.wall_v.is_empty() {
+        return;
+    }
+    for q in 0..n {
+        let w = c.wall_v[cand[g.cand[q] as usize].slot as usize];
+        for (a, &wa) in w.iter().enumerate() {
+            b.vr[a][q] -= wa;
+        }
     }
 }
 
@@ -378,7 +402,8 @@ pub(crate) fn wall_contacts_chunked(
                     mu = wall.mu;
                     let q = n;
                     let del = hit.del;
-                    let (v, w) = (c.v.get(k), scale(c.omega.get(k), ri));
+                    let v = relative_velocity(c, cd.slot, c.v.get(k));
+                    let w = scale(c.omega.get(k), ri);
                     for a in 0..3 {
                         b.del[a][q] = del[a];
                         b.vr[a][q] = v[a];
@@ -439,7 +464,7 @@ pub(crate) fn wall_contacts_scalar(
                     r,
                     delta,
                     reff: hit.reff,
-                    vr: c.v.get(k),
+                    vr: relative_velocity(c, cd.slot, c.v.get(k)),
                     wsum: scale(c.omega.get(k), ri),
                     meff: c.mass[k],
                     mu: wall.mu,
@@ -565,7 +590,12 @@ mod tests {
         let cases = [true, false]
             .into_iter()
             .flat_map(|u| paths().map(move |p| (u, p)));
-        for (update, path) in cases {
+        // Walls at rest, and walls moving (each slot its own velocity: see `motion`).
+        let moving: Vec<V3> = (0..walls.len())
+            .map(|k| [0.3 - 0.1 * k as f64, -0.2, 0.15 * k as f64 - 0.1])
+            .collect();
+        let cases = cases.flat_map(|c| [(c, false), (c, true)]);
+        for ((update, path), moves) in cases {
             let ctx = Ctx {
                 sbox: &sbox,
                 law: &law,
@@ -586,6 +616,7 @@ mod tests {
                 max_overlap: 0.05,
                 simd_ok: true,
                 kernels: Kernels::new(path).unwrap(),
+                wall_v: if moves { &moving } else { &[] },
             };
             // Some candidates touching already, with history; some not.
             let mut h0 = vec![ContactHist::default(); cand.len()];
