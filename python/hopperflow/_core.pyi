@@ -153,6 +153,26 @@ class Simulation:
         """The walls: id, kind ('plane'/'revolution'), mu, curvature, point/normal or axis/profile."""
     @property
     def wall_ids(self) -> list[int]: ...
+    def set_wall_motion(
+        self,
+        wall: int | Sequence[int] | None,
+        amplitude: float,
+        period: float,
+        direction: ArrayLike | None = None,
+        start: float | None = None,
+        waveform: str = "sin",
+    ) -> None:
+        """Move walls (an id, ids, or None for all): a sinusoidal translation along
+        ``direction`` (default +z), ``waveform`` "sin" (A sin(omega (t - start))) or
+        "one_minus_cos" / "lammps" (A - A cos(..), LAMMPS' fix wall/gran wiggle), from
+        ``start`` (default now); the contact law takes the grains' velocity relative to the
+        wall. ConfigError naming a bad parameter or an unknown wall id."""
+    def clear_wall_motion(self, wall: int | Sequence[int] | None = None) -> None:
+        """Stop walls (an id, ids, or None for all): back at their base position."""
+    def wall_motions(self) -> list[dict[str, Any]]:
+        """The motions: wall, direction, amplitude, period, start, waveform."""
+    def walls_now(self) -> tuple[list[dict[str, Any]], NDArray[np.float64]]:
+        """The walls where they stand now (as ``walls()``) and their velocities (W, 3)."""
 
     # running
     def run(self, nsteps: int) -> None:

@@ -58,6 +58,30 @@ impl PySimulation {
     }
 
     /// Permutation from id order to memory order, and the grain count.
+    /// The ids named by a `wall` argument: an id, a sequence of ids, or None (every wall);
+    /// ConfigError for an id that is not a wall.
+    fn wall_ids_of(&self, wall: Option<&Bound<'_, PyAny>>) -> PyResult<Vec<u64>> {
+        let present: Vec<u64> = self.inner.walls().iter().map(|w| w.0).collect();
+        let ids: Vec<u64> = match wall {
+            None => present.clone(),
+            Some(w) if w.is_none() => present.clone(),
+            Some(w) => match w.extract::<u64>() {
+                Ok(id) => vec![id],
+                Err(_) => w.extract::<Vec<u64>>().map_err(|_| {
+                    config_error(format!(
+                        "argument `wall` must be a wall id, a sequence of ids or None, got {w}"
+                    ))
+                })?,
+            },
+        };
+        if let Some(id) = ids.iter().find(|id| !present.contains(id)) {
+            return Err(config_error(format!(
+                "argument `wall`: {id} is not a wall id (present: {present:?})"
+            )));
+        }
+        Ok(ids)
+    }
+
     fn order(&self) -> Vec<usize> {
         self.inner.particles().order_by_id()
     }
@@ -256,6 +280,70 @@ impl PySimulation {
     /// Remove a wall by id (ConfigError if there is none).
     fn remove_wall(&mut self, id: u64) -> PyResult<()> {
         self.inner.remove_wall(id).py_err()
+    }
+
+    /// Move walls: a sinusoidal translation along `direction` (normalised) of `amplitude`
+    /// and `period`, from time `start` (default: now). `waveform` "sin": A sin(omega (t -
+    /// start)); "one_minus_cos" (or "lammps"): A - A cos(omega (t - start)), LAMMPS' `fix
+    /// wall/gran ... wiggle`, starting at rest. `wall`: a wall id, a sequence of ids, or
+    /// None for every wall. The contact law takes the grains' velocity relative to the
+    /// wall. ConfigError for a bad parameter (naming it) or an unknown wall id.
+    #[pyo3(signature = (wall, amplitude, period, direction = None, start = None, waveform = "sin"))]
+    fn set_wall_motion(
+        &mut self,
+        wall: Option<&Bound<'_, PyAny>>,
+        amplitude: f64,
+        period: f64,
+        direction: Option<&Bound<'_, PyAny>>,
+        start: Option<f64>,
+        waveform: &str,
+    ) -> PyResult<()> {
+        let dir = match direction {
+            Some(d) => cfg(arrays::vec3(d, &arg("direction")))?,
+            None => [0.0, 0.0, 1.0],
+        };
+        let wf = walls::parse_waveform(waveform)?;
+        let t0 = start.unwrap_or_else(|| self.inner.time());
+        let m = dem::WallMotion::sinusoid(dir, amplitude, period, t0, wf).py_err()?;
+        for id in self.wall_ids_of(wall)? {
+            self.inner.set_wall_motion(id, Some(m)).py_err()?;
+        }
+        Ok(())
+    }
+
+    /// Stop walls (a wall id, a sequence of ids, or None for every wall): they return to
+    /// their base position. (A "sin" motion is back there after whole periods, a
+    /// "one_minus_cos" one at rest there too.)
+    #[pyo3(signature = (wall = None))]
+    fn clear_wall_motion(&mut self, wall: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
+        for id in self.wall_ids_of(wall)? {
+            self.inner.set_wall_motion(id, None).py_err()?;
+        }
+        Ok(())
+    }
+
+    /// The motions of the walls that move, as dicts: `wall` (id), `direction` (3,),
+    /// `amplitude`, `period`, `start`, `waveform` ("sin" or "one_minus_cos").
+    fn wall_motions<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyDict>>> {
+        self.inner
+            .wall_motions()
+            .iter()
+            .map(|(id, m)| walls::describe_motion(py, *id, m))
+            .collect()
+    }
+
+    /// Where the walls stand now (as `walls()`, with moving walls translated) and their
+    /// velocities (W, 3).
+    fn walls_now<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> PyResult<(Vec<Bound<'py, PyDict>>, Bound<'py, PyAny>)> {
+        let (w, v) = self.inner.walls_now();
+        let d = w
+            .iter()
+            .map(|(id, w)| walls::describe(py, *id, w))
+            .collect::<PyResult<Vec<_>>>()?;
+        Ok((d, arrays::out_vec3s(py, &v)))
     }
 
     /// The walls present, as dicts (id, kind, mu, curvature, and point/normal or

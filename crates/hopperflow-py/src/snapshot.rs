@@ -15,6 +15,11 @@
 //!   `walldef_params` (flat float64; plane: point, normal; revolution: axis x, y, then the
 //!   (r, z) profile) with `walldef_offsets` (W'+1,) uint64 into it; `next_wall_id`;
 //!   `wall_ids` (the ids, for information);
+//! - walls that move (M motions): `wallmotion_id` (M,) uint64, `wallmotion_waveform` (M,)
+//!   (0 sin, 1 one-minus-cos), `wallmotion_params` (6 M,) float64 (per motion: direction x,
+//!   y, z, amplitude, period, start); `wall_build_time` (float: the time of the walls'
+//!   positions at the last neighbor build). Absent (snapshots without moving walls): none
+//!   move;
 //! - law: `law_kn`, `law_kt`, `law_gamma_n`, `law_gamma_t`, `law_mu`; settings: `dt`,
 //!   `skin`, `gravity` (3,), `max_overlap` (the thread count is not stored);
 //! - measurement counters: `passes`, `collisions` (N,) uint32, `last_collision` (N,) uint64,
@@ -115,6 +120,17 @@ pub fn to_dict<'py>(py: Python<'py>, s: &Snapshot) -> PyResult<Bound<'py, PyDict
     d.set_item("walldef_params", out_1d(py, params))?;
     d.set_item("walldef_offsets", out_1d(py, offsets))?;
     d.set_item("next_wall_id", s.next_wall_id)?;
+    let (mut m_id, mut m_wave, mut m_par) = (Vec::new(), Vec::new(), Vec::new());
+    for (id, m) in &s.wall_motions {
+        let (code, p) = m.encode();
+        m_id.push(*id);
+        m_wave.push(code);
+        m_par.extend_from_slice(&p);
+    }
+    d.set_item("wallmotion_id", out_1d(py, m_id))?;
+    d.set_item("wallmotion_waveform", out_1d(py, m_wave))?;
+    d.set_item("wallmotion_params", out_1d(py, m_par))?;
+    d.set_item("wall_build_time", s.wall_build_time)?;
     d.set_item("law_kn", s.law.kn)?;
     d.set_item("law_kt", s.law.kt)?;
     d.set_item("law_gamma_n", s.law.gamma_n)?;
@@ -283,12 +299,43 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<Snapshot> {
         .map_err(|err| e(format!("snapshot wall definition {r}: {err}")))?;
         wall_defs.push((def_id[r], w));
     }
+    let mut wall_motions = Vec::new();
+    if d.contains("wallmotion_id")? {
+        let m_id = u64s(&get("wallmotion_id")?, &name("wallmotion_id"), Rows::Any).map_err(e)?;
+        let nm = m_id.len();
+        let mrows = Rows::Exactly(nm, "len(snapshot['wallmotion_id'])");
+        let wave = u64s(
+            &get("wallmotion_waveform")?,
+            &name("wallmotion_waveform"),
+            mrows,
+        )
+        .map_err(e)?;
+        let par = f64s(
+            &get("wallmotion_params")?,
+            &name("wallmotion_params"),
+            Rows::Exactly(6 * nm, "6 len(snapshot['wallmotion_id'])"),
+        )
+        .map_err(e)?;
+        for r in 0..nm {
+            let p: [f64; 6] = std::array::from_fn(|q| par[6 * r + q]);
+            let m = dem::WallMotion::decode(wave[r].min(255) as u8, p)
+                .map_err(|err| e(format!("snapshot wall motion {r}: {err}")))?;
+            wall_motions.push((m_id[r], m));
+        }
+    }
+    let wall_build_time: f64 = if d.contains("wall_build_time")? {
+        scalar(d, "wall_build_time")?
+    } else {
+        scalar(d, "time")?
+    };
     let gravity = f64s(&get("gravity")?, &name("gravity"), Rows::Exactly(3, "3")).map_err(e)?;
     let flow_plane: f64 = scalar(d, "flow_plane")?;
 
     Ok(Snapshot {
         wall_defs,
         next_wall_id: scalar(d, "next_wall_id")?,
+        wall_motions,
+        wall_build_time,
         law: dem::LawParams {
             kn: scalar(d, "law_kn")?,
             kt: scalar(d, "law_kt")?,

@@ -2,7 +2,7 @@
 
 use crate::arrays::out_1d;
 use crate::errors::config_error;
-use dem::{Curvature, Wall, WallShape};
+use dem::{Curvature, Wall, WallMotion, WallShape, Waveform};
 use numpy::ndarray::Array2;
 use numpy::IntoPyArray;
 use pyo3::prelude::*;
@@ -59,5 +59,41 @@ pub fn describe<'py>(py: Python<'py>, id: u64, w: &Wall) -> PyResult<Bound<'py, 
             d.set_item("profile", arr.into_pyarray(py))?;
         }
     }
+    Ok(d)
+}
+
+/// Parse a waveform name: "sin", or "one_minus_cos" / "lammps" (LAMMPS' wiggle).
+pub fn parse_waveform(s: &str) -> PyResult<Waveform> {
+    match s.to_ascii_lowercase().as_str() {
+        "sin" => Ok(Waveform::Sin),
+        "one_minus_cos" | "lammps" => Ok(Waveform::OneMinusCos),
+        _ => Err(config_error(format!(
+            "waveform = {s:?} is not one of 'sin' (A sin(omega t)) or 'one_minus_cos' \
+             (A - A cos(omega t), LAMMPS' wiggle; also 'lammps')"
+        ))),
+    }
+}
+
+pub fn waveform_name(w: Waveform) -> &'static str {
+    match w {
+        Waveform::Sin => "sin",
+        Waveform::OneMinusCos => "one_minus_cos",
+    }
+}
+
+/// A wall's motion as a dict: `wall`, `direction`, `amplitude`, `period`, `start`,
+/// `waveform`.
+pub fn describe_motion<'py>(
+    py: Python<'py>,
+    id: u64,
+    m: &WallMotion,
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("wall", id)?;
+    d.set_item("direction", out_1d(py, m.direction.to_vec()))?;
+    d.set_item("amplitude", m.amplitude)?;
+    d.set_item("period", m.period)?;
+    d.set_item("start", m.start)?;
+    d.set_item("waveform", waveform_name(m.waveform))?;
     Ok(d)
 }
