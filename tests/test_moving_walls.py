@@ -21,9 +21,9 @@ def _state(sim: object) -> list[np.ndarray]:
 def test_set_wall_motion_and_errors() -> None:
     sim, _ = make_pile(20)
     (wid,) = sim.wall_ids
-    with pytest.raises(ConfigError, match="amplitude.*>= 0"):
+    with pytest.raises(ConfigError, match=r"amplitude.*>= 0"):
         sim.set_wall_motion(wid, -0.1, 1.0)
-    with pytest.raises(ConfigError, match="period.*> 0"):
+    with pytest.raises(ConfigError, match=r"period.*> 0"):
         sim.set_wall_motion(wid, 0.1, 0.0)
     with pytest.raises(ConfigError, match="period"):
         sim.set_wall_motion(wid, 0.1, math.inf)
