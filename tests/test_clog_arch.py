@@ -109,7 +109,9 @@ def test_example_loads_and_round_trips() -> None:
         ({"clog.check_interval": 5.0}, "clog.check_interval", "at most clog.window"),
         ({"clog.packings": 900}, "clog.packings", "at most clog.clogs"),
         ({"clog.restart": "shake"}, "clog.restart", 'one of "reinsert", "kick", "air", "vibrate"'),
-        ({"clog.restart": "vibrate"}, "clog.restart", "not available yet"),
+        ({"clog.restart": "vibrate", "clog.vibrate_amplitude": 9.0}, "clog.vibrate_amplitude", "below half"),
+        ({"clog.vibrate_frequency": 0.0}, "clog.vibrate_frequency", "(0, inf) 1/tau"),
+        ({"clog.vibrate_gamma": -1.0}, "clog.vibrate_gamma", "[0, inf)"),
         ({"clog.air_steps": 0}, "clog.air_steps", "[1, 100]"),
         ({"clog.nope": 1}, "clog.nope", "unknown key in table [clog]"),
     ],
@@ -121,10 +123,16 @@ def test_bad_fields_are_named(change: dict, field: str, text: str) -> None:
     assert text in str(e.value)
 
 
-def test_vibrate_is_refused_by_the_protocol_factory_too() -> None:
-    with pytest.raises(ScenarioError, match="moving walls in the engine"):
-        rs.make("vibrate")
+def test_protocol_factory_and_vibration_amplitude() -> None:
+    assert isinstance(rs.make("vibrate"), rs.Vibrate)
     assert isinstance(rs.make("reinsert"), rs.Reinsert)
+    with pytest.raises(ScenarioError, match="must be one of"):
+        rs.make("shake")
+    c = example().updated({"clog.vibrate_gamma": 2.0, "clog.vibrate_frequency": 0.5}).clog
+    assert c.vibration_gamma == pytest.approx(2.0)
+    assert c.vibration_amplitude == pytest.approx(2.0 / (2 * math.pi * 0.5) ** 2)
+    c = example().updated({"clog.vibrate_amplitude": 0.1}).clog
+    assert c.vibration_gamma == pytest.approx(0.1 * (2 * math.pi) ** 2)
 
 
 def test_docs_field_table_is_current() -> None:

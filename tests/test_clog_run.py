@@ -203,3 +203,26 @@ def test_cli_clog_runs_resumes_and_refuses(tmp_path: Path, capsys: pytest.Captur
     assert members[0].stat().st_mtime_ns == stamp  # skipped, not rerun
     assert cli_main(["clog", str(scen), "--out", str(out), "--clogs", "3", "-q"]) == 2  # another scenario
     assert math.isfinite(float((out / "data" / "apertures.csv").read_text().splitlines()[1].split(",")[3]))
+
+
+def test_vibrated_clogs_break_conserve_grains_and_record_durations(
+    tiny: tuple[config.ClogScenario, Path],
+) -> None:
+    cs, packing = tiny
+    vib = cs.updated(
+        {"clog.restart": "vibrate", "clog.vibrate_gamma": 3.0, "clog.vibrate_frequency": 1.0, "clog.vibrate_max_time": 40.0}
+    )
+    rec = run_member(vib, MemberSpec(1.0, 0, 2), packing)
+    assert rec["n_grains"] == cs.scenario.grains.n and rec["restart"] == "vibrate"
+    clogged = [a for a in rec["avalanches"] if a["clogged"]]
+    assert clogged
+    for a in clogged:
+        assert 0 < a["clog_duration"] <= vib.clog.vibrate_max_time + vib.clog.check_interval + 1e-9
+        assert "Gamma = 3" in a["restart_note"]
+    broken = [a for a in clogged if not a["clog_censored"]]
+    assert broken, "a vibrated clog must break (Gamma = 3)"
+    # After a broken clog the hopper flows: the next avalanche has grains through.
+    idx = [a["index"] for a in broken]
+    assert all(rec["avalanches"][k + 1]["s"] > 0 for k in idx if k + 1 < len(rec["avalanches"]))
+    print("\nvibrated clogs: " + ", ".join(f"{a['clog_duration']:.2f} tau" + (" (censored)" if a["clog_censored"] else "") for a in clogged)
+          + f"; member wall time {rec['wall_s']:.1f} s, {sum(a['restart_wall_s'] for a in clogged):.1f} s vibrating")

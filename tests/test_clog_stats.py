@@ -181,3 +181,37 @@ def test_report_from_synthetic_members(tmp_path) -> None:
     c_line = next(line for line in text.splitlines() if line.startswith("| <s>(D)"))
     c = float(c_line.split("exp(c D^3): c = ")[1].split(" ")[0])
     assert abs(c - 0.12) < 0.02
+
+
+@pytest.mark.parametrize(("alpha", "verdict"), [(1.6, "no finite mean (α < 2)"), (3.0, "the mean exists (α > 2)")])
+def test_report_of_vibrated_clog_durations(tmp_path, alpha: float, verdict: str) -> None:
+    """Clog durations with a Pareto tail (p(T) ∝ T^-alpha for T >= 1): the report's
+    vibration row recovers alpha, says whether the mean exists, counts the censored ones
+    (left out of the fit), and writes the survival figure and CSV."""
+    import json
+
+    from hopperflow.clog.report import write_report
+
+    rng = np.random.default_rng(5)
+    t = (1.0 - rng.random(600)) ** (-1.0 / (alpha - 1.0))
+    cens = t > 200.0
+    av = [
+        {
+            "first": i == 0, "clogged": True, "s": 3, "arch_found": False,
+            "clog_duration": float(min(x, 200.0)), "clog_censored": bool(c),
+        }
+        for i, (x, c) in enumerate(zip(t, cens, strict=True))
+    ]
+    rec = {"r_f": 1.0, "packing": 0, "jammed": True, "stuck": False, "wall_s": 1.0, "sim_time": 2.0,
+           "clogs": len(av) - 1, "avalanches": av}
+    p = tmp_path / "members" / "r_f-1" / "packing-000.json"
+    p.parent.mkdir(parents=True)
+    p.write_text(json.dumps(rec))
+    text = write_report(tmp_path).read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| vibration"))
+    assert f"{int((~cens).sum())} clogs broken, {int(cens.sum())} censored" in row
+    got = float(row.split("α = ")[1].split(" ")[0])
+    assert abs(got - alpha) < 0.25, row
+    assert verdict in row, row
+    assert (tmp_path / "figures" / "clog_durations.png").stat().st_size > 1000
+    assert len((tmp_path / "data" / "clog_durations.csv").read_text().splitlines()) == 601

@@ -20,8 +20,10 @@ r_f and repeats, until it has its share of clogs:
 Each avalanche records its start (the restart, or the opening), its first and last passage
 (``t_first``, ``t_last``, at the resolution of ``clog.check_interval``) and when the clog was
 detected; a clog's duration, the time from its last passage to the first passage after its
-restart, is the quantity of the planned vibration restart (Zuriguel et al. 2014); with the
-restarts available now it is set by the protocol (``clog.window`` and the rest test).
+restart, is set by the protocol (``clog.window`` and the rest test) for "reinsert", "kick"
+and "air"; under "vibrate" each clog also records ``clog_duration``, the time it survived
+the vibration until the flow resumed (Zuriguel et al. 2014), and ``clog_censored`` when it
+had not resumed after ``clog.vibrate_max_time``.
 
 The first avalanche after the opening is J(D)'s datum: the packing *jams* when it clogs
 before ``clog.jam_grains`` grains (default N) have passed, as a hopper of N grains that jams
@@ -233,6 +235,8 @@ def run_member(
             rs.check_conserved(sim, ids0, restart.name)
         rec["restart_grains"] = 0 if r_rec is None else r_rec.grains
         rec["restart_note"] = "" if r_rec is None else r_rec.note
+        rec["clog_duration"] = math.nan if r_rec is None else r_rec.duration
+        rec["clog_censored"] = False if r_rec is None else r_rec.censored
         now_w = time.perf_counter()
         rec["wall_s"] = now_w - wall_mark
         rec["restart_wall_s"] = now_w - w0

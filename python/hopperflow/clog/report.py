@@ -6,6 +6,13 @@ also from a partial ensemble. Conventions: D = 2 r_f, in grain diameters d; an a
 the grains through the aperture between a restart and the next clog (the first avalanche
 after the opening and censored avalanches are left out; avalanches of size 0, restarts that
 did not break the clog, are counted and left out); <s> with a bootstrap 95 % interval.
+Under the "vibrate" restart, every clog's duration T (the time it survived the vibration
+until the flow resumed) is analysed too: its distribution (``figures/clog_durations.png``,
+``data/clog_durations.csv``), the tail exponent alpha of p(T) ~ T^-alpha by
+:func:`hopperflow.clog.stats.power_tail` with its bootstrap 95 % interval, and whether the
+mean duration exists (alpha > 2; Zuriguel et al. 2014). Censored clogs (not broken after
+``clog.vibrate_max_time``) are counted and left out of the fit: their T is only a lower bound,
+so many of them mean a heavier tail than the fit's.
 """
 
 from __future__ import annotations
@@ -45,6 +52,11 @@ class Aperture:
     mean: tuple[float, float, float, float] = (math.nan,) * 4
     tail: st.ExpTail | None = None
     jam: tuple[float, float, float] = (math.nan,) * 3
+    durations: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """"vibrate": the durations of the clogs broken by the vibration."""
+    durations_censored: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """"vibrate": the times vibrated of the clogs not broken (lower bounds)."""
+    dtail: st.PowerTail | None = None
 
     @property
     def D(self) -> float:  # noqa: N802 - the literature's symbol
@@ -85,6 +97,11 @@ def analyse(members: list[dict[str, Any]], *, seed: int = 0) -> list[Aperture]:
             ap.mean = st.mean_ci(sizes, seed=seed)
             ap.tail = st.exp_tail(sizes, max(1, round(float(np.median(sizes)))), seed=seed, n_boot=300)
         ap.jam = st.wilson(ap.jammed, ap.packings)
+        timed = [a for a in av if a["clogged"] and math.isfinite(a.get("clog_duration", math.nan))]
+        ap.durations = np.array([a["clog_duration"] for a in timed if not a["clog_censored"]], dtype=np.float64)
+        ap.durations_censored = np.array([a["clog_duration"] for a in timed if a["clog_censored"]], dtype=np.float64)
+        if ap.durations.size >= 2:
+            ap.dtail = st.power_tail(ap.durations, seed=seed, n_boot=300)
         out.append(ap)
     return out
 
@@ -171,6 +188,31 @@ def _figures(folder: Path, aps: list[Aperture], fits: st.MeanSizeFits | None) ->
     fig.savefig(figs / "jam_probability.png", dpi=120)
     plt.close(fig)
     made.append("jam_probability.png")
+    # clog durations under vibration: P(T > t)
+    timed = [a for a in aps if a.durations.size + a.durations_censored.size > 0]
+    if timed:
+        fig, ax = plt.subplots(figsize=(5, 4))
+        rows = []
+        for a in timed:
+            t = np.sort(np.concatenate([a.durations, a.durations_censored]))
+            cens = np.isin(t, a.durations_censored)
+            surv = 1.0 - np.arange(t.size) / t.size
+            ax.step(t, surv, where="post", label=f"D = {a.D:g} d ({a.durations_censored.size} censored)")
+            if a.dtail is not None and math.isfinite(a.dtail.alpha):
+                frac = float(np.mean(a.durations >= a.dtail.t_min)) * a.durations.size / t.size
+                tt = np.geomspace(a.dtail.t_min, float(t.max()), 50)
+                ax.plot(tt, frac * (tt / a.dtail.t_min) ** (1.0 - a.dtail.alpha), "k--", lw=0.8)
+            rows += [[a.D, float(ti), int(ci), float(si)] for ti, ci, si in zip(t, cens, surv, strict=True)]
+        ax.set(
+            xscale="log", yscale="log", xlabel="clog duration T [tau]", ylabel="P(T > t)",
+            title="clog durations under vibration",
+        )
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(figs / "clog_durations.png", dpi=120)
+        plt.close(fig)
+        _csv(folder / "data" / "clog_durations.csv", ["D", "T", "censored", "survival"], rows)
+        made.append("clog_durations.png")
     return made
 
 
@@ -346,11 +388,42 @@ def write_report(
         + ", ".join(_g(x, 3) for x in ns)
         + " (D increasing) | see the table |"
     )
-    L.append(
-        f'| vibration | {LITERATURE["vib"]} | not measured: the "vibrate" restart needs moving walls in the '
-        "engine (not available yet); the estimator (hopperflow.clog.stats.power_tail) is tested on synthetic "
-        "durations | not measured |"
-    )
+    timed = [a for a in aps if a.durations.size + a.durations_censored.size > 0]
+    if timed:
+        parts, verdicts = [], []
+        for a in timed:
+            t = a.dtail
+            head = f"D = {a.D:g}: {a.durations.size} clogs broken, {a.durations_censored.size} censored"
+            if t is None or not math.isfinite(t.alpha):
+                parts.append(head + ", too few to fit")
+                verdicts.append(f"D = {a.D:g}: not fitted")
+                continue
+            parts.append(
+                head + f", mean T {_g(float(a.durations.mean()))} tau; α = {_g(t.alpha)} ({_g(t.lo)}-{_g(t.hi)}, "
+                f"T >= {_g(t.t_min)} tau, {t.n_tail} in the tail, KS {t.ks:.3f}), P(α > 2) = {t.p_mean_exists:.2f}"
+            )
+            ex = t.mean_exists
+            verdicts.append(
+                f"D = {a.D:g}: "
+                + (
+                    "the mean exists (α > 2)"
+                    if ex
+                    else "no finite mean (α < 2)"
+                    if ex is False
+                    else "undecided (the interval straddles 2)"
+                )
+                + (" (fewer than 50 durations: indicative)" if a.durations.size < 50 else "")
+            )
+        vib = ""
+        if cs is not None:
+            c = cs.clog
+            vib = f"Γ = {c.vibration_gamma:.3g}, f = {c.vibrate_frequency:g}/tau: "
+        L.append(f"| vibration | {LITERATURE['vib']} | {vib}" + "; ".join(parts) + " | " + "; ".join(verdicts) + " |")
+    else:
+        L.append(
+            f'| vibration | {LITERATURE["vib"]} | not measured: no clog durations (they are measured under '
+            'clog.restart = "vibrate") | not measured |'
+        )
     L += [""]
     if cost:
         L += (

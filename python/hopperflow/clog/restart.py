@@ -25,14 +25,18 @@ the same ids before and after (checked by :func:`check_conserved` after each one
   contacts' overlaps of ~1e-2 d), so the engine's contact forces, evaluated there, differ by
   that much: second order in k dt overall. A grain that enters or leaves the region does so
   up to k steps late.
-- ``"vibrate"``: not available yet. Sinusoidal vibration of the hopper walls (amplitude
-  ``vibrate_amplitude``, frequency ``vibrate_frequency``, Gamma = A omega^2 / g) needs walls
-  that move in the engine, with the wall's surface velocity in the contact law (as LAMMPS'
-  ``fix wall/gran ... wiggle``); :func:`make` raises a ConfigError naming it.
+- ``"vibrate"`` (:class:`Vibrate`): every wall (after the opening: the hopper) vibrates
+  vertically, z_w(t) = A - A cos(omega (t - t_c)) (LAMMPS' ``fix wall/gran ... wiggle``:
+  from rest at its place, Gamma = A omega^2 / g, ``Simulation.set_wall_motion``; the
+  contact law takes the grains' velocity relative to the wall), from the clog's detection
+  t_c until a grain passes the counting level again (checked every ``check_interval`` or a
+  quarter period, whichever is shorter) or ``vibrate_max_time`` has passed; the vibration
+  then runs on to the end of its period (the walls back at their place, at rest, to within
+  A (omega dt)^2 / 2) and stops. The record's ``duration`` is the time vibrated until the
+  flow resumed (the time the arch survives the vibration, the T of Zuriguel et al. 2014),
+  ``censored`` when it had not resumed by ``vibrate_max_time``.
 
-New protocols subclass :class:`Restart` and register in :data:`PROTOCOLS`; a vibration
-restart would run the simulation with the walls moving until the clog breaks (its clog
-duration is then the physical time the arch survives, the quantity of Zuriguel et al. 2014).
+New protocols subclass :class:`Restart` and register in :data:`PROTOCOLS`.
 """
 
 from __future__ import annotations
@@ -46,8 +50,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hopperflow.clog.arch import Arch, lowest_layer, wrapped_z
-from hopperflow.clog.config import VIBRATE_UNAVAILABLE, ClogConfig
+from hopperflow.clog.config import ClogConfig
 from hopperflow.pour import Band, insert_band
+from hopperflow.protocol import passages
 from hopperflow.scenario import Scenario, ScenarioError
 
 __all__ = [
@@ -58,6 +63,7 @@ __all__ = [
     "Restart",
     "RestartContext",
     "RestartRecord",
+    "Vibrate",
     "make",
     "move_grains",
 ]
@@ -100,6 +106,10 @@ class RestartRecord:
     """Timesteps the restart itself ran (the air pulse)."""
     note: str = ""
     moved_ids: list[int] = field(default_factory=list)
+    duration: float = math.nan
+    """"vibrate": the time vibrated until the flow resumed (the clog's duration)."""
+    censored: bool = False
+    """"vibrate": the flow had not resumed after ``vibrate_max_time`` (``duration`` is a lower bound)."""
 
 
 class Restart(ABC):
@@ -270,14 +280,64 @@ class AirPulse(Restart):
         return RestartRecord(self.name, int(touched.sum()), steps=total)
 
 
+class Vibrate(Restart):
+    """The walls vibrated vertically until the flow resumes (module doc)."""
+
+    name = "vibrate"
+
+    def apply(self, ctx: RestartContext) -> RestartRecord:
+        sim, c = ctx.sim, ctx.clog
+        h = ctx.scenario.geometry.height
+        dt = float(sim.dt)
+        period = 1.0 / c.vibrate_frequency
+        d_max = 2.0 * float(np.asarray(sim.get("radius")).max())
+        touching = int(np.unique(np.asarray(sim.wall_contacts()["id"])).size)
+        t0 = float(sim.time)
+        sim.set_wall_motion(
+            None, c.vibration_amplitude, period, direction=(0.0, 0.0, 1.0), start=t0, waveform="one_minus_cos"
+        )
+        u0 = np.asarray(sim.get("x_unwrapped"))[:, 2].copy()
+        chunk = max(1, round(min(c.check_interval, 0.25 * period) / dt))
+        steps = 0
+        resumed = False
+        while True:
+            sim.run(chunk)
+            steps += chunk
+            now = float(sim.time)
+            u = np.asarray(sim.get("x_unwrapped"))[:, 2]
+            if passages(u0, u, -d_max, h).sum() > 0:
+                resumed = True
+                break
+            if now - t0 >= c.vibrate_max_time - 1e-9:
+                break
+        duration = now - t0
+        # On to the end of the period: the walls stop at their place, at rest.
+        t_end = t0 + math.ceil(duration / period - 1e-9) * period
+        rest = max(0, round((t_end - now) / dt))
+        if rest:
+            sim.run(rest)
+            steps += rest
+        sim.clear_wall_motion(None)
+        note = (
+            f"A = {c.vibration_amplitude:.4g} d, f = {c.vibrate_frequency:.4g}/tau, "
+            f"Gamma = {c.vibration_gamma:.3g}"
+        )
+        return RestartRecord(
+            self.name,
+            touching,
+            steps=steps,
+            note=note if resumed else note + "; censored: not broken after clog.vibrate_max_time",
+            duration=duration,
+            censored=not resumed,
+        )
+
+
 #: Restart protocols by ``clog.restart``.
-PROTOCOLS: dict[str, type[Restart]] = {"reinsert": Reinsert, "kick": Kick, "air": AirPulse}
+PROTOCOLS: dict[str, type[Restart]] = {"reinsert": Reinsert, "kick": Kick, "air": AirPulse, "vibrate": Vibrate}
 
 
 def make(name: str) -> Restart:
-    """The restart protocol ``name``; "vibrate" (and anything unknown) is a ConfigError."""
-    if name == "vibrate":
-        raise ScenarioError("clog.restart", name, VIBRATE_UNAVAILABLE)
+    """The restart protocol ``name``; anything unknown is a ConfigError."""
     if name not in PROTOCOLS:
         raise ScenarioError("clog.restart", name, "must be one of " + ", ".join(f'"{k}"' for k in PROTOCOLS))
     return PROTOCOLS[name]()
