@@ -121,7 +121,7 @@ proptest! {
         let omega = vec![[0.0; 3]; xs.len().min(n + 1)];
         let parts = Particles::new(ids, xs, vs, omega, radius, mass);
         let sbox = SimBox::new(lo, hi, periodic);
-        let law = LawParams { kn: law[0], kt: law[1], gamma_n: law[2], gamma_t: law[3], mu: law[4] };
+        let law = LawParams { kn: law[0], kt: law[1], gamma_n: law[2], gamma_t: law[3], mu: law[4], ..LawParams::default() };
         let settings = Settings { dt: set[0], skin: set[1], gravity, max_overlap: set[2], threads: 1 };
         let _ = law.validate();
         let _ = settings.validate();
@@ -164,7 +164,7 @@ proptest! {
                 m: rng.range(0.1, 10.0),
             })
             .collect();
-        let law = LawParams { kn, kt: 2.0 / 7.0 * kn, gamma_n, gamma_t: 0.0, mu };
+        let law = LawParams { kn, kt: 2.0 / 7.0 * kn, gamma_n, gamma_t: 0.0, mu, ..LawParams::default() };
         // A timestep that resolves the fastest head-on collision of the lightest pair in 20 steps.
         let vmax = 3.0 * speed.max(1.0) * 3f64.sqrt() + 2.0 * side;
         let tc = dem::contact::hertz_contact_time(&law, r_lo, r_lo, 0.1, 0.1, vmax);

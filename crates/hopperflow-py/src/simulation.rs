@@ -83,7 +83,7 @@ impl PySimulation {
     #[new]
     #[pyo3(signature = (
         ids, x, v, omega, radius, mass, box_lo, box_hi, periodic, *,
-        kn, kt, gamma_n, gamma_t, mu,
+        kn, kt, gamma_n, gamma_t, mu, normal = "hertz",
         dt = 1e-4, skin = 0.2, gravity = None, max_overlap = 0.25, threads = 0
     ))]
     #[allow(clippy::too_many_arguments)]
@@ -102,6 +102,7 @@ impl PySimulation {
         gamma_n: f64,
         gamma_t: f64,
         mu: f64,
+        normal: &str,
         dt: f64,
         skin: f64,
         gravity: Option<&Bound<'_, PyAny>>,
@@ -135,6 +136,7 @@ impl PySimulation {
             gamma_n,
             gamma_t,
             mu,
+            normal: normal_of(normal)?,
         };
         let settings = Settings {
             dt,
@@ -408,14 +410,28 @@ impl PySimulation {
         Ok(d)
     }
 
-    /// The contact law (LAMMPS' parameterisation) as a dict kn, kt, gamma_n, gamma_t, mu.
+    /// The contact law (LAMMPS' parameterisation) as a dict kn, kt, gamma_n, gamma_t, mu,
+    /// normal ("hertz" or "hooke").
     #[getter]
     fn law<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         law_dict(py, self.inner.law())
     }
 
-    #[pyo3(signature = (kn, kt, gamma_n, gamma_t, mu))]
-    fn set_law(&mut self, kn: f64, kt: f64, gamma_n: f64, gamma_t: f64, mu: f64) -> PyResult<()> {
+    /// Replace the law; `normal` None keeps the present normal part.
+    #[pyo3(signature = (kn, kt, gamma_n, gamma_t, mu, normal = None))]
+    fn set_law(
+        &mut self,
+        kn: f64,
+        kt: f64,
+        gamma_n: f64,
+        gamma_t: f64,
+        mu: f64,
+        normal: Option<&str>,
+    ) -> PyResult<()> {
+        let normal = match normal {
+            Some(n) => normal_of(n)?,
+            None => self.inner.law().normal,
+        };
         self.inner
             .set_law(LawParams {
                 kn,
@@ -423,6 +439,7 @@ impl PySimulation {
                 gamma_n,
                 gamma_t,
                 mu,
+                normal,
             })
             .py_err()
     }
@@ -712,5 +729,17 @@ pub fn law_dict<'py>(py: Python<'py>, l: &LawParams) -> PyResult<Bound<'py, PyDi
     d.set_item("gamma_n", l.gamma_n)?;
     d.set_item("gamma_t", l.gamma_t)?;
     d.set_item("mu", l.mu)?;
+    d.set_item("normal", l.normal.name())?;
     Ok(d)
+}
+
+/// The normal part named `name`, or a configuration error naming the allowed values.
+pub fn normal_of(name: &str) -> PyResult<dem::Normal> {
+    dem::Normal::from_name(name).ok_or_else(|| {
+        let allowed: Vec<&str> = dem::Normal::ALL.iter().map(|n| n.name()).collect();
+        config_error(format!(
+            "argument `normal` = {name:?}: must be one of {}",
+            allowed.join(", ")
+        ))
+    })
 }

@@ -15,7 +15,8 @@
 //!   `walldef_params` (flat float64; plane: point, normal; revolution: axis x, y, then the
 //!   (r, z) profile) with `walldef_offsets` (W'+1,) uint64 into it; `next_wall_id`;
 //!   `wall_ids` (the ids, for information);
-//! - law: `law_kn`, `law_kt`, `law_gamma_n`, `law_gamma_t`, `law_mu`; settings: `dt`,
+//! - law: `law_kn`, `law_kt`, `law_gamma_n`, `law_gamma_t`, `law_mu`, `law_normal` (str,
+//!   "hertz" or "hooke"; absent means "hertz"); settings: `dt`,
 //!   `skin`, `gravity` (3,), `max_overlap` (the thread count is not stored);
 //! - measurement counters: `passes`, `collisions` (N,) uint32, `last_collision` (N,) uint64,
 //!   `flow_plane` (float, NaN for none), `n_passed`.
@@ -120,6 +121,7 @@ pub fn to_dict<'py>(py: Python<'py>, s: &Snapshot) -> PyResult<Bound<'py, PyDict
     d.set_item("law_gamma_n", s.law.gamma_n)?;
     d.set_item("law_gamma_t", s.law.gamma_t)?;
     d.set_item("law_mu", s.law.mu)?;
+    d.set_item("law_normal", s.law.normal.name())?;
     d.set_item("dt", s.settings.dt)?;
     d.set_item("skin", s.settings.skin)?;
     d.set_item("gravity", out_1d(py, s.settings.gravity.to_vec()))?;
@@ -295,6 +297,17 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<Snapshot> {
             gamma_n: scalar(d, "law_gamma_n")?,
             gamma_t: scalar(d, "law_gamma_t")?,
             mu: scalar(d, "law_mu")?,
+            // (Snapshots written before the normal part was a choice hold Hertz's.)
+            normal: if d.contains("law_normal")? {
+                let name: String = scalar(d, "law_normal")?;
+                dem::Normal::from_name(&name).ok_or_else(|| {
+                    e(format!(
+                        "snapshot entry `law_normal` = {name:?}: must be hertz or hooke"
+                    ))
+                })?
+            } else {
+                dem::Normal::Hertz
+            },
         },
         settings: dem::Settings {
             dt: scalar(d, "dt")?,

@@ -2,15 +2,16 @@
 //! that the compiler evaluates several contacts per instruction (AVX2 or AVX-512 where the
 //! CPU has them, chosen at run time).
 //!
-//! The arithmetic is that of [`crate::contact::hertz_history`], operation for operation, with
-//! its branches turned into selects. The results are bitwise identical to the scalar law:
+//! The arithmetic is that of [`crate::contact::law`], operation for operation: both call the
+//! parts of [`crate::contact::parts`], the batch lane by lane with the scalar law's branches
+//! turned into selects. The results are bitwise identical to the scalar law:
 //! IEEE addition, multiplication, division and square root round the same way in vector and
 //! scalar units, and Rust never contracts `a * b + c` into a fused multiply-add. The tests
 //! below check it on random contacts, sliding ones included.
 
-use crate::contact::LawParams;
+use crate::contact::parts::{self, Hertz, Hooke, NormalPart};
+use crate::contact::{LawParams, Normal};
 use crate::cpu::Kernels;
-use crate::vec3::cross;
 
 /// Contacts per batch: enough to amortise the set-up of a batch, few enough that a batch
 /// (about 14 KiB) stays in the L1 cache between being filled and being applied.
@@ -117,7 +118,7 @@ impl Default for Batch {
 }
 
 impl Batch {
-    /// Evaluate the law on the first `n` lanes (see [`crate::contact::hertz_history`]; `mu`
+    /// Evaluate the law on the first `n` lanes (see [`crate::contact::law`]; `mu`
     /// is the friction coefficient of every contact in the batch).
     ///
     /// With `uniform = Some((R, m))` (every lane's grains of radius R and mass m), R_eff and
@@ -213,6 +214,7 @@ impl Consts {
             kt: p.kt,
             gn: p.gamma_n,
             gt: p.gamma_t,
+            normal: p.normal,
             mu,
             dt,
             update,
@@ -229,6 +231,7 @@ struct Consts {
     kt: f64,
     gn: f64,
     gt: f64,
+    normal: Normal,
     mu: f64,
     dt: f64,
     update: bool,
@@ -252,18 +255,26 @@ fn evaluate_avx2(b: &mut Batch, c: &Consts) {
     evaluate_any(b, c);
 }
 
-/// Pick the loop specialised for alike grains and for no tangential damping (where
-/// m_eff gamma_t / k_t is exactly 0 and need not be divided out per lane).
+/// Pick the loop specialised for the normal part, for alike grains and for no tangential
+/// damping (where m_eff gamma_t / k_t is exactly 0 and need not be divided out per lane).
 #[inline(always)]
 fn evaluate_any(b: &mut Batch, c: &Consts) {
+    match c.normal {
+        Normal::Hertz => evaluate_normal::<Hertz>(b, c),
+        Normal::Hooke => evaluate_normal::<Hooke>(b, c),
+    }
+}
+
+#[inline(always)]
+fn evaluate_normal<N: NormalPart>(b: &mut Batch, c: &Consts) {
     let no_gt = c.gt == 0.0 && c.kt > 0.0;
     match (c.eff, no_gt) {
-        (Eff::Uniform(..), true) => evaluate_lanes::<UNIFORM, true>(b, c),
-        (Eff::Uniform(..), false) => evaluate_lanes::<UNIFORM, false>(b, c),
-        (Eff::Lanes, true) => evaluate_lanes::<LANES, true>(b, c),
-        (Eff::Lanes, false) => evaluate_lanes::<LANES, false>(b, c),
-        (Eff::Given, true) => evaluate_lanes::<GIVEN, true>(b, c),
-        (Eff::Given, false) => evaluate_lanes::<GIVEN, false>(b, c),
+        (Eff::Uniform(..), true) => evaluate_lanes::<N, UNIFORM, true>(b, c),
+        (Eff::Uniform(..), false) => evaluate_lanes::<N, UNIFORM, false>(b, c),
+        (Eff::Lanes, true) => evaluate_lanes::<N, LANES, true>(b, c),
+        (Eff::Lanes, false) => evaluate_lanes::<N, LANES, false>(b, c),
+        (Eff::Given, true) => evaluate_lanes::<N, GIVEN, true>(b, c),
+        (Eff::Given, false) => evaluate_lanes::<N, GIVEN, false>(b, c),
     }
 }
 
@@ -275,7 +286,7 @@ const GIVEN: u8 = 2;
 /// The law, lane by lane; `inline(always)` so that each caller compiles it for its own
 /// target features.
 #[inline(always)]
-fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
+fn evaluate_lanes<N: NormalPart, const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
     // Round the lane count up to a whole vector: the extra lanes compute on stale or zero
     // inputs and are never read.
     let n = b.n.div_ceil(8) * 8;
@@ -314,7 +325,7 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
         let delta = radsum - r;
         b.r[k] = r;
         b.slip.rinv[k] = 1.0 / r;
-        b.slip.fssq[k] = (delta * reff).sqrt();
+        b.slip.fssq[k] = N::factor(delta, reff);
     }
     // Then the rest in two loops, the normal force and the relative velocity at the contact
     // point, then the tangential force: in one loop a lane's live values outnumbered the
@@ -332,22 +343,8 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
         let rinv = b.slip.rinv[k];
         let h = b.slip.fssq[k];
         let rsqinv = rinv * rinv;
-
-        let vnnr = vr[0] * del[0] + vr[1] * del[1] + vr[2] * del[2];
-        let vns = vnnr * rsqinv;
-        let vt = [
-            vr[0] - del[0] * vns,
-            vr[1] - del[1] * vns,
-            vr[2] - del[2] * vns,
-        ];
-        let wr = [wsum[0] * rinv, wsum[1] * rinv, wsum[2] * rinv];
-        let damp = meff * gn * vns;
-        let ccel = (kn * delta * rinv - damp) * h;
-        let vtr = [
-            vt[0] - (del[2] * wr[1] - del[1] * wr[2]),
-            vt[1] - (del[0] * wr[2] - del[2] * wr[0]),
-            vt[2] - (del[1] * wr[0] - del[0] * wr[1]),
-        ];
+        let (vns, vtr) = parts::relative_velocity(vr, del, wsum, rinv, rsqinv);
+        let ccel = parts::normal_over_r(kn, gn, meff, delta, rinv, vns, h);
         // The tangential relative velocity at the contact point, for the tangential loop
         // and the Coulomb limit, in the place of R_i w_i + R_j w_j (read above, and by
         // nothing after).
@@ -371,40 +368,20 @@ fn evaluate_lanes<const EFF: u8, const NO_GT: bool>(b: &mut Batch, c: &Consts) {
         let rsqinv = rinv * rinv;
         let h = b.slip.fssq[k];
         let ccel = b.slip.ccel[k];
-        if update {
-            s[0] += vtr[0] * dt;
-            s[1] += vtr[1] * dt;
-            s[2] += vtr[2] * dt;
-        }
-        let shrsq = s[0] * s[0] + s[1] * s[1] + s[2] * s[2];
-        if update {
-            let rsht = (s[0] * del[0] + s[1] * del[1] + s[2] * del[2]) * rsqinv;
-            s[0] -= rsht * del[0];
-            s[1] -= rsht * del[1];
-            s[2] -= rsht * del[2];
-        }
+        let shrsq = parts::advance_history(&mut s, vtr, del, rsqinv, dt, update);
         let mgt = meff * gt;
-        // (Without tangential damping its term, zero, is left out, as in `hertz_history`.)
-        let fs = if NO_GT {
-            [-h * (kt * s[0]), -h * (kt * s[1]), -h * (kt * s[2])]
-        } else {
-            [
-                -h * (kt * s[0] + mgt * vtr[0]),
-                -h * (kt * s[1] + mgt * vtr[1]),
-                -h * (kt * s[2] + mgt * vtr[2]),
-            ]
-        };
+        let fs = parts::tangential_force(h, kt, mgt, s, vtr, NO_GT);
         let fssq = fs[0] * fs[0] + fs[1] * fs[1] + fs[2] * fs[2];
         // (|F_n| mu, F_n = ccel r as the normal loop stored it.)
         let fnmax = mu * b.fnorm[k].abs();
         // Written as if no lane slides; the sliding ones are redone below.
-        slides |= (k < real) & (fssq > fnmax * fnmax);
-        let tq = cross(del, fs);
+        slides |= (k < real) & parts::slides(fssq, fnmax);
+        let (f, tq) = parts::force_and_torque(del, ccel, fs, rinv);
         let sl = &mut b.slip;
         for a in 0..3 {
             b.s[a][k] = s[a];
-            b.f[a][k] = del[a] * ccel + fs[a];
-            b.tq[a][k] = tq[a] * rinv;
+            b.f[a][k] = f[a];
+            b.tq[a][k] = tq[a];
             sl.fs[a][k] = fs[a];
         }
         sl.fssq[k] = fssq;
@@ -445,7 +422,7 @@ fn slide_lanes_any<const NO_GT: bool>(b: &mut Batch, c: &Consts) {
     // slides in a flowing hopper: a branch would mispredict), then each set bit.
     let mut mask = 0u64;
     for k in 0..b.n.min(BATCH) {
-        mask |= ((sl.fssq[k] > sl.fnmax[k] * sl.fnmax[k]) as u64) << k;
+        mask |= (parts::slides(sl.fssq[k], sl.fnmax[k]) as u64) << k;
     }
     // The sliding lanes' ratios |F_n| mu / |F_t|, packed and computed a vector at a time
     // (one lane's square root and division, one after the other, were the longest chain
@@ -463,7 +440,7 @@ fn slide_lanes_any<const NO_GT: bool>(b: &mut Batch, c: &Consts) {
         m += 1;
     }
     for q in 0..m.div_ceil(8) * 8 {
-        ratio[q] /= fssq[q].sqrt();
+        ratio[q] = parts::coulomb_ratio(ratio[q], fssq[q]);
     }
     for (&k, &ratio) in lane.iter().zip(&ratio).take(m) {
         let k = k as usize;
@@ -476,20 +453,21 @@ fn slide_lanes_any<const NO_GT: bool>(b: &mut Batch, c: &Consts) {
                     _ => b.meff[k],
                 };
                 let g = if NO_GT { 0.0 } else { meff * c.gt / c.kt };
+                let vtr = [b.wsum[0][k], b.wsum[1][k], b.wsum[2][k]];
+                let mut s = [b.s[0][k], b.s[1][k], b.s[2][k]];
+                parts::set_back(&mut s, ratio, g, vtr);
                 for a in 0..3 {
-                    let vtr = b.wsum[a][k];
-                    b.s[a][k] = ratio * (b.s[a][k] + g * vtr) - g * vtr;
+                    b.s[a][k] = s[a];
                 }
             }
             [fs[0] * ratio, fs[1] * ratio, fs[2] * ratio]
         } else {
             [0.0; 3]
         };
-        let tq = cross(del, fs);
-        let (ccel, rinv) = (sl.ccel[k], sl.rinv[k]);
+        let (f, tq) = parts::force_and_torque(del, sl.ccel[k], fs, sl.rinv[k]);
         for a in 0..3 {
-            b.f[a][k] = del[a] * ccel + fs[a];
-            b.tq[a][k] = tq[a] * rinv;
+            b.f[a][k] = f[a];
+            b.tq[a][k] = tq[a];
         }
     }
 }
@@ -497,7 +475,7 @@ fn slide_lanes_any<const NO_GT: bool>(b: &mut Batch, c: &Consts) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::contact::{hertz_history, ContactIn};
+    use crate::contact::{law, ContactIn};
 
     use crate::test_rng::Lcg;
 
@@ -505,7 +483,14 @@ mod tests {
     #[allow(clippy::needless_range_loop)] // lanes are indexed by contact
     fn batch_is_bitwise_the_scalar_law() {
         let mut g = Lcg(7);
-        for (law, update) in [
+        // A Hooke law whose forces at these overlaps are like the Hertz law's.
+        let hooke = LawParams {
+            normal: Normal::Hooke,
+            kn: 4e5 * 0.005,
+            kt: 4e5 * 0.005 * 2.0 / 7.0,
+            ..LawParams::default()
+        };
+        for (lawp, update) in [
             (LawParams::default(), true),
             (LawParams::default(), false),
             (
@@ -519,6 +504,15 @@ mod tests {
                 LawParams {
                     kt: 0.0,
                     ..LawParams::default()
+                },
+                true,
+            ),
+            (hooke, true),
+            (hooke, false),
+            (
+                LawParams {
+                    gamma_t: 30.0,
+                    ..hooke
                 },
                 true,
             ),
@@ -563,7 +557,7 @@ mod tests {
                     mu: 0.5,
                 };
                 let mut s2 = s;
-                let o = hertz_history(&law, &c, &mut s2, 1e-4, update);
+                let o = law(&lawp, &c, &mut s2, 1e-4, update);
                 want.push((o, s2));
             }
             let input = b.clone();
@@ -573,7 +567,7 @@ mod tests {
             let kernels = paths.filter_map(Kernels::new);
             for (uniform, k) in kernels.flat_map(|k| [(None, k), (Some((0.5, 0.52)), k)]) {
                 let mut b = input.clone();
-                b.evaluate(&law, 0.5, 1e-4, update, uniform, 0.1, k);
+                b.evaluate(&lawp, 0.5, 1e-4, update, uniform, 0.1, k);
                 slid = 0;
                 for (k, (o, s2)) in want.iter().enumerate() {
                     for a in 0..3 {
@@ -591,7 +585,7 @@ mod tests {
                     slid += (ftm > 0.499 * o.fnorm.abs()) as u32;
                 }
             }
-            if law.kt > 0.0 && update {
+            if lawp.kt > 0.0 && update {
                 assert!(slid > 5, "the batch must include sliding contacts ({slid})");
             }
         }

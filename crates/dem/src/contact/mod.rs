@@ -1,7 +1,9 @@
-//! The contact law: Hertzian normal force with velocity damping, a tangential spring with
-//! per-contact history, and a Coulomb limit (`shared/docs/contact-model.md`; LAMMPS
-//! `gran/hertz/history`). One function serves grain-grain and grain-wall contacts: the caller
-//! supplies the contact geometry, the effective radius and mass, and the friction coefficient.
+//! The contact law: a normal force (Hertz or Hooke) with velocity damping, a tangential
+//! spring with per-contact history, and a Coulomb limit (`shared/docs/contact-model.md`;
+//! LAMMPS `gran/hertz/history` and `gran/hooke/history`). Its parts are written once in
+//! [`parts`]; [`law`] applies them to one contact, [`batch`] to a contact per vector lane.
+//! One law serves grain-grain and grain-wall contacts: the caller supplies the contact
+//! geometry, the effective radius and mass, and the friction coefficient.
 //!
 //! The operation order follows LAMMPS' so that the two codes agree to round-off on the same
 //! input: history increment with the relative tangential velocity, projection onto the tangent
@@ -10,14 +12,19 @@
 pub mod batch;
 pub mod history;
 pub(crate) mod memory;
+pub mod parts;
 
 use crate::error::{out_of_range, Result};
-use crate::vec3::{cross, dot, V3};
+use crate::vec3::{dot, V3};
+pub use parts::Normal;
+use parts::NormalPart;
 
-/// Parameters of the law in LAMMPS' parameterisation, F_n = h (K_n delta - m_eff G_n v_n),
-/// F_t = -h (K_t s + m_eff G_t v_t), h = sqrt(delta R_eff). For monodisperse grains of
-/// diameter d, K_n = 2 k_n / d, K_t = 2 k_t / d, G_n = 2 gamma_n, G_t = 2 gamma_t in the
-/// Silbert parameterisation of the paper (see [`LawParams::from_silbert`]).
+/// Parameters of the law in LAMMPS' parameterisation, F_n = a (K_n delta - m_eff G_n v_n),
+/// F_t = -a (K_t s + m_eff G_t v_t), with a = h = sqrt(delta R_eff) for Hertz (the default)
+/// and a = 1 for Hooke ([`Normal`]). For monodisperse grains of diameter d, the Hertz law's
+/// K_n = 2 k_n / d, K_t = 2 k_t / d, G_n = 2 gamma_n, G_t = 2 gamma_t in the Silbert
+/// parameterisation of the paper (see [`LawParams::from_silbert`]). For Hooke, K_n is a plain
+/// spring constant [mg/d] and G_n a damping rate [1/tau], as in LAMMPS' `gran/hooke/history`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LawParams {
     /// K_n, normal stiffness [mg/d^(3/2) per d of overlap ... i.e. force = K_n h delta].
@@ -30,6 +37,8 @@ pub struct LawParams {
     pub gamma_t: f64,
     /// Grain-grain friction coefficient.
     pub mu: f64,
+    /// The normal force law (Hertz, the paper's, or Hooke).
+    pub normal: Normal,
 }
 
 impl Default for LawParams {
@@ -58,6 +67,7 @@ impl LawParams {
             gamma_n: 2.0 * gamma_n,
             gamma_t: 2.0 * gamma_t,
             mu,
+            normal: Normal::Hertz,
         }
     }
 
@@ -137,10 +147,19 @@ pub struct ContactOut {
 /// Evaluate the law. With `update`, the history `s` is advanced by `dt` (LAMMPS does not
 /// advance it during the setup force evaluation before the first step, and neither do we).
 ///
-/// Two square roots (r, h) and one division per contact; the magnitudes |s| and |F_t| are
-/// compared squared, and a root is taken only when the Coulomb limit is reached.
+/// Two square roots (r, and h for Hertz) and one division per contact; the magnitudes |s|
+/// and |F_t| are compared squared, and a root is taken only when the Coulomb limit is
+/// reached. The parts are those of [`parts`], as the batch calls them.
 #[inline(always)]
-pub fn hertz_history(
+pub fn law(p: &LawParams, c: &ContactIn, s: &mut V3, dt: f64, update: bool) -> ContactOut {
+    match p.normal {
+        Normal::Hertz => law_of::<parts::Hertz>(p, c, s, dt, update),
+        Normal::Hooke => law_of::<parts::Hooke>(p, c, s, dt, update),
+    }
+}
+
+#[inline(always)]
+fn law_of<N: NormalPart>(
     p: &LawParams,
     c: &ContactIn,
     s: &mut V3,
@@ -150,97 +169,56 @@ pub fn hertz_history(
     let rinv = 1.0 / c.r;
     let rsqinv = rinv * rinv;
     let del = c.del;
-
-    // Tangential relative velocity, and the normal velocity as a multiple of del.
-    let vnnr = dot(c.vr, del);
-    let vns = vnnr * rsqinv;
-    let vt = [
-        c.vr[0] - del[0] * vns,
-        c.vr[1] - del[1] * vns,
-        c.vr[2] - del[2] * vns,
-    ];
-    let wr = [c.wsum[0] * rinv, c.wsum[1] * rinv, c.wsum[2] * rinv];
-
-    // Normal force: h (K_n delta - m_eff G_n v_n) along n, written as a multiple of del.
-    let damp = c.meff * p.gamma_n * vns;
-    let h = (c.delta * c.reff).sqrt();
-    let ccel = (p.kn * c.delta * rinv - damp) * h;
-
-    // Relative tangential velocity at the contact point: v_t + n x (R_i w_i + R_j w_j).
-    let vtr = [
-        vt[0] - (del[2] * wr[1] - del[1] * wr[2]),
-        vt[1] - (del[0] * wr[2] - del[2] * wr[0]),
-        vt[2] - (del[1] * wr[0] - del[0] * wr[1]),
-    ];
-
-    if update {
-        s[0] += vtr[0] * dt;
-        s[1] += vtr[1] * dt;
-        s[2] += vtr[2] * dt;
-    }
-    let shrsq = dot(*s, *s);
-    if update {
-        // Keep s in the tangent plane as the contact rotates.
-        let rsht = dot(*s, del) * rsqinv;
-        s[0] -= rsht * del[0];
-        s[1] -= rsht * del[1];
-        s[2] -= rsht * del[2];
-    }
-
+    let (vns, vtr) = parts::relative_velocity(c.vr, del, c.wsum, rinv, rsqinv);
+    let a = N::factor(c.delta, c.reff);
+    let ccel = parts::normal_over_r(p.kn, p.gamma_n, c.meff, c.delta, rinv, vns, a);
+    let shrsq = parts::advance_history(s, vtr, del, rsqinv, dt, update);
     let mgt = c.meff * p.gamma_t;
-    // Without tangential damping (G_t = 0, the paper's and the shared input's case) its
-    // term m_eff G_t v_tr is zero and is left out: two multiplies and an add per component
-    // fewer in the vector law, 4 % of its time. (LAMMPS adds the zero: the results can
-    // differ only in the sign of a component that is exactly zero.)
-    let mut fs = if p.gamma_t == 0.0 && p.kt > 0.0 {
-        [-h * (p.kt * s[0]), -h * (p.kt * s[1]), -h * (p.kt * s[2])]
-    } else {
-        [
-            -h * (p.kt * s[0] + mgt * vtr[0]),
-            -h * (p.kt * s[1] + mgt * vtr[1]),
-            -h * (p.kt * s[2] + mgt * vtr[2]),
-        ]
-    };
+    let no_gt = p.gamma_t == 0.0 && p.kt > 0.0;
+    let mut fs = parts::tangential_force(a, p.kt, mgt, *s, vtr, no_gt);
 
     // Coulomb limit on |F_t| with |F_n| including damping; s set back to match the force.
     let fssq = dot(fs, fs);
     let fnmax = c.mu * (ccel * c.r).abs();
-    if fssq > fnmax * fnmax {
+    if parts::slides(fssq, fnmax) {
         if shrsq != 0.0 {
-            let ratio = fnmax / fssq.sqrt();
+            let ratio = parts::coulomb_ratio(fnmax, fssq);
             if p.kt > 0.0 {
-                let g = mgt / p.kt;
-                s[0] = ratio * (s[0] + g * vtr[0]) - g * vtr[0];
-                s[1] = ratio * (s[1] + g * vtr[1]) - g * vtr[1];
-                s[2] = ratio * (s[2] + g * vtr[2]) - g * vtr[2];
+                parts::set_back(s, ratio, mgt / p.kt, vtr);
             }
             fs = [fs[0] * ratio, fs[1] * ratio, fs[2] * ratio];
         } else {
             fs = [0.0; 3];
         }
     }
-
-    let f = [
-        del[0] * ccel + fs[0],
-        del[1] * ccel + fs[1],
-        del[2] * ccel + fs[2],
-    ];
-    let tqv = cross(del, fs);
+    let (f, tq) = parts::force_and_torque(del, ccel, fs, rinv);
     ContactOut {
         f,
-        tq: [tqv[0] * rinv, tqv[1] * rinv, tqv[2] * rinv],
+        tq,
         fnorm: ccel * c.r,
     }
 }
 
-/// Hertz contact time of a head-on collision at speed `v` for two grains of radius `ri`, `rj`
-/// and masses `mi`, `mj` (undamped), used to check that `dt` resolves a contact.
+/// Duration of an undamped head-on collision at normal speed `v` of two bodies with
+/// effective radius `reff` and mass `meff` under the law's normal part: Hertz
+/// 2.9432 delta_max / v with delta_max = (5 m_eff v^2 / (4 K_n sqrt(R_eff)))^(2/5), Hooke
+/// pi sqrt(m_eff / K_n) (whatever the speed).
+pub fn contact_time(p: &LawParams, reff: f64, meff: f64, v: f64) -> f64 {
+    match p.normal {
+        Normal::Hertz => {
+            let k = p.kn * reff.sqrt();
+            let dmax = (5.0 * meff * v * v / (4.0 * k)).powf(0.4);
+            2.9432 * dmax / v
+        }
+        Normal::Hooke => std::f64::consts::PI * (meff / p.kn).sqrt(),
+    }
+}
+
+/// Contact time of a head-on collision at speed `v` for two grains of radius `ri`, `rj`
+/// and masses `mi`, `mj` (undamped; see [`contact_time`]), used to check that `dt`
+/// resolves a contact.
 pub fn hertz_contact_time(p: &LawParams, ri: f64, rj: f64, mi: f64, mj: f64, v: f64) -> f64 {
-    let reff = ri * rj / (ri + rj);
-    let meff = mi * mj / (mi + mj);
-    let k = p.kn * reff.sqrt();
-    let dmax = (5.0 * meff * v * v / (4.0 * k)).powf(0.4);
-    2.9432 * dmax / v
+    contact_time(p, ri * rj / (ri + rj), mi * mj / (mi + mj), v)
 }
 
 #[cfg(test)]
@@ -266,7 +244,7 @@ mod tests {
     fn static_normal_force_is_hertz() {
         let p = LawParams::default();
         let mut s = [0.0; 3];
-        let out = hertz_history(&p, &head_on(1e-3), &mut s, 1e-4, true);
+        let out = law(&p, &head_on(1e-3), &mut s, 1e-4, true);
         let expect = (1e-3f64 * 0.25).sqrt() * p.kn * 1e-3;
         assert!((out.fnorm - expect).abs() < 1e-12 * expect);
         assert!((out.f[0] - expect).abs() < 1e-12 * expect);
@@ -278,7 +256,7 @@ mod tests {
         let mut c = head_on(1e-3);
         c.vr = [0.0, 10.0, 0.0];
         let mut s = [0.0, -0.1, 0.0];
-        let out = hertz_history(&p, &c, &mut s, 1e-4, true);
+        let out = law(&p, &c, &mut s, 1e-4, true);
         let ft = out.f[1];
         assert!((ft.abs() - 0.5 * out.fnorm).abs() < 1e-12 * out.fnorm);
         // The history now reproduces exactly the capped force.

@@ -14,12 +14,10 @@ pub(crate) mod wall;
 /// velocity Verlet cannot resolve the collision and grains are thrown apart.
 pub const MIN_STEPS_PER_CONTACT: f64 = 10.0;
 
-/// Steps of `dt` that an undamped Hertz collision at normal approach speed `v` lasts.
+/// Steps of `dt` that an undamped collision at normal approach speed `v` lasts.
 #[inline]
 fn steps_per_contact(law: &LawParams, reff: f64, meff: f64, v: f64, dt: f64) -> f64 {
-    let k = law.kn * reff.sqrt();
-    let dmax = (5.0 * meff * v * v / (4.0 * k)).powf(0.4);
-    2.9432 * dmax / v / dt
+    crate::contact::contact_time(law, reff, meff, v) / dt
 }
 
 /// A grain-grain contact that ended, with what it accumulated over its lifetime.

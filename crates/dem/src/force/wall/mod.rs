@@ -1,7 +1,7 @@
 //! The grain-wall contacts of one block, candidate by candidate in candidate order.
 //!
 //! Three paths with bitwise the same results:
-//! - [`wall_contacts_scalar`]: [`Wall::hit`] and [`hertz_history`] per candidate (the
+//! - [`wall_contacts_scalar`]: [`Wall::hit`] and [`law`] per candidate (the
 //!   reference, and the path of `Tuning::vector_overlap` off);
 //! - `wall::avx512::wall_contacts` (CPUs with AVX-512, walls sharing one mu and curvature
 //!   convention): the chunked path below with its per-candidate work in vector lanes too;
@@ -29,7 +29,7 @@ mod lanes;
 pub(crate) use lanes::{geometry, FacetTable, WallLanes};
 
 use crate::contact::batch::{Batch, BATCH};
-use crate::contact::{hertz_history, ContactHist, ContactIn, ContactOut};
+use crate::contact::{law, ContactHist, ContactIn, ContactOut};
 use crate::force::pair::{Ctx, Scratch};
 use crate::force::{EndedContact, PhaseReport, WallCand};
 use crate::vec3::{dot, scale};
@@ -321,7 +321,7 @@ pub(crate) fn wall_contacts_chunked(
     let (b, g): (&mut Batch, &mut WallLanes) = (b, g);
     let rev = &mut [false; BATCH];
     let mut rep = PhaseReport::default();
-    let (law, dt, step, update) = (c.law, c.dt, c.step, c.update);
+    let (lawp, dt, step, update) = (c.law, c.dt, c.step, c.update);
     // The law lanes filled so far, and the friction coefficient they share.
     let mut n = 0usize;
     let mut mu = 0.0f64;
@@ -333,7 +333,7 @@ pub(crate) fn wall_contacts_chunked(
                  out: &mut [ContactOut],
                  rep: &mut PhaseReport| {
         b.n = n;
-        b.evaluate_given(law, mu, dt, update, c.kernels);
+        b.evaluate_given(lawp, mu, dt, update, c.kernels);
         for q in 0..n.min(BATCH) {
             store_lane(c, (walls, cand), (b, g), q, (hist, out), rep, true);
         }
@@ -422,7 +422,7 @@ pub(crate) fn wall_contacts_scalar(
     out: &mut [ContactOut],
 ) -> PhaseReport {
     let mut rep = PhaseReport::default();
-    let (law, dt, step, update) = (c.law, c.dt, c.step, c.update);
+    let (lawp, dt, step, update) = (c.law, c.dt, c.step, c.update);
     for ((cd, h), o) in cand.iter().zip(hist.iter_mut()).zip(out.iter_mut()) {
         let k = cd.grain as usize;
         let (wid, wall) = &walls[cd.slot as usize];
@@ -444,7 +444,7 @@ pub(crate) fn wall_contacts_scalar(
                     meff: c.mass[k],
                     mu: wall.mu,
                 };
-                *o = hertz_history(law, &cin, &mut h.s, dt, update);
+                *o = law(lawp, &cin, &mut h.s, dt, update);
                 if update {
                     h.impulse += o.fnorm * dt;
                 }
@@ -559,13 +559,21 @@ mod tests {
         let id: Vec<u64> = (0..n as u64).collect();
         let list = HalfList::default();
         let sbox = SimBox::new([-20.0, -20.0, -10.0], [20.0, 20.0, 170.0], [false; 3]).unwrap();
-        let law = LawParams::default();
+        // The paper's law, and a Hooke law of like forces at these overlaps.
+        let hooke = LawParams {
+            normal: crate::contact::Normal::Hooke,
+            kn: 4e5 * 0.005,
+            kt: 4e5 * 0.005 * 2.0 / 7.0,
+            ..LawParams::default()
+        };
         // Every path the CPU has, for each of the two.
         let paths = || CpuPath::ALL.into_iter().filter(|p| p.supported());
-        let cases = [true, false]
-            .into_iter()
-            .flat_map(|u| paths().map(move |p| (u, p)));
-        for (update, path) in cases {
+        let cases = [LawParams::default(), hooke].into_iter().flat_map(|l| {
+            [true, false]
+                .into_iter()
+                .flat_map(move |u| paths().map(move |p| (l, u, p)))
+        });
+        for (law, update, path) in cases {
             let ctx = Ctx {
                 sbox: &sbox,
                 law: &law,
