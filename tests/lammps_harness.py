@@ -244,6 +244,8 @@ def run_lammps(
     mu: float = 0.5,
     skin: float = 0.2,
     threads: int = 1,
+    pair: str | None = None,
+    pair_coeff: str = "",
 ) -> dict[str, Any]:
     """Run LAMMPS from ``data_file`` for ``nsteps`` steps and return the final state.
 
@@ -263,6 +265,13 @@ def run_lammps(
         nsteps: steps to run (0 = only the setup force computation).
         dt, kn, gn, mu, skin: time step, K_n, G_n, friction, neighbor skin.
         threads: > 1 uses the OPENMP package (``-sf omp -pk omp threads``).
+        pair: the whole ``pair_style`` argument in place of ``gran/hertz/history kn NULL gn
+            NULL mu 0`` (e.g. ``"gran/hooke/history 2e4 NULL 100 NULL 0.5 0"``); its
+            ``compute pair/local p1 p2 p3`` must be the tangential force, as for the classic
+            ``gran/*/history`` styles.
+        pair_coeff: what follows ``pair_coeff * *`` (``pair_style granular``'s model, e.g.
+            ``"hooke 2e4 100 damping mass_velocity tangential linear_history 0 0 0 rolling
+            sds 1e3 5 0.1"``).
 
     Returns:
         dict of numpy arrays, rows sorted by atom id (N atoms, M contacts):
@@ -297,8 +306,9 @@ def run_lammps(
         cmdargs += ["-sf", "omp", "-pk", "omp", str(threads)]
     lmp = lammps.lammps(cmdargs=cmdargs)
     try:
+        style = pair or f"gran/hertz/history {kn!r} NULL {gn!r} NULL {mu!r} 0"
         return _run(
-            lmp, data_file, boundary, walls, gravity, nsteps, dt, kn, gn, mu, skin
+            lmp, data_file, boundary, walls, gravity, nsteps, dt, (style, pair_coeff), skin
         )
     finally:
         lmp.close()
@@ -312,9 +322,7 @@ def _run(
     gravity: bool,
     nsteps: int,
     dt: float,
-    kn: float,
-    gn: float,
-    mu: float,
+    pair: tuple[str, str],
     skin: float,
 ) -> dict[str, Any]:
     setup = [
@@ -324,8 +332,8 @@ def _run(
         "newton off",
         "comm_modify vel yes",
         f"read_data {Path(data_file).resolve()}",
-        f"pair_style gran/hertz/history {kn!r} NULL {gn!r} NULL {mu!r} 0",
-        "pair_coeff * *",
+        f"pair_style {pair[0]}",
+        f"pair_coeff * * {pair[1]}".rstrip(),
         f"neighbor {skin!r} bin",
         "neigh_modify delay 0 every 1 check yes",
         "fix integrate all nve/sphere",

@@ -38,8 +38,34 @@ def test_defaults_are_the_paper() -> None:
 
 def test_engine_law_is_lammps_parameterisation() -> None:
     law = Scenario().engine_law()
-    assert law == pytest.approx(hopperflow.law_from_silbert())
+    assert law.pop("normal") == "hertz"
+    paper = hopperflow.law_from_silbert()
+    assert paper["normal"] == "hertz" and paper["rolling_k"] is None
+    keys = ("kn", "kt", "gamma_n", "gamma_t", "mu")
+    assert {k: law[k] for k in keys} == pytest.approx({k: paper[k] for k in keys})
+    assert (law["rolling_k"], law["rolling_gamma"], law["mu_roll"]) == (None, 0.0, 0.0)
     assert law["kn"] == 4e5 and law["gamma_n"] == 100.0
+
+
+def test_rolling_resistance_reaches_the_engine_as_given() -> None:
+    sc = Scenario().updated({"law.rolling_k": 300.0, "law.rolling_gamma": 2.0, "law.mu_roll": 0.1})
+    law = sc.engine_law()
+    assert (law["rolling_k"], law["rolling_gamma"], law["mu_roll"]) == (300.0, 2.0, 0.1)
+    assert Scenario().engine_law()["rolling_k"] is None
+
+
+def test_hooke_law_is_gran_hooke_history_parameterisation() -> None:
+    sc = Scenario().updated({"law.normal": "hooke", "law.k_n": 2e4, "law.gamma_n": 80.0})
+    law = sc.engine_law()
+    assert law["normal"] == "hooke"
+    # F_n = k_n delta - m_eff gamma_n v_n is LAMMPS' form already: no factor 2.
+    assert law["kn"] == 2e4 and law["kt"] == pytest.approx(2e4 * 2 / 7) and law["gamma_n"] == 80.0
+    d = sc.derived()
+    m = sc.grains.mass_of(sc.grains.d_min)
+    assert d.contact_time == pytest.approx(math.pi * math.sqrt(0.5 * m / 2e4))
+    # A dt the Hooke contact resolves in too few steps names the law in its message.
+    with pytest.raises(hopperflow.ConfigError, match=r"numerics.dt = .*Hooke, k_n = 20000"):
+        sc.updated({"numerics.dt": 1e-3})
 
 
 def _err(changes: dict[str, Any]) -> ScenarioError:
@@ -94,6 +120,13 @@ BAD = [
     ({"output.formats": ["npz", "pdb"]}, "output.formats", ['"pdb"', "lammps-dump"]),
     ({"output.checkpoint_keep": 0}, "output.checkpoint_keep", ["[1, inf)"]),
     ({"geometry.rf": 2.0}, "geometry.rf", ['did you mean "r_f"', "known keys"]),
+    ({"law.normal": "hook"}, "law.normal", ['"hook"', "hertz", "hooke"]),
+    ({"law.normal": 3}, "law.normal", ["3"]),
+    ({"law.rolling_k": 0.0}, "law.rolling_k", ["(0, inf)"]),
+    ({"law.rolling_k": -5.0}, "law.rolling_k", ["-5", "(0, inf)"]),
+    ({"law.rolling_gamma": -1.0}, "law.rolling_gamma", ["[0, inf)"]),
+    ({"law.mu_roll": -0.1}, "law.mu_roll", ["[0, inf)"]),
+    ({"law.mu_roll": 0.2}, "law.rolling_k", ["must be given", "(0, inf)"]),
 ]
 
 

@@ -28,6 +28,10 @@ class LawParams(TypedDict):
     gamma_n: float
     gamma_t: float
     mu: float
+    normal: str
+    rolling_k: float | None
+    rolling_gamma: float | None
+    mu_roll: float | None
 
 class HopperflowError(Exception):
     """Base class of every error raised by hopperflow."""
@@ -49,7 +53,8 @@ def law_from_silbert(
     mu: float = 0.5,
     d: float = 1.0,
 ) -> LawParams:
-    """LAMMPS-parameterised law (kn, kt, gamma_n, gamma_t, mu) from Silbert's parameters.
+    """LAMMPS-parameterised Hertz law (kn, kt, gamma_n, gamma_t, mu; normal "hertz", no
+    rolling resistance) from Silbert's parameters.
 
     K_n = 2 k_n / d, K_t = 2 k_t / d (k_t = 2/7 k_n if ``kt`` is None), G_n = 2 gamma_n,
     G_t = 2 gamma_t. The defaults are the paper's values.
@@ -65,9 +70,14 @@ class Simulation:
         radius, mass: (N,) float64 [d], [m].
         box_lo, box_hi: (3,) box corners [d]; only periodic axes use them.
         periodic: three booleans.
-        kn, kt: K_n, K_t of LAMMPS' gran/hertz/history [mg/d^(3/2)].
+        kn, kt: K_n, K_t of LAMMPS' gran/hertz/history [mg/d^(3/2)] (with ``normal =
+            "hooke"``: of gran/hooke/history [mg/d]).
         gamma_n, gamma_t: G_n, G_t damping rates [1/tau].
         mu: grain-grain friction coefficient.
+        normal: the normal force law, "hertz" (F = sqrt(delta R_eff) (K_n delta - m_eff G_n
+            v_n)) or "hooke" (F = K_n delta - m_eff G_n v_n).
+        rolling_k, rolling_gamma, mu_roll: rolling resistance as LAMMPS' ``rolling sds``
+            (spring [mg/d], dashpot [m/tau], slider); ``rolling_k`` None: none.
         dt: timestep [tau].
         skin: Verlet skin [d].
         gravity: (3,) acceleration [g].
@@ -96,6 +106,10 @@ class Simulation:
         gamma_n: float,
         gamma_t: float,
         mu: float,
+        normal: str = "hertz",
+        rolling_k: float | None = None,
+        rolling_gamma: float | None = None,
+        mu_roll: float | None = None,
         dt: float = 1e-4,
         skin: float = 0.2,
         gravity: ArrayLike | None = None,
@@ -200,7 +214,16 @@ class Simulation:
     @property
     def law(self) -> LawParams:
         """kn, kt, gamma_n, gamma_t, mu (LAMMPS' parameterisation)."""
-    def set_law(self, kn: float, kt: float, gamma_n: float, gamma_t: float, mu: float) -> None: ...
+    def set_law(
+        self,
+        kn: float,
+        kt: float,
+        gamma_n: float,
+        gamma_t: float,
+        mu: float,
+        normal: str | None = None,
+    ) -> None:
+        """Replace the law; ``normal`` None keeps the normal part, rolling resistance stays."""
 
     # state
     def get(self, name: GetName) -> NDArray[Any]:

@@ -403,11 +403,20 @@ class Grains(_Section):
 @dataclass
 class Law(_Section):
     """The contact law (shared/docs/contact-model.md) in the paper's (Silbert's) parameterisation:
-    F_n = sqrt(delta/d) (k_n delta - m_eff gamma_n v_n) for d = 1. The engine takes LAMMPS'
-    parameterisation, K_n = 2 k_n / d, K_t = 2 k_t / d, G_n = 2 gamma_n, G_t = 2 gamma_t
-    (reported by :meth:`Scenario.derived`)."""
+    Hertz (the paper's), F_n = sqrt(delta/d) (k_n delta - m_eff gamma_n v_n) for d = 1, or
+    Hooke, F_n = k_n delta - m_eff gamma_n v_n. The engine takes LAMMPS' parameterisation:
+    for Hertz K_n = 2 k_n / d, K_t = 2 k_t / d, G_n = 2 gamma_n, G_t = 2 gamma_t; for Hooke
+    K_n = k_n, K_t = k_t, G_n = gamma_n, G_t = gamma_t (LAMMPS' gran/hooke/history; reported
+    by :meth:`Scenario.derived`)."""
 
     TABLE: ClassVar[str] = "law"
+
+    normal: str = _f(
+        "hertz",
+        "-",
+        'the normal force law: "hertz" (the paper\'s) or "hooke" (a linear spring)',
+        choices=("hertz", "hooke"),
+    )
 
     k_n: float = _f(
         2.0e5, "mg/d", "normal stiffness k_n (the paper's soft variant: 2e3)", lo=0.0, lo_open=True
@@ -419,6 +428,16 @@ class Law(_Section):
     )
     mu: float = _f(0.5, "1", "grain-grain friction coefficient", lo=0.0)
     mu_wall: float = _f(0.5, "1", "grain-wall friction coefficient", lo=0.0)
+    rolling_k: float | None = _f(
+        None,
+        "mg/d",
+        "rolling resistance (LAMMPS' rolling sds, pairs and walls): spring on the rolling"
+        " displacement; omitted (None) means no rolling resistance",
+        lo=0.0,
+        lo_open=True,
+    )
+    rolling_gamma: float = _f(0.0, "m/tau", "rolling resistance: dashpot on the rolling velocity", lo=0.0)
+    mu_roll: float = _f(0.0, "1", "rolling resistance: slider, the rolling force at most mu_roll |F_n|", lo=0.0)
     wall_curvature: str = _f(
         "hertz",
         "-",
@@ -612,19 +631,19 @@ class Derived:
     impact_speed: float
     """Expected impact speed sqrt(2 g height) [sqrt(gd)]."""
     contact_time: float
-    """Undamped Hertz contact time of two of the smallest grains at impact_speed [tau]."""
+    """Undamped contact time (law.normal's) of two of the smallest grains at impact_speed [tau]."""
     steps_per_contact: float
     """contact_time / dt."""
     dt_max: float
     """Largest dt that keeps 30 steps per contact [tau]."""
     K_n: float
-    """LAMMPS normal stiffness 2 k_n / d."""
+    """LAMMPS normal stiffness (Hertz: 2 k_n / d; Hooke: k_n)."""
     K_t: float
-    """LAMMPS tangential stiffness 2 k_t / d."""
+    """LAMMPS tangential stiffness (Hertz: 2 k_t / d; Hooke: k_t)."""
     G_n: float
-    """LAMMPS normal damping 2 gamma_n [1/tau]."""
+    """LAMMPS normal damping (Hertz: 2 gamma_n; Hooke: gamma_n) [1/tau]."""
     G_t: float
-    """LAMMPS tangential damping 2 gamma_t [1/tau]."""
+    """LAMMPS tangential damping (Hertz: 2 gamma_t; Hooke: gamma_t) [1/tau]."""
     hopper_volume: float
     """Volume inside the walls (pour aperture) up to 1.5 d below the top [d^3]."""
     max_grains: int
@@ -649,6 +668,11 @@ class Derived:
                 f" expected pile top z = {self.pile_height:.1f} d (free fall {self.freefall_height:.1f} d)",
             ]
         )
+
+
+def hooke_contact_time(K_n: float, m_i: float, m_j: float) -> float:
+    """Undamped Hooke contact time pi sqrt(m_eff / K_n), whatever the speed [tau]."""
+    return math.pi * math.sqrt(m_i * m_j / (m_i + m_j) / K_n)
 
 
 def hertz_contact_time(K_n: float, r_i: float, r_j: float, m_i: float, m_j: float, v: float) -> float:
@@ -820,6 +844,14 @@ class Scenario:
                 o.tracer_z_hi,
                 f"must be in (output.tracer_z_lo = {o.tracer_z_lo:g}, geometry.height = {g.height:g}] d",
             )
+        law = self.law
+        if law.rolling_k is None and (law.rolling_gamma != 0.0 or law.mu_roll != 0.0):
+            raise ScenarioError(
+                "law.rolling_k",
+                None,
+                "must be given, in (0, inf) mg/d, with law.rolling_gamma or law.mu_roll"
+                " (rolling resistance needs its spring)",
+            )
         d = self._checked_derive()
         if gr.n > d.max_grains:
             raise ScenarioError(
@@ -835,7 +867,7 @@ class Scenario:
                 self.numerics.dt,
                 f"must be in (0, {d.dt_max:.3g}] tau: a collision at the expected impact speed"
                 f" sqrt(2 g height) = {d.impact_speed:.3g} sqrt(gd) lasts t_c = {d.contact_time:.3g} tau"
-                f" (Hertz, k_n = {self.law.k_n:g}), which this dt resolves in only"
+                f" ({self.law.normal.capitalize()}, k_n = {self.law.k_n:g}), which this dt resolves in only"
                 f" {d.steps_per_contact:.1f} steps; at least {MIN_STEPS_PER_CONTACT:.0f} are needed",
             )
         return self
@@ -883,9 +915,15 @@ class Scenario:
         g, gr, law = self.geometry, self.grains, self.law
         dmin = gr.d_min
         v = math.sqrt(2.0 * g.height)
-        K_n = 2.0 * law.k_n / gr.diameter
+        # Hertz's factor sqrt(delta R_eff) is sqrt(delta/d) d/2: the Silbert constants double.
+        conv = 2.0 / gr.diameter if law.normal == "hertz" else 1.0
+        gconv = 2.0 if law.normal == "hertz" else 1.0
+        K_n = conv * law.k_n
         mmin = gr.mass_of(dmin)
-        tc = hertz_contact_time(K_n, dmin / 2, dmin / 2, mmin, mmin, v)
+        if law.normal == "hertz":
+            tc = hertz_contact_time(K_n, dmin / 2, dmin / 2, mmin, mmin, v)
+        else:
+            tc = hooke_contact_time(K_n, mmin, mmin)
         vol = g.volume(g.r_f_pour, g.height - 1.5 * gr.diameter)
         vg = gr.mean_volume
         pile = g.height_of_volume(g.r_f_pour, gr.n * vg / PHI_POURED)
@@ -899,9 +937,9 @@ class Scenario:
             steps_per_contact=tc / self.numerics.dt,
             dt_max=tc / MIN_STEPS_PER_CONTACT,
             K_n=K_n,
-            K_t=2.0 * law.k_t_value / gr.diameter,
-            G_n=2.0 * law.gamma_n,
-            G_t=2.0 * law.gamma_t,
+            K_t=conv * law.k_t_value,
+            G_n=gconv * law.gamma_n,
+            G_t=gconv * law.gamma_t,
             hopper_volume=vol,
             max_grains=int(PHI_RCP * vol / vg),
             pile_height=pile,
@@ -912,10 +950,20 @@ class Scenario:
         """Quantities that follow from the fields (see :class:`Derived`)."""
         return self._derive()
 
-    def engine_law(self) -> dict[str, float]:
+    def engine_law(self) -> dict[str, Any]:
         """Keyword arguments of the law for ``hopperflow._core.Simulation`` (LAMMPS form)."""
         d = self._derive()
-        return {"kn": d.K_n, "kt": d.K_t, "gamma_n": d.G_n, "gamma_t": d.G_t, "mu": self.law.mu}
+        return {
+            "kn": d.K_n,
+            "kt": d.K_t,
+            "gamma_n": d.G_n,
+            "gamma_t": d.G_t,
+            "mu": self.law.mu,
+            "normal": self.law.normal,
+            "rolling_k": self.law.rolling_k,
+            "rolling_gamma": self.law.rolling_gamma,
+            "mu_roll": self.law.mu_roll,
+        }
 
     def resolve(self, path: str) -> Path:
         """A path from the scenario, relative to the scenario file's folder."""

@@ -36,7 +36,7 @@ pub mod vec3;
 pub mod walls;
 
 pub use contact::history::{PairRecord, WallRecord};
-pub use contact::{ContactHist, LawParams, Normal};
+pub use contact::{ContactHist, LawParams, Normal, Rolling};
 pub use cpu::CpuPath;
 pub use domain::SimBox;
 pub use error::{DemError, Result};

@@ -84,6 +84,7 @@ impl PySimulation {
     #[pyo3(signature = (
         ids, x, v, omega, radius, mass, box_lo, box_hi, periodic, *,
         kn, kt, gamma_n, gamma_t, mu, normal = "hertz",
+        rolling_k = None, rolling_gamma = None, mu_roll = None,
         dt = 1e-4, skin = 0.2, gravity = None, max_overlap = 0.25, threads = 0
     ))]
     #[allow(clippy::too_many_arguments)]
@@ -103,6 +104,9 @@ impl PySimulation {
         gamma_t: f64,
         mu: f64,
         normal: &str,
+        rolling_k: Option<f64>,
+        rolling_gamma: Option<f64>,
+        mu_roll: Option<f64>,
         dt: f64,
         skin: f64,
         gravity: Option<&Bound<'_, PyAny>>,
@@ -137,6 +141,14 @@ impl PySimulation {
             gamma_t,
             mu,
             normal: normal_of(normal)?,
+            rolling: match rolling_k {
+                None => dem::Rolling::None,
+                Some(k) => dem::Rolling::Sds {
+                    k,
+                    gamma: rolling_gamma.unwrap_or(0.0),
+                    mu: mu_roll.unwrap_or(0.0),
+                },
+            },
         };
         let settings = Settings {
             dt,
@@ -411,13 +423,15 @@ impl PySimulation {
     }
 
     /// The contact law (LAMMPS' parameterisation) as a dict kn, kt, gamma_n, gamma_t, mu,
-    /// normal ("hertz" or "hooke").
+    /// normal ("hertz" or "hooke"), rolling_k, rolling_gamma, mu_roll (None without rolling
+    /// resistance).
     #[getter]
     fn law<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         law_dict(py, self.inner.law())
     }
 
-    /// Replace the law; `normal` None keeps the present normal part.
+    /// Replace the law; `normal` None keeps the present normal part (rolling resistance is
+    /// kept as it is).
     #[pyo3(signature = (kn, kt, gamma_n, gamma_t, mu, normal = None))]
     fn set_law(
         &mut self,
@@ -440,6 +454,7 @@ impl PySimulation {
                 gamma_t,
                 mu,
                 normal,
+                rolling: self.inner.law().rolling,
             })
             .py_err()
     }
@@ -730,6 +745,13 @@ pub fn law_dict<'py>(py: Python<'py>, l: &LawParams) -> PyResult<Bound<'py, PyDi
     d.set_item("gamma_t", l.gamma_t)?;
     d.set_item("mu", l.mu)?;
     d.set_item("normal", l.normal.name())?;
+    let (k, g, m) = match l.rolling {
+        dem::Rolling::None => (None, None, None),
+        dem::Rolling::Sds { k, gamma, mu } => (Some(k), Some(gamma), Some(mu)),
+    };
+    d.set_item("rolling_k", k)?;
+    d.set_item("rolling_gamma", g)?;
+    d.set_item("mu_roll", m)?;
     Ok(d)
 }
 

@@ -7,16 +7,18 @@
 //! - `x_ref` (N or 0, 3): positions at the last neighbor build;
 //! - pair records: `pair_id_a`, `pair_id_b` (K,) uint64 (id_a < id_b), `pair_s` (K, 3) (the
 //!   tangential displacement, oriented for id_a), `pair_impulse` (K,), `pair_start_step`
-//!   (K,) uint64, `pair_touching` (K,) bool;
+//!   (K,) uint64, `pair_touching` (K,) bool, `pair_roll` (K, 3) (the rolling history;
+//!   absent means zero);
 //! - wall records: `wall_grain` (W,) uint64, `wall_wall` (W,) uint64, `wall_facet` (W,)
-//!   uint32, `wall_s` (W, 3), `wall_impulse`, `wall_start_step`, `wall_touching`;
+//!   uint32, `wall_s` (W, 3), `wall_impulse`, `wall_start_step`, `wall_touching`, `wall_roll`;
 //! - walls present: `walldef_id` (W',) uint64, `walldef_kind` (0 plane, 1 revolution),
 //!   `walldef_curvature` (0 flat, 1 hertz, 2 lammps) uint8, `walldef_mu` float64,
 //!   `walldef_params` (flat float64; plane: point, normal; revolution: axis x, y, then the
 //!   (r, z) profile) with `walldef_offsets` (W'+1,) uint64 into it; `next_wall_id`;
 //!   `wall_ids` (the ids, for information);
 //! - law: `law_kn`, `law_kt`, `law_gamma_n`, `law_gamma_t`, `law_mu`, `law_normal` (str,
-//!   "hertz" or "hooke"; absent means "hertz"); settings: `dt`,
+//!   "hertz" or "hooke"; absent means "hertz"), `law_rolling_k`, `law_rolling_gamma`,
+//!   `law_mu_roll` (k = 0 or absent: no rolling resistance); settings: `dt`,
 //!   `skin`, `gravity` (3,), `max_overlap` (the thread count is not stored);
 //! - measurement counters: `passes`, `collisions` (N,) uint32, `last_collision` (N,) uint64,
 //!   `flow_plane` (float, NaN for none), `n_passed`.
@@ -55,6 +57,8 @@ pub fn to_dict<'py>(py: Python<'py>, s: &Snapshot) -> PyResult<Bound<'py, PyDict
     d.set_item("pair_id_b", out_1d(py, pr.iter().map(|r| r.id_b).collect()))?;
     let ps: Vec<_> = pr.iter().map(|r| r.hist.s).collect();
     d.set_item("pair_s", out_vec3s(py, &ps))?;
+    let proll: Vec<_> = pr.iter().map(|r| r.hist.roll).collect();
+    d.set_item("pair_roll", out_vec3s(py, &proll))?;
     d.set_item(
         "pair_impulse",
         out_1d(py, pr.iter().map(|r| r.hist.impulse).collect()),
@@ -77,6 +81,8 @@ pub fn to_dict<'py>(py: Python<'py>, s: &Snapshot) -> PyResult<Bound<'py, PyDict
     )?;
     let ws: Vec<_> = wr.iter().map(|r| r.hist.s).collect();
     d.set_item("wall_s", out_vec3s(py, &ws))?;
+    let wroll: Vec<_> = s.walls.iter().map(|r| r.hist.roll).collect();
+    d.set_item("wall_roll", out_vec3s(py, &wroll))?;
     d.set_item(
         "wall_impulse",
         out_1d(py, wr.iter().map(|r| r.hist.impulse).collect()),
@@ -122,6 +128,13 @@ pub fn to_dict<'py>(py: Python<'py>, s: &Snapshot) -> PyResult<Bound<'py, PyDict
     d.set_item("law_gamma_t", s.law.gamma_t)?;
     d.set_item("law_mu", s.law.mu)?;
     d.set_item("law_normal", s.law.normal.name())?;
+    let (rk, rg, rm) = match s.law.rolling {
+        dem::Rolling::None => (0.0, 0.0, 0.0),
+        dem::Rolling::Sds { k, gamma, mu } => (k, gamma, mu),
+    };
+    d.set_item("law_rolling_k", rk)?;
+    d.set_item("law_rolling_gamma", rg)?;
+    d.set_item("law_mu_roll", rm)?;
     d.set_item("dt", s.settings.dt)?;
     d.set_item("skin", s.settings.skin)?;
     d.set_item("gravity", out_1d(py, s.settings.gravity.to_vec()))?;
@@ -129,6 +142,17 @@ pub fn to_dict<'py>(py: Python<'py>, s: &Snapshot) -> PyResult<Bound<'py, PyDict
     d.set_item("flow_plane", s.flow_plane.unwrap_or(f64::NAN))?;
     d.set_item("n_passed", s.n_passed)?;
     Ok(d)
+}
+
+/// An (R, 3) entry that snapshots written before it existed lack (then None).
+fn optional_vec3s(d: &Bound<'_, PyDict>, key: &str, rows: Rows) -> PyResult<Option<Vec<[f64; 3]>>> {
+    if !d.contains(key)? {
+        return Ok(None);
+    }
+    let v = item(d, key).map_err(snapshot_error)?;
+    vec3s(&v, &format!("snapshot entry `{key}`"), rows)
+        .map(Some)
+        .map_err(snapshot_error)
 }
 
 fn scalar<'py, T: pyo3::FromPyObject<'py>>(d: &Bound<'py, PyDict>, key: &str) -> PyResult<T> {
@@ -199,6 +223,7 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<Snapshot> {
     let imp = f64s(&get("pair_impulse")?, &name("pair_impulse"), prows).map_err(e)?;
     let st = u64s(&get("pair_start_step")?, &name("pair_start_step"), prows).map_err(e)?;
     let to = bools(&get("pair_touching")?, &name("pair_touching"), prows).map_err(e)?;
+    let roll = optional_vec3s(d, "pair_roll", prows)?;
     let mut pairs = Vec::with_capacity(k);
     for r in 0..k {
         if id_a[r] >= id_b[r] {
@@ -216,6 +241,7 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<Snapshot> {
                 impulse: imp[r],
                 start_step: st[r],
                 touching: to[r],
+                roll: roll.as_ref().map_or([0.0; 3], |v| v[r]),
             },
         });
     }
@@ -230,6 +256,7 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<Snapshot> {
     let imp = f64s(&get("wall_impulse")?, &name("wall_impulse"), wrows).map_err(e)?;
     let st = u64s(&get("wall_start_step")?, &name("wall_start_step"), wrows).map_err(e)?;
     let to = bools(&get("wall_touching")?, &name("wall_touching"), wrows).map_err(e)?;
+    let roll = optional_vec3s(d, "wall_roll", wrows)?;
     let mut walls = Vec::with_capacity(w);
     for r in 0..w {
         let facet = u32::try_from(facet[r]).map_err(|_| {
@@ -247,6 +274,7 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<Snapshot> {
                 impulse: imp[r],
                 start_step: st[r],
                 touching: to[r],
+                roll: roll.as_ref().map_or([0.0; 3], |v| v[r]),
             },
         });
     }
@@ -307,6 +335,15 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<Snapshot> {
                 })?
             } else {
                 dem::Normal::Hertz
+            },
+            // (Absent, or k = 0: no rolling resistance.)
+            rolling: match d.contains("law_rolling_k")? {
+                true if scalar::<f64>(d, "law_rolling_k")? != 0.0 => dem::Rolling::Sds {
+                    k: scalar(d, "law_rolling_k")?,
+                    gamma: scalar(d, "law_rolling_gamma")?,
+                    mu: scalar(d, "law_mu_roll")?,
+                },
+                _ => dem::Rolling::None,
             },
         },
         settings: dem::Settings {

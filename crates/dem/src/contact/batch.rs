@@ -10,7 +10,7 @@
 //! below check it on random contacts, sliding ones included.
 
 use crate::contact::parts::{self, Hertz, Hooke, NormalPart};
-use crate::contact::{LawParams, Normal};
+use crate::contact::{LawParams, Normal, Rolling};
 use crate::cpu::Kernels;
 
 /// Contacts per batch: enough to amortise the set-up of a batch, few enough that a batch
@@ -58,6 +58,11 @@ pub struct Batch {
     /// n x F_t (the torque on body k is -R_k times this).
     pub tq: [[f64; BATCH]; 3],
     pub fnorm: [f64; BATCH],
+    /// With rolling resistance only: w_i - w_j (for a wall, w_i), the rolling history (read
+    /// and written back), and the rolling torque on i (on j its negative).
+    pub wdiff: [[f64; BATCH]; 3],
+    pub roll: [[f64; BATCH]; 3],
+    pub troll: [[f64; BATCH]; 3],
     /// Whether some lane overlaps by more than the limit given to [`Batch::evaluate`].
     pub overlapping: bool,
     /// What the Coulomb limit needs of each lane, kept by the vector pass.
@@ -104,6 +109,9 @@ impl Default for Batch {
             f: [z; 3],
             tq: [z; 3],
             fnorm: z,
+            wdiff: [z; 3],
+            roll: [z; 3],
+            troll: [z; 3],
             overlapping: false,
             slip: Slip {
                 fs: [z; 3],
@@ -215,6 +223,7 @@ impl Consts {
             gn: p.gamma_n,
             gt: p.gamma_t,
             normal: p.normal,
+            rolling: p.rolling,
             mu,
             dt,
             update,
@@ -232,6 +241,7 @@ struct Consts {
     gn: f64,
     gt: f64,
     normal: Normal,
+    rolling: Rolling,
     mu: f64,
     dt: f64,
     update: bool,
@@ -391,7 +401,34 @@ fn evaluate_lanes<N: NormalPart, const EFF: u8, const NO_GT: bool>(b: &mut Batch
     if slides {
         slide_lanes::<NO_GT>(b, c);
     }
+    if let Rolling::Sds { k, gamma, mu } = c.rolling {
+        roll_lanes(b, c, (k, gamma, mu));
+    }
     b.overlapping = over;
+}
+
+/// Rolling resistance lane by lane (the part's branches stay branches: a law with rolling
+/// runs this loop beside the vector law, which it leaves as it is).
+#[inline(never)]
+fn roll_lanes(b: &mut Batch, c: &Consts, sds: (f64, f64, f64)) {
+    for k in 0..b.n.min(BATCH) {
+        let reff = match c.eff {
+            Eff::Uniform((r, _), _) => r,
+            _ => b.reff[k],
+        };
+        let del = [b.del[0][k], b.del[1][k], b.del[2][k]];
+        let wdiff = [b.wdiff[0][k], b.wdiff[1][k], b.wdiff[2][k]];
+        let mut roll = [b.roll[0][k], b.roll[1][k], b.roll[2][k]];
+        let rinv = b.slip.rinv[k];
+        let vrl = parts::rolling_velocity(reff, wdiff, del, rinv);
+        let fncrit = b.fnorm[k].abs();
+        let fr = parts::rolling_sds(sds, fncrit, del, rinv, vrl, &mut roll, c.dt, c.update);
+        let t = parts::rolling_torque(reff, del, rinv, fr);
+        for a in 0..3 {
+            b.roll[a][k] = roll[a];
+            b.troll[a][k] = t[a];
+        }
+    }
 }
 
 /// The Coulomb limit on the lanes where |F_t| > mu |F_n|: F_t rescaled onto the cone, and s
@@ -490,6 +527,14 @@ mod tests {
             kt: 4e5 * 0.005 * 2.0 / 7.0,
             ..LawParams::default()
         };
+        let rolling = LawParams {
+            rolling: Rolling::Sds {
+                k: 300.0,
+                gamma: 2.0,
+                mu: 0.05,
+            },
+            ..LawParams::default()
+        };
         for (lawp, update) in [
             (LawParams::default(), true),
             (LawParams::default(), false),
@@ -509,6 +554,15 @@ mod tests {
             ),
             (hooke, true),
             (hooke, false),
+            (rolling, true),
+            (rolling, false),
+            (
+                LawParams {
+                    rolling: rolling.rolling,
+                    ..hooke
+                },
+                true,
+            ),
             (
                 LawParams {
                     gamma_t: 30.0,
@@ -530,12 +584,17 @@ mod tests {
                 // Every fourth contact has no history; others large (sliding) or small.
                 let amp = [0.0, 1e-1, 1e-4, 1e-6][k % 4];
                 let s = [amp * g.centred(), amp * g.centred(), amp * g.centred()];
+                let wdiff = [g.centred(), g.centred(), g.centred()];
+                let ramp = [1e-1, 0.0, 1e-4, 1e-6][k % 4];
+                let roll = [ramp * g.centred(), ramp * g.centred(), ramp * g.centred()];
                 let rsq = del[0] * del[0] + del[1] * del[1] + del[2] * del[2];
                 for a in 0..3 {
                     b.del[a][k] = del[a];
                     b.vr[a][k] = vr[a];
                     b.wsum[a][k] = wsum[a];
                     b.s[a][k] = s[a];
+                    b.wdiff[a][k] = wdiff[a];
+                    b.roll[a][k] = roll[a];
                 }
                 b.rsq[k] = rsq;
                 b.radsum[k] = 1.0;
@@ -553,12 +612,13 @@ mod tests {
                     reff: 0.5 * 0.5 / 1.0,
                     vr,
                     wsum,
+                    wdiff,
                     meff: 0.52 * 0.52 / (0.52 + 0.52),
                     mu: 0.5,
                 };
-                let mut s2 = s;
-                let o = law(&lawp, &c, &mut s2, 1e-4, update);
-                want.push((o, s2));
+                let (mut s2, mut roll2) = (s, roll);
+                let o = law(&lawp, &c, &mut s2, &mut roll2, 1e-4, update);
+                want.push((o, s2, roll2));
             }
             let input = b.clone();
             let paths = crate::cpu::CpuPath::ALL
@@ -569,7 +629,13 @@ mod tests {
                 let mut b = input.clone();
                 b.evaluate(&lawp, 0.5, 1e-4, update, uniform, 0.1, k);
                 slid = 0;
-                for (k, (o, s2)) in want.iter().enumerate() {
+                for (k, (o, s2, roll2)) in want.iter().enumerate() {
+                    if lawp.rolls() {
+                        for a in 0..3 {
+                            assert_eq!(b.troll[a][k].to_bits(), o.troll[a].to_bits(), "troll {k}");
+                            assert_eq!(b.roll[a][k].to_bits(), roll2[a].to_bits(), "roll {k}");
+                        }
+                    }
                     for a in 0..3 {
                         assert_eq!(b.f[a][k].to_bits(), o.f[a].to_bits(), "f lane {k}");
                         assert_eq!(b.tq[a][k].to_bits(), o.tq[a].to_bits(), "tq lane {k}");

@@ -92,11 +92,15 @@ mod tests {
             impulse: 0.5,
             start_step: 7,
             touching: true,
+            roll: [0.5, 0.0, -1.0],
         };
         let r = PairRecord::new(9, 4, h);
         assert_eq!((r.id_a, r.id_b), (4, 9));
         assert_eq!(r.hist_for(9).s, [1.0, 2.0, 3.0]);
         assert_eq!(r.hist_for(4).s, [-1.0, -2.0, -3.0]);
         assert_eq!(r.hist_for(4).impulse, 0.5);
+        // The rolling history is the same seen from either body (so is the rolling velocity).
+        assert_eq!(r.hist_for(4).roll, [0.5, 0.0, -1.0]);
+        assert_eq!(r.hist_for(9).roll, [0.5, 0.0, -1.0]);
     }
 }

@@ -22,6 +22,9 @@ pub struct PairMem {
     pub start: Vec<u64>,
     /// Whether the pair touched at the last evaluation.
     pub touch: Vec<bool>,
+    /// The rolling history per slot with rolling resistance; empty without (the memory a
+    /// contact keeps follows from the law).
+    pub roll: Vec<V3>,
 }
 
 impl PairMem {
@@ -35,6 +38,15 @@ impl PairMem {
             impulse: self.hot[slot].impulse,
             start_step: self.start[slot],
             touching: self.touch[slot],
+            roll: self.roll.get(slot).copied().unwrap_or_default(),
+        }
+    }
+
+    /// Give every slot a rolling history (zero) if `rolls`, else none.
+    pub fn size_roll(&mut self, rolls: bool) {
+        let len = if rolls { self.hot.len() } else { 0 };
+        if self.roll.len() != len {
+            self.roll = vec![[0.0; 3]; len];
         }
     }
 }

@@ -17,6 +17,7 @@ pub mod parts;
 use crate::error::{out_of_range, Result};
 use crate::vec3::{dot, V3};
 pub use parts::Normal;
+
 use parts::NormalPart;
 
 /// Parameters of the law in LAMMPS' parameterisation, F_n = a (K_n delta - m_eff G_n v_n),
@@ -39,6 +40,20 @@ pub struct LawParams {
     pub mu: f64,
     /// The normal force law (Hertz, the paper's, or Hooke).
     pub normal: Normal,
+    /// Rolling resistance (none by default).
+    pub rolling: Rolling,
+}
+
+/// Rolling resistance, a torque against the grains' relative rolling.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Rolling {
+    /// None (the paper's law).
+    #[default]
+    None,
+    /// LAMMPS' `rolling sds k gamma mu`: a spring `k` [mg/d] on the rolling displacement
+    /// (3 numbers of history per contact), a dashpot `gamma` [m/tau] on the rolling velocity
+    /// R_eff (w_i - w_j) x n, a slider at `mu` |F_n|; the torque on i is R_eff n x F_r.
+    Sds { k: f64, gamma: f64, mu: f64 },
 }
 
 impl Default for LawParams {
@@ -68,6 +83,7 @@ impl LawParams {
             gamma_t: 2.0 * gamma_t,
             mu,
             normal: Normal::Hertz,
+            rolling: Rolling::None,
         }
     }
 
@@ -92,12 +108,23 @@ impl LawParams {
         check("kt", self.kt, false)?;
         check("gamma_n", self.gamma_n, false)?;
         check("gamma_t", self.gamma_t, false)?;
-        check("mu", self.mu, false)
+        check("mu", self.mu, false)?;
+        if let Rolling::Sds { k, gamma, mu } = self.rolling {
+            check("rolling_k", k, true)?;
+            check("rolling_gamma", gamma, false)?;
+            check("mu_roll", mu, false)?;
+        }
+        Ok(())
+    }
+
+    /// Whether the law has rolling resistance (and so 3 more numbers of memory per contact).
+    pub fn rolls(&self) -> bool {
+        self.rolling != Rolling::None
     }
 }
 
 /// Per-contact memory, kept for the contact's whole lifetime and keyed by stable ids.
-/// (`repr(C)`, 48 bytes: the AVX-512 wall path gathers `s` at f64 offsets 0-2 of six.)
+/// (`repr(C)`, 72 bytes: the vector wall paths read `s` at f64 offsets 0-2 of nine.)
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ContactHist {
@@ -109,9 +136,14 @@ pub struct ContactHist {
     pub start_step: u64,
     /// Whether the pair overlapped at the last force evaluation.
     pub touching: bool,
+    /// The rolling displacement of [`Rolling::Sds`] (zero without rolling resistance; the
+    /// same whichever body is first: the rolling velocity is).
+    pub roll: V3,
 }
 
-const _: () = assert!(std::mem::size_of::<ContactHist>() == 48);
+const _: () = assert!(std::mem::size_of::<ContactHist>() == 72);
+/// `ContactHist`'s size in f64: the vector wall paths' stride.
+pub(crate) const HIST_F64S: usize = std::mem::size_of::<ContactHist>() / 8;
 
 /// Geometry and kinematics of one contact, as seen from body i.
 #[derive(Debug, Clone, Copy)]
@@ -129,6 +161,8 @@ pub struct ContactIn {
     pub vr: V3,
     /// R_i w_i + R_j w_j (for a wall: R_i w_i).
     pub wsum: V3,
+    /// w_i - w_j (for a wall: w_i); read only with rolling resistance.
+    pub wdiff: V3,
     pub meff: f64,
     pub mu: f64,
 }
@@ -142,6 +176,8 @@ pub struct ContactOut {
     pub tq: V3,
     /// Normal force along n (positive is repulsive; damping can make it negative).
     pub fnorm: f64,
+    /// The rolling torque on i (on a partner grain: its negative); zero without rolling.
+    pub troll: V3,
 }
 
 /// Evaluate the law. With `update`, the history `s` is advanced by `dt` (LAMMPS does not
@@ -149,13 +185,29 @@ pub struct ContactOut {
 ///
 /// Two square roots (r, and h for Hertz) and one division per contact; the magnitudes |s|
 /// and |F_t| are compared squared, and a root is taken only when the Coulomb limit is
-/// reached. The parts are those of [`parts`], as the batch calls them.
+/// reached. The parts are those of [`parts`], as the batch calls them. `roll` is the
+/// rolling history, read and written only with rolling resistance.
 #[inline(always)]
-pub fn law(p: &LawParams, c: &ContactIn, s: &mut V3, dt: f64, update: bool) -> ContactOut {
-    match p.normal {
+pub fn law(
+    p: &LawParams,
+    c: &ContactIn,
+    s: &mut V3,
+    roll: &mut V3,
+    dt: f64,
+    update: bool,
+) -> ContactOut {
+    let mut o = match p.normal {
         Normal::Hertz => law_of::<parts::Hertz>(p, c, s, dt, update),
         Normal::Hooke => law_of::<parts::Hooke>(p, c, s, dt, update),
+    };
+    if let Rolling::Sds { k, gamma, mu } = p.rolling {
+        let rinv = 1.0 / c.r;
+        let vrl = parts::rolling_velocity(c.reff, c.wdiff, c.del, rinv);
+        let fncrit = o.fnorm.abs();
+        let fr = parts::rolling_sds((k, gamma, mu), fncrit, c.del, rinv, vrl, roll, dt, update);
+        o.troll = parts::rolling_torque(c.reff, c.del, rinv, fr);
     }
+    o
 }
 
 #[inline(always)]
@@ -196,6 +248,7 @@ fn law_of<N: NormalPart>(
         f,
         tq,
         fnorm: ccel * c.r,
+        troll: [0.0; 3],
     }
 }
 
@@ -235,6 +288,7 @@ mod tests {
             reff: 0.25,
             vr: [0.0; 3],
             wsum: [0.0; 3],
+            wdiff: [0.0; 3],
             meff: 0.5,
             mu: 0.5,
         }
@@ -244,7 +298,7 @@ mod tests {
     fn static_normal_force_is_hertz() {
         let p = LawParams::default();
         let mut s = [0.0; 3];
-        let out = law(&p, &head_on(1e-3), &mut s, 1e-4, true);
+        let out = law(&p, &head_on(1e-3), &mut s, &mut [0.0; 3], 1e-4, true);
         let expect = (1e-3f64 * 0.25).sqrt() * p.kn * 1e-3;
         assert!((out.fnorm - expect).abs() < 1e-12 * expect);
         assert!((out.f[0] - expect).abs() < 1e-12 * expect);
@@ -256,7 +310,7 @@ mod tests {
         let mut c = head_on(1e-3);
         c.vr = [0.0, 10.0, 0.0];
         let mut s = [0.0, -0.1, 0.0];
-        let out = law(&p, &c, &mut s, 1e-4, true);
+        let out = law(&p, &c, &mut s, &mut [0.0; 3], 1e-4, true);
         let ft = out.f[1];
         assert!((ft.abs() - 0.5 * out.fnorm).abs() < 1e-12 * out.fnorm);
         // The history now reproduces exactly the capped force.

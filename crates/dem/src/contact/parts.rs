@@ -178,3 +178,97 @@ pub fn force_and_torque(del: V3, ccel: f64, fs: V3, rinv: f64) -> (V3, V3) {
     ];
     (f, [tq[0] * rinv, tq[1] * rinv, tq[2] * rinv])
 }
+
+/// LAMMPS' threshold below which the rolling history's normal part is left in place
+/// (`gran_sub_mod_rolling.cpp`: |hist . n| k <= EPSILON F_r,crit).
+const ROLL_EPSILON: f64 = 1e-10;
+
+/// The rolling velocity R_eff (w_i - w_j) x n (Wang et al., Particuology 23, 49 (2015), eq.
+/// 31; LAMMPS `granular` with a rolling model), `wdiff` = w_i - w_j (for a wall: w_i), `del`
+/// the separation and `rinv` = 1 / |del|.
+#[inline(always)]
+pub fn rolling_velocity(reff: f64, wdiff: V3, del: V3, rinv: f64) -> V3 {
+    let n = [del[0] * rinv, del[1] * rinv, del[2] * rinv];
+    [
+        reff * (wdiff[1] * n[2] - wdiff[2] * n[1]),
+        reff * (wdiff[2] * n[0] - wdiff[0] * n[2]),
+        reff * (wdiff[0] * n[1] - wdiff[1] * n[0]),
+    ]
+}
+
+/// The spring-dashpot-slider rolling resistance (LAMMPS `rolling sds k gamma mu`): the
+/// rolling displacement `hist` (3 per contact) is rotated into the tangent plane keeping its
+/// length and advanced by `vrl dt` (only with `update`), F_r = -k hist - gamma v_rl, limited
+/// to mu |F_n| (`fncrit` = |F_n|, damping included) with the history set back to match.
+/// Returns F_r; the torque on i is R_eff n x F_r (see [`rolling_torque`]), on j its negative.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub fn rolling_sds(
+    (k, gamma, mu): (f64, f64, f64),
+    fncrit: f64,
+    del: V3,
+    rinv: f64,
+    vrl: V3,
+    hist: &mut V3,
+    dt: f64,
+    update: bool,
+) -> V3 {
+    let len = |a: V3| (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+    let frcrit = mu * fncrit;
+    let mut h = *hist;
+    if update {
+        let n = [del[0] * rinv, del[1] * rinv, del[2] * rinv];
+        let rolldotn = h[0] * n[0] + h[1] * n[1] + h[2] * n[2];
+        if rolldotn.abs() * k > ROLL_EPSILON * frcrit {
+            let rollmag = len(h);
+            for a in 0..3 {
+                h[a] -= rolldotn * n[a];
+            }
+            let prjmag = len(h);
+            let scalefac = if prjmag > 0.0 { rollmag / prjmag } else { 0.0 };
+            for x in &mut h {
+                *x *= scalefac;
+            }
+        }
+        for a in 0..3 {
+            h[a] += dt * vrl[a];
+        }
+    }
+    let mut fr = [
+        -k * h[0] + -gamma * vrl[0],
+        -k * h[1] + -gamma * vrl[1],
+        -k * h[2] + -gamma * vrl[2],
+    ];
+    let magfr = len(fr);
+    if magfr > frcrit {
+        if len(h) != 0.0 {
+            let k_inv = 1.0 / k;
+            let magfr_inv = 1.0 / magfr;
+            let c = -frcrit * k_inv * magfr_inv;
+            let g = -gamma * k_inv;
+            for a in 0..3 {
+                h[a] = c * fr[a] + g * vrl[a];
+            }
+            for x in &mut fr {
+                *x *= frcrit * magfr_inv;
+            }
+        } else {
+            fr = [0.0; 3];
+        }
+    }
+    if update {
+        *hist = h;
+    }
+    fr
+}
+
+/// The rolling torque on body i, R_eff n x F_r (on a partner grain: its negative).
+#[inline(always)]
+pub fn rolling_torque(reff: f64, del: V3, rinv: f64, fr: V3) -> V3 {
+    let n = [del[0] * rinv, del[1] * rinv, del[2] * rinv];
+    [
+        reff * (n[1] * fr[2] - n[2] * fr[1]),
+        reff * (n[2] * fr[0] - n[0] * fr[2]),
+        reff * (n[0] * fr[1] - n[1] * fr[0]),
+    ]
+}

@@ -257,6 +257,7 @@ pub(crate) fn build(
             hot,
             start: mstart,
             touch,
+            roll: Vec::new(),
         },
         owner,
         spill_pos: sp,

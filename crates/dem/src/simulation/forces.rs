@@ -125,6 +125,7 @@ impl Simulation {
             let mut h_rest: &mut [Hot] = &mut self.pair_mem.hot;
             let mut st_rest: &mut [u64] = &mut self.pair_mem.start;
             let mut p_rest: &mut [bool] = &mut self.pair_mem.touch;
+            let mut r_rest: &mut [V3] = &mut self.pair_mem.roll;
             let mut f_rest: &mut [V3] = force;
             let mut t_rest: &mut [V3] = torque;
             let mut c_rest: &mut [u32] = collisions;
@@ -150,6 +151,10 @@ impl Simulation {
                 let (hot, hr) = std::mem::take(&mut h_rest).split_at_mut(len);
                 let (start, str_) = std::mem::take(&mut st_rest).split_at_mut(len);
                 let (touch, ptr) = std::mem::take(&mut p_rest).split_at_mut(len);
+                // (No rolling history without rolling resistance: empty slices.)
+                let rlen = if r_rest.is_empty() { 0 } else { len };
+                let (roll, rr) = std::mem::take(&mut r_rest).split_at_mut(rlen);
+                r_rest = rr;
                 let (f, fr) = std::mem::take(&mut f_rest).split_at_mut(g1 - g0);
                 let (t, tr) = std::mem::take(&mut t_rest).split_at_mut(g1 - g0);
                 let (coll, cr) = std::mem::take(&mut c_rest).split_at_mut(g1 - g0);
@@ -172,6 +177,7 @@ impl Simulation {
                     hot,
                     start,
                     touch,
+                    roll,
                     acc,
                     spill_began,
                     spill_pos,
@@ -198,6 +204,7 @@ impl Simulation {
             g: self.set.gravity,
             kernels: self.kernels,
             step,
+            rolls: self.law.rolls(),
             want_intervals: self.record_intervals && update,
             fuse: self.tuning.fused_combine,
             drift: drift_next.map(|(k, x_ref, _)| BlockDrift {
@@ -378,6 +385,8 @@ pub(super) struct Combine<'a> {
     g: V3,
     kernels: Kernels,
     step: u64,
+    /// The law has rolling resistance: wall contacts add their rolling torques.
+    rolls: bool,
     want_intervals: bool,
     /// Combine a block inside the jobs, once it and its sources are done (else all after).
     fuse: bool,
@@ -422,6 +431,7 @@ pub(super) struct BlockJob<'a> {
     hot: &'a mut [Hot],
     start: &'a mut [u64],
     touch: &'a mut [bool],
+    roll: &'a mut [V3],
     /// The block's spill rows, as the later blocks read them.
     acc: &'a mut [Acc],
     spill_began: &'a mut [u32],
@@ -499,6 +509,7 @@ pub(super) fn run_block_job<'a>(
             hot: j.hot,
             start: j.start,
             touch: j.touch,
+            roll: j.roll,
             acc: &mut *rows_b,
             spill_began: &mut *j.spill_began,
             coll: &mut *j.out.coll,
@@ -508,7 +519,9 @@ pub(super) fn run_block_job<'a>(
         pair::run_block(ctx, &mut o, sc)
     };
     let tw = std::time::Instant::now();
-    let walls_rep = if ctx.simd_ok {
+    // (With rolling resistance the wall contacts take the scalar path: the vector ones do
+    // not load the rolling lanes.)
+    let walls_rep = if ctx.simd_ok && !ctx.law.rolls() {
         wall::wall_contacts(
             ctx,
             walls,
@@ -725,6 +738,9 @@ pub(super) fn combine_block<'a>(
                 t[1] - rk * o.tq[1],
                 t[2] - rk * o.tq[2],
             ];
+            if c.rolls {
+                tc[l] = add(tc[l], o.troll);
+            }
             finite &= is_finite(fc[l]) & is_finite(tc[l]);
             w += 1;
         }

@@ -306,6 +306,13 @@ impl Simulation {
     pub fn set_law(&mut self, law: LawParams) -> Result<()> {
         law.validate()?;
         self.law = law;
+        // The contact memory follows the law: rolling histories only with rolling.
+        self.pair_mem.size_roll(law.rolls());
+        if !law.rolls() {
+            for h in &mut self.wall_hist {
+                h.roll = [0.0; 3];
+            }
+        }
         Ok(())
     }
 

@@ -144,10 +144,20 @@ impl Simulation {
         let vslot = std::mem::take(&mut self.cand_vslot);
         let mem = std::mem::take(&mut self.pair_mem);
         let exempt = self.set_speed_limit();
+        // (`build_candidates` takes the Verlet slots; with rolling resistance a copy of the
+        // old ones carries the rolling history after it.)
+        let old_vslot = if mem.roll.is_empty() {
+            Vec::new()
+        } else {
+            vslot.clone()
+        };
         let c = self.build_candidates(Some((vslot, &mem)), &exempt, spare);
         // The old memory's hot part is the next build's buffer (this build held both).
         self.spare_hot = mem.hot;
         self.pair_mem = c.mem;
+        if self.law.rolls() {
+            self.pair_mem.roll = carry_roll(&old_vslot, &mem.roll, &c.vslot);
+        }
         self.cand_vslot = c.vslot;
         self.take_candidates(c.list, c.owner, c.spill_pos);
         self.cuts = block_cuts(&self.blocks, &self.list, &self.wall_cand);
@@ -279,7 +289,8 @@ impl Simulation {
         let c = self.build_candidates(None, &exempt, candidates::Spare::default());
         drop(exempt);
         self.cand_vslot = c.vslot;
-        let c_mem = c.mem;
+        let mut c_mem = c.mem;
+        c_mem.size_roll(self.law.rolls());
         self.take_candidates(c.list, c.owner, c.spill_pos);
         self.uniform = match (self.p.radius.first(), self.p.mass.first()) {
             (Some(&r), Some(&m))
@@ -485,13 +496,43 @@ pub(super) fn attach_pairs(
         };
         mem.start[slot] = h.start_step;
         mem.touch[slot] = h.touching;
+        if let Some(r) = mem.roll.get_mut(slot) {
+            *r = h.roll;
+        }
     }
     mem
+}
+
+/// The rolling history of new candidates from that of the old ones, slot to slot through
+/// their Verlet slots (both ascending: `old_vslot[o]`, `new_vslot[k]`); a slot new to the
+/// candidates starts from zero.
+fn carry_roll(old_vslot: &[u32], old_roll: &[V3], new_vslot: &[u32]) -> Vec<V3> {
+    let mut o = 0;
+    new_vslot
+        .iter()
+        .map(|&vs| {
+            while o < old_vslot.len() && old_vslot[o] < vs {
+                o += 1;
+            }
+            match (old_vslot.get(o), old_roll.get(o)) {
+                (Some(&v), Some(&r)) if v == vs => r,
+                _ => [0.0; 3],
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rolling_history_follows_the_verlet_slots() {
+        let old_vslot = [1, 4, 5, 9];
+        let old_roll = [[1.0; 3], [4.0; 3], [5.0; 3], [9.0; 3]];
+        let new = carry_roll(&old_vslot, &old_roll, &[0, 4, 6, 9, 11]);
+        assert_eq!(new, [[0.0; 3], [4.0; 3], [0.0; 3], [9.0; 3], [0.0; 3]]);
+    }
 
     #[test]
     fn the_m_th_largest_is_that_of_a_full_sort() {
@@ -523,6 +564,7 @@ mod tests {
             impulse: 0.5,
             start_step: 7,
             touching: true,
+            roll: [0.5, 0.0, -1.0],
         };
         // Grains 0, 1, 2; listed pairs (0, 1) and (0, 2); one record, for ids 9 and 4.
         let list = HalfList {
@@ -534,9 +576,11 @@ mod tests {
             hot: vec![Hot::default(); 2],
             start: vec![0; 2],
             touch: vec![false; 2],
+            roll: vec![[0.0; 3]; 2],
         };
         let m = attach_pairs(&list, &[9, 4, 5], record.clone(), zero());
         assert_eq!(m.hot[0].s, [1.0, 2.0, 3.0]);
+        assert_eq!(m.roll[0], [0.5, 0.0, -1.0]);
         assert_eq!((m.start[0], m.touch[0]), (7, true));
         let m = attach_pairs(&list, &[4, 9, 5], record, zero());
         assert_eq!(m.hot[0].s, [-1.0, -2.0, -3.0]);

@@ -240,6 +240,8 @@ pub(crate) struct BlockOut<'a> {
     pub hot: &'a mut [Hot],
     pub start: &'a mut [u64],
     pub touch: &'a mut [bool],
+    /// The rolling history of the block's pair slots (empty without rolling resistance).
+    pub roll: &'a mut [V3],
     /// The block's sums: a row per grain of the block (g1 - g0 rows), then a row per entry
     /// of its spill (see [`Acc`]).
     pub acc: &'a mut [Acc],
@@ -423,6 +425,9 @@ pub(crate) fn transition(
     del: V3,
 ) {
     o.touch[ls] = touching;
+    if let Some(r) = o.roll.get_mut(ls) {
+        *r = [0.0; 3];
+    }
     if touching {
         o.hot[ls] = Hot::default();
         o.start[ls] = c.step;
@@ -471,6 +476,51 @@ pub(crate) fn apply(
     evaluate_and_apply(c, o, b, lanes, rep, kept);
 }
 
+/// With rolling resistance: each lane's w_i - w_j and rolling history (beside whichever
+/// path loaded the rest).
+fn load_rolling(c: &Ctx, roll: &[V3], b: &mut Batch, lanes: &Lanes) {
+    for k in 0..b.n.min(BATCH) {
+        let (i, j) = (lanes.i[k] as usize, lanes.j[k] as usize);
+        let (wi, wj) = (c.omega.get(i), c.omega.get(j));
+        let h = roll[lanes.slot[k] as usize];
+        for a in 0..3 {
+            b.wdiff[a][k] = wi[a] - wj[a];
+            b.roll[a][k] = h[a];
+        }
+    }
+}
+
+/// With rolling resistance: each lane's rolling history back to its slot, and its torque
+/// into the rows (a row holds the sum of n x F_t, the torque being -R times it: the torque
+/// T on i enters i's row as -T / R_i, and -T on j as T / R_j), in lane order.
+fn apply_rolling(c: &Ctx, o: &mut BlockOut, b: &Batch, lanes: &Lanes) {
+    let (g0, g1) = (o.g0, o.g1);
+    let len = g1 - g0;
+    for k in 0..b.n.min(BATCH) {
+        let (i, j) = (lanes.i[k] as usize, lanes.j[k] as usize);
+        let slot = lanes.slot[k] as usize;
+        o.roll[slot] = [b.roll[0][k], b.roll[1][k], b.roll[2][k]];
+        let (ri, rj) = match c.uniform {
+            Some((r, _)) => (r, r),
+            None => (c.radius[i], c.radius[j]),
+        };
+        let t = [b.troll[0][k], b.troll[1][k], b.troll[2][k]];
+        let a = &mut o.acc[i - g0].0;
+        for q in 0..3 {
+            a[4 + q] -= t[q] / ri;
+        }
+        let r = if j < g1 {
+            j - g0
+        } else {
+            len + o.spill_pos[slot] as usize
+        };
+        let a = &mut o.acc[r].0;
+        for q in 0..3 {
+            a[4 + q] += t[q] / rj;
+        }
+    }
+}
+
 /// Fill the kinematic lanes of a batch, contact by contact (as `Batch::load`).
 fn load_lanes(c: &Ctx, hot: &[Hot], b: &mut Batch, lanes: &Lanes) {
     for k in 0..b.n.min(BATCH) {
@@ -503,6 +553,10 @@ fn evaluate_and_apply(
     rep: &mut PhaseReport,
     kept: &mut Vec<V3>,
 ) {
+    let rolls = c.law.rolls();
+    if rolls {
+        load_rolling(c, o.roll, b, lanes);
+    }
     b.evaluate(
         c.law,
         c.law.mu,
@@ -560,6 +614,9 @@ fn evaluate_and_apply(
         // the CPU runs); the function indexes
         // the block's rows with bounds checks.
         unsafe { avx512::add_rows(o, b, lanes) };
+        if rolls {
+            apply_rolling(c, o, b, lanes);
+        }
         b.n = 0;
         return;
     }
@@ -567,10 +624,16 @@ fn evaluate_and_apply(
     if c.simd_ok && c.kernels.avx2_only() {
         // SAFETY: the CPU has AVX2 (`c.kernels`, as above); bounds-checked rows, as above.
         unsafe { avx2::add_rows(o, b, lanes) };
+        if rolls {
+            apply_rolling(c, o, b, lanes);
+        }
         b.n = 0;
         return;
     }
     add_rows(o, b, lanes);
+    if rolls {
+        apply_rolling(c, o, b, lanes);
+    }
     b.n = 0;
 }
 

@@ -18,7 +18,8 @@
 //! [`crate::force::wall::wall_contacts_scalar`] (`force::wall`'s tests compare the paths).
 
 use crate::contact::batch::{Batch, BATCH};
-use crate::contact::{ContactHist, ContactOut};
+use crate::contact::{ContactHist, ContactOut, HIST_F64S};
+const _: () = assert!(HIST_F64S.is_multiple_of(3));
 use crate::force::pair::avx2::{columns3, PERM_F64};
 use crate::force::pair::{Ctx, Scratch};
 use crate::force::wall::{
@@ -166,8 +167,8 @@ unsafe fn flush(
         g.began[q] = begin_wall_contact(&mut hist[g.cand[q] as usize], c.step);
     }
     let (vp, wp) = (c.v.as_ptr() as *const f64, c.omega.as_ptr() as *const f64);
-    // (`ContactHist` is repr(C): s at f64 offsets 0, 1, 2 of six, so the s of candidate q
-    // is the row 2 q of an array of rows of three.)
+    // (`ContactHist` is repr(C): s at f64 offsets 0, 1, 2 of `HIST_F64S` (nine), so the s
+    // of candidate q is the row 3 q of an array of rows of three.)
     let hp = hist.as_ptr() as *const f64;
     let mut k = 0;
     while k < n {
@@ -188,7 +189,7 @@ unsafe fn flush(
         };
         let v = columns3(vp, gr);
         let w = columns3(wp, gr);
-        let s = columns3(hp, ci.map(|q| 2 * q));
+        let s = columns3(hp, ci.map(|q| HIST_F64S / 3 * q));
         let ld = |a: &[f64; BATCH]| _mm256_loadu_pd(a.as_ptr().add(k));
         let d = [ld(&b.del[0]), ld(&b.del[1]), ld(&b.del[2])];
         for a in 0..3 {

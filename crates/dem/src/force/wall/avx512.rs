@@ -23,7 +23,7 @@
 //! [`force::wall::wall_contacts_scalar`] (`force::wall`'s tests compare the three paths).
 
 use crate::contact::batch::{Batch, BATCH};
-use crate::contact::{ContactHist, ContactOut};
+use crate::contact::{ContactHist, ContactOut, HIST_F64S};
 use crate::cpu::lanes_below;
 use crate::force::pair::{Ctx, Scratch};
 use crate::force::wall::{
@@ -42,7 +42,7 @@ pub(crate) fn usable(c: &Ctx, table: &FacetTable, cand: &[WallCand], hist: &[Con
         && c.simd_ok
         && table.shared.is_some()
         && cand.len() == hist.len()
-        && hist.len() < (i32::MAX / 6) as usize
+        && hist.len() < i32::MAX as usize / HIST_F64S
         && c.v.len() == c.x.len()
         && c.omega.len() == c.x.len()
         && c.mass.len() == c.x.len()
@@ -252,8 +252,8 @@ unsafe fn flush(
         let gr = _mm256_maskz_loadu_epi32(m, g.grain.as_ptr().add(k) as *const i32);
         let ci = _mm256_maskz_loadu_epi32(m, g.cand.as_ptr().add(k) as *const i32);
         let g3 = _mm256_mullo_epi32(gr, _mm256_set1_epi32(3));
-        // (`ContactHist` is repr(C): s at f64 offsets 0, 1, 2 of six.)
-        let c6 = _mm256_mullo_epi32(ci, _mm256_set1_epi32(6));
+        // (`ContactHist` is repr(C): s at f64 offsets 0, 1, 2 of `HIST_F64S`.)
+        let c6 = _mm256_mullo_epi32(ci, _mm256_set1_epi32(HIST_F64S as i32));
         let (ri, mass) = match c.uniform {
             Some((r, ms)) => (_mm512_set1_pd(r), _mm512_set1_pd(ms)),
             None => (

@@ -88,6 +88,7 @@ pub(crate) fn store_lane(
         f: [b.f[0][q], b.f[1][q], b.f[2][q]],
         tq: [b.tq[0][q], b.tq[1][q], b.tq[2][q]],
         fnorm: b.fnorm[q],
+        troll: [0.0; 3],
     };
     out[ci] = o;
     if c.update {
@@ -441,10 +442,11 @@ pub(crate) fn wall_contacts_scalar(
                     reff: hit.reff,
                     vr: c.v.get(k),
                     wsum: scale(c.omega.get(k), ri),
+                    wdiff: c.omega.get(k),
                     meff: c.mass[k],
                     mu: wall.mu,
                 };
-                *o = law(lawp, &cin, &mut h.s, dt, update);
+                *o = law(lawp, &cin, &mut h.s, &mut h.roll, dt, update);
                 if update {
                     h.impulse += o.fnorm * dt;
                 }
