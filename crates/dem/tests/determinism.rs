@@ -575,3 +575,102 @@ fn restore_of_an_initial_snapshot_into_a_used_simulation() {
     assert_eq!(fa.2, fb.2, "wall history leaked from the earlier run");
     assert_eq!(fa.0, fb.0);
 }
+
+/// The rolling histories of a run's contacts (pairs, then walls, sorted by key), as bits.
+fn roll_bits(s: &Simulation) -> (Vec<u64>, usize) {
+    let snap = s.snapshot();
+    let mut pairs: Vec<_> = snap
+        .pairs
+        .iter()
+        .map(|r| (r.id_a, r.id_b, r.hist.roll))
+        .collect();
+    pairs.sort_by_key(|p| (p.0, p.1));
+    let mut walls: Vec<_> = snap
+        .walls
+        .iter()
+        .map(|r| (r.id, r.wall, r.facet, r.hist.roll))
+        .collect();
+    walls.sort_by_key(|w| (w.0, w.1, w.2));
+    let rolls = pairs.iter().map(|p| p.2).chain(walls.iter().map(|w| w.3));
+    let nonzero = rolls
+        .clone()
+        .filter(|r| r.iter().any(|&c| c != 0.0))
+        .count();
+    (rolls.flatten().map(|c| c.to_bits()).collect(), nonzero)
+}
+
+#[test]
+fn a_law_with_rolling_resistance_agrees_bitwise_across_paths_threads_margins_and_restore() {
+    // Rolling resistance runs beside the vector law on every CPU path (pairs) and on the
+    // scalar wall path; its history travels with candidate rebuilds, neighbor builds and
+    // snapshots.
+    let rolling = LawParams {
+        rolling: dem::Rolling::Sds {
+            k: 300.0,
+            gamma: 2.0,
+            mu: 0.05,
+        },
+        ..LawParams::default()
+    };
+    let make = |threads: usize| {
+        let mut s = poured(threads);
+        s.set_law(rolling).unwrap();
+        s
+    };
+    let n = 150;
+    let mut reference = make(1);
+    reference.run(n).unwrap();
+    let snap = reference.snapshot();
+    reference.run(n).unwrap();
+    let want = (bits(&fingerprint(&reference)), roll_bits(&reference));
+    assert!(
+        want.1 .1 > 100,
+        "rolling histories must be live ({})",
+        want.1 .1
+    );
+    let mut plain = poured(1);
+    plain.run(2 * n).unwrap();
+    assert_ne!(
+        bits(&fingerprint(&plain)),
+        want.0,
+        "rolling must change the run"
+    );
+
+    let mut runs: Vec<(String, Simulation)> = Vec::new();
+    let mut two = make(2);
+    two.run(2 * n).unwrap();
+    runs.push(("2 threads".into(), two));
+    for path in dem::CpuPath::ALL.into_iter().filter(|p| p.supported()) {
+        let mut s = make(1);
+        s.tune(|t| t.cpu_path = Some(path)).unwrap();
+        s.run(2 * n).unwrap();
+        runs.push((path.name().to_string(), s));
+    }
+    let mut thin = make(1);
+    thin.tune(|t| t.candidate_margin = 0.02).unwrap();
+    thin.run(2 * n).unwrap();
+    assert!(thin.timings().candidate_builds > 10);
+    runs.push(("margin 0.02".into(), thin));
+    let mut restored = make(1);
+    restored.run(7).unwrap();
+    restored.restore(snap).unwrap();
+    restored.run(n).unwrap();
+    runs.push(("restored".into(), restored));
+    let differ: Vec<String> = runs
+        .iter()
+        .filter_map(|(name, s)| {
+            let got = (bits(&fingerprint(s)), roll_bits(s));
+            (got != want).then(|| {
+                format!(
+                    "{name} (state {}, rolling {})",
+                    if got.0 == want.0 { "same" } else { "differs" },
+                    if got.1 == want.1 { "same" } else { "differs" }
+                )
+            })
+        })
+        .collect();
+    assert!(
+        differ.is_empty(),
+        "differ from the 1-thread run: {differ:?}"
+    );
+}

@@ -475,3 +475,61 @@ mod tests {
         }
     }
 }
+
+#[cfg(test)]
+mod gravity_tests {
+    use super::super::Acc;
+    use crate::vec3::{is_finite, scale, V3};
+
+    /// The vector pass writes what the plain pass writes, bit for bit, and flags the same
+    /// non-finite rows.
+    #[test]
+    fn vector_gravity_is_the_plain_pass() {
+        if !crate::cpu::CpuPath::Avx2.supported() {
+            return;
+        }
+        let mut g = crate::test_rng::Lcg(11);
+        for n in [0usize, 1, 2, 7, 8, 9, 33] {
+            for bad in [None, Some(0), Some(n / 2), Some(n.saturating_sub(1))] {
+                let mut rows: Vec<Acc> = (0..n)
+                    .map(|_| {
+                        let mut a = [0.0; 8];
+                        for q in [0, 1, 2, 4, 5, 6] {
+                            a[q] = g.centred();
+                        }
+                        Acc(a)
+                    })
+                    .collect();
+                if let Some(k) = bad.filter(|&k| k < n) {
+                    rows[k].0[5] = f64::INFINITY;
+                }
+                let mass: Vec<f64> = (0..n).map(|_| 0.5 + g.centred().abs()).collect();
+                let radius: Vec<f64> = (0..n).map(|_| 0.5 + g.centred().abs()).collect();
+                let gv = [0.1, -0.2, -1.0];
+                // One grain beyond the slices on each side, which the pass must not touch.
+                let mut f1 = vec![[7.0; 3]; n + 1];
+                let mut t1 = vec![[7.0; 3]; n + 1];
+                let (mut f2, mut t2) = (f1.clone(), t1.clone());
+                // SAFETY: the CPU has the features (checked above).
+                let ok1 = unsafe {
+                    super::add_gravity(&rows, &mut f1[..n], &mut t1[..n], (&mass, &radius, gv))
+                };
+                let mut ok2 = true;
+                for k in 0..n {
+                    let a = &rows[k].0;
+                    f2[k] = [
+                        a[0] + mass[k] * gv[0],
+                        a[1] + mass[k] * gv[1],
+                        a[2] + mass[k] * gv[2],
+                    ];
+                    t2[k] = scale([a[4], a[5], a[6]], -radius[k]);
+                    ok2 &= is_finite(f2[k]) & is_finite(t2[k]);
+                }
+                assert_eq!(ok1, ok2, "n {n} bad {bad:?}");
+                let bits = |v: &[V3]| v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&f1), bits(&f2), "n {n}");
+                assert_eq!(bits(&t1), bits(&t2), "n {n}");
+            }
+        }
+    }
+}

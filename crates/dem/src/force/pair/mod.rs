@@ -25,12 +25,14 @@ use crate::cpu::Kernels;
 pub(crate) mod avx2;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod avx512;
+mod rolling;
 use crate::contact::batch::{Batch, BATCH};
 use crate::domain::SimBox;
 use crate::force::{EndedContact, PhaseReport};
 use crate::neighbor::HalfList;
 use crate::parallel::shared::Shared;
 use crate::vec3::{dot, is_finite, scale, sub, V3};
+use rolling::{apply_rolling, load_rolling};
 
 /// One grain's sums in a block, in one cache line: the force (lanes 0-2) and the sum of
 /// n x F_t (lanes 4-6; the torque is -R times it); lanes 3 and 7 stay zero. A contact adds to
@@ -476,51 +478,6 @@ pub(crate) fn apply(
     evaluate_and_apply(c, o, b, lanes, rep, kept);
 }
 
-/// With rolling resistance: each lane's w_i - w_j and rolling history (beside whichever
-/// path loaded the rest).
-fn load_rolling(c: &Ctx, roll: &[V3], b: &mut Batch, lanes: &Lanes) {
-    for k in 0..b.n.min(BATCH) {
-        let (i, j) = (lanes.i[k] as usize, lanes.j[k] as usize);
-        let (wi, wj) = (c.omega.get(i), c.omega.get(j));
-        let h = roll[lanes.slot[k] as usize];
-        for a in 0..3 {
-            b.wdiff[a][k] = wi[a] - wj[a];
-            b.roll[a][k] = h[a];
-        }
-    }
-}
-
-/// With rolling resistance: each lane's rolling history back to its slot, and its torque
-/// into the rows (a row holds the sum of n x F_t, the torque being -R times it: the torque
-/// T on i enters i's row as -T / R_i, and -T on j as T / R_j), in lane order.
-fn apply_rolling(c: &Ctx, o: &mut BlockOut, b: &Batch, lanes: &Lanes) {
-    let (g0, g1) = (o.g0, o.g1);
-    let len = g1 - g0;
-    for k in 0..b.n.min(BATCH) {
-        let (i, j) = (lanes.i[k] as usize, lanes.j[k] as usize);
-        let slot = lanes.slot[k] as usize;
-        o.roll[slot] = [b.roll[0][k], b.roll[1][k], b.roll[2][k]];
-        let (ri, rj) = match c.uniform {
-            Some((r, _)) => (r, r),
-            None => (c.radius[i], c.radius[j]),
-        };
-        let t = [b.troll[0][k], b.troll[1][k], b.troll[2][k]];
-        let a = &mut o.acc[i - g0].0;
-        for q in 0..3 {
-            a[4 + q] -= t[q] / ri;
-        }
-        let r = if j < g1 {
-            j - g0
-        } else {
-            len + o.spill_pos[slot] as usize
-        };
-        let a = &mut o.acc[r].0;
-        for q in 0..3 {
-            a[4 + q] += t[q] / rj;
-        }
-    }
-}
-
 /// Fill the kinematic lanes of a batch, contact by contact (as `Batch::load`).
 fn load_lanes(c: &Ctx, hot: &[Hot], b: &mut Batch, lanes: &Lanes) {
     for k in 0..b.n.min(BATCH) {
@@ -608,15 +565,19 @@ fn evaluate_and_apply(
             }
         }
     }
+    if rolls {
+        // Each lane's force, n x F_t and rolling torque into the rows, lane by lane (so
+        // that the sums' order is the contacts', whatever the batches' bounds).
+        apply_rolling(c, o, b, lanes);
+        b.n = 0;
+        return;
+    }
     #[cfg(target_arch = "x86_64")]
     if c.simd_ok && c.kernels.avx512() {
         // SAFETY: the CPU has the features (`c.kernels`, tested on this line, is made only for a path
         // the CPU runs); the function indexes
         // the block's rows with bounds checks.
         unsafe { avx512::add_rows(o, b, lanes) };
-        if rolls {
-            apply_rolling(c, o, b, lanes);
-        }
         b.n = 0;
         return;
     }
@@ -624,16 +585,10 @@ fn evaluate_and_apply(
     if c.simd_ok && c.kernels.avx2_only() {
         // SAFETY: the CPU has AVX2 (`c.kernels`, as above); bounds-checked rows, as above.
         unsafe { avx2::add_rows(o, b, lanes) };
-        if rolls {
-            apply_rolling(c, o, b, lanes);
-        }
         b.n = 0;
         return;
     }
     add_rows(o, b, lanes);
-    if rolls {
-        apply_rolling(c, o, b, lanes);
-    }
     b.n = 0;
 }
 
@@ -797,63 +752,6 @@ mod tests {
                         assert_eq!(tg[b.spill_pos[s] as usize] as usize, j);
                     }
                 }
-            }
-        }
-    }
-}
-
-#[cfg(all(test, target_arch = "x86_64"))]
-mod gravity_tests {
-    use super::*;
-
-    /// The vector pass writes what the plain pass writes, bit for bit, and flags the same
-    /// non-finite rows.
-    #[test]
-    fn vector_gravity_is_the_plain_pass() {
-        if !crate::cpu::CpuPath::Avx2.supported() {
-            return;
-        }
-        let mut g = crate::test_rng::Lcg(11);
-        for n in [0usize, 1, 2, 7, 8, 9, 33] {
-            for bad in [None, Some(0), Some(n / 2), Some(n.saturating_sub(1))] {
-                let mut rows: Vec<Acc> = (0..n)
-                    .map(|_| {
-                        let mut a = [0.0; 8];
-                        for q in [0, 1, 2, 4, 5, 6] {
-                            a[q] = g.centred();
-                        }
-                        Acc(a)
-                    })
-                    .collect();
-                if let Some(k) = bad.filter(|&k| k < n) {
-                    rows[k].0[5] = f64::INFINITY;
-                }
-                let mass: Vec<f64> = (0..n).map(|_| 0.5 + g.centred().abs()).collect();
-                let radius: Vec<f64> = (0..n).map(|_| 0.5 + g.centred().abs()).collect();
-                let gv = [0.1, -0.2, -1.0];
-                // One grain beyond the slices on each side, which the pass must not touch.
-                let mut f1 = vec![[7.0; 3]; n + 1];
-                let mut t1 = vec![[7.0; 3]; n + 1];
-                let (mut f2, mut t2) = (f1.clone(), t1.clone());
-                // SAFETY: the CPU has the features (checked above).
-                let ok1 = unsafe {
-                    avx2::add_gravity(&rows, &mut f1[..n], &mut t1[..n], (&mass, &radius, gv))
-                };
-                let mut ok2 = true;
-                for k in 0..n {
-                    let a = &rows[k].0;
-                    f2[k] = [
-                        a[0] + mass[k] * gv[0],
-                        a[1] + mass[k] * gv[1],
-                        a[2] + mass[k] * gv[2],
-                    ];
-                    t2[k] = scale([a[4], a[5], a[6]], -radius[k]);
-                    ok2 &= is_finite(f2[k]) & is_finite(t2[k]);
-                }
-                assert_eq!(ok1, ok2, "n {n} bad {bad:?}");
-                let bits = |v: &[V3]| v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
-                assert_eq!(bits(&f1), bits(&f2), "n {n}");
-                assert_eq!(bits(&t1), bits(&t2), "n {n}");
             }
         }
     }
