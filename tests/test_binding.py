@@ -204,7 +204,10 @@ def test_properties_and_setters() -> None:
     sim.set_gravity([0.0, 0.0, -2.0])
     assert sim.gravity == (0.0, 0.0, -2.0)
     sim.set_law(kn=1e5, kt=2e4, gamma_n=10.0, gamma_t=1.0, mu=0.3)
-    assert sim.law == {"kn": 1e5, "kt": 2e4, "gamma_n": 10.0, "gamma_t": 1.0, "mu": 0.3}
+    assert sim.law == {
+        "kn": 1e5, "kt": 2e4, "gamma_n": 10.0, "gamma_t": 1.0, "mu": 0.3,
+        "normal": "hertz", "rolling_k": None, "rolling_gamma": None, "mu_roll": None,
+    }
     with pytest.raises(ConfigError, match="gamma_n"):
         sim.set_law(1e5, 2e4, -1.0, 0.0, 0.3)
     sim.run(10)
@@ -216,7 +219,11 @@ def test_properties_and_setters() -> None:
 
 
 def test_law_from_silbert_is_the_paper_law() -> None:
-    assert hf.PAPER_LAW == pytest.approx(
+    law = dict(hf.PAPER_LAW)
+    assert (law.pop("normal"), law.pop("rolling_k"), law.pop("rolling_gamma"), law.pop("mu_roll")) == (
+        "hertz", None, None, None
+    )
+    assert law == pytest.approx(
         {"kn": 4e5, "kt": 4e5 * 2 / 7, "gamma_n": 100.0, "gamma_t": 0.0, "mu": 0.5}
     )
     assert hf.law_from_silbert(kn=2e3, d=2.0)["kn"] == 2e3

@@ -16,8 +16,8 @@
 //!   `walldef_params` (flat float64; plane: point, normal; revolution: axis x, y, then the
 //!   (r, z) profile) with `walldef_offsets` (W'+1,) uint64 into it; `next_wall_id`;
 //!   `wall_ids` (the ids, for information);
-//! - law: `law_kn`, `law_kt`, `law_gamma_n`, `law_gamma_t`, `law_mu`, `law_normal` (str,
-//!   "hertz" or "hooke"; absent means "hertz"), `law_rolling_k`, `law_rolling_gamma`,
+//! - law: `law_kn`, `law_kt`, `law_gamma_n`, `law_gamma_t`, `law_mu`, `law_normal` (int,
+//!   0 hertz, 1 hooke; absent means hertz), `law_rolling_k`, `law_rolling_gamma`,
 //!   `law_mu_roll` (k = 0 or absent: no rolling resistance); settings: `dt`,
 //!   `skin`, `gravity` (3,), `max_overlap` (the thread count is not stored);
 //! - measurement counters: `passes`, `collisions` (N,) uint32, `last_collision` (N,) uint64,
@@ -127,7 +127,12 @@ pub fn to_dict<'py>(py: Python<'py>, s: &Snapshot) -> PyResult<Bound<'py, PyDict
     d.set_item("law_gamma_n", s.law.gamma_n)?;
     d.set_item("law_gamma_t", s.law.gamma_t)?;
     d.set_item("law_mu", s.law.mu)?;
-    d.set_item("law_normal", s.law.normal.name())?;
+    // (A number, not the name: HDF5 checkpoints store the entries as numeric arrays.)
+    let code = dem::Normal::ALL
+        .iter()
+        .position(|&n| n == s.law.normal)
+        .unwrap_or(0) as u8;
+    d.set_item("law_normal", code)?;
     let (rk, rg, rm) = match s.law.rolling {
         dem::Rolling::None => (0.0, 0.0, 0.0),
         dem::Rolling::Sds { k, gamma, mu } => (k, gamma, mu),
@@ -327,10 +332,10 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<Snapshot> {
             mu: scalar(d, "law_mu")?,
             // (Snapshots written before the normal part was a choice hold Hertz's.)
             normal: if d.contains("law_normal")? {
-                let name: String = scalar(d, "law_normal")?;
-                dem::Normal::from_name(&name).ok_or_else(|| {
+                let code: u64 = scalar(d, "law_normal")?;
+                *dem::Normal::ALL.get(code as usize).ok_or_else(|| {
                     e(format!(
-                        "snapshot entry `law_normal` = {name:?}: must be hertz or hooke"
+                        "snapshot entry `law_normal` = {code}: must be 0 (hertz) or 1 (hooke)"
                     ))
                 })?
             } else {

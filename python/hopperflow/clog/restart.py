@@ -65,7 +65,15 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 #: Snapshot entries of the contact records of grain pairs and of grain-wall contacts.
-_PAIR_KEYS = ("pair_id_a", "pair_id_b", "pair_s", "pair_impulse", "pair_start_step", "pair_touching")
+_PAIR_KEYS = (
+    "pair_id_a",
+    "pair_id_b",
+    "pair_s",
+    "pair_impulse",
+    "pair_start_step",
+    "pair_touching",
+    "pair_roll",
+)
 _WALL_KEYS = (
     "wall_grain",
     "wall_wall",
@@ -74,6 +82,7 @@ _WALL_KEYS = (
     "wall_impulse",
     "wall_start_step",
     "wall_touching",
+    "wall_roll",
 )
 
 
@@ -158,11 +167,13 @@ def move_grains(sim: Any, ids: NDArray[np.uint64], x: FloatArray, v: FloatArray)
         dtype=bool,
     ).reshape(-1)
     for key in _PAIR_KEYS:
-        s[key] = np.asarray(s[key])[keep]
+        if key in s:  # (pair_roll: absent in snapshots of older versions)
+            s[key] = np.asarray(s[key])[keep]
     wg = np.asarray(s["wall_grain"])
     keep_w = np.array([int(p) not in gone for p in wg.tolist()], dtype=bool).reshape(-1)
     for key in _WALL_KEYS:
-        s[key] = np.asarray(s[key])[keep_w]
+        if key in s:
+            s[key] = np.asarray(s[key])[keep_w]
     s["force_rebuild"] = True
     sim.restore(s)
 

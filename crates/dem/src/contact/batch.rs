@@ -493,8 +493,8 @@ fn slide_lanes_any<const NO_GT: bool>(b: &mut Batch, c: &Consts) {
                 let vtr = [b.wsum[0][k], b.wsum[1][k], b.wsum[2][k]];
                 let mut s = [b.s[0][k], b.s[1][k], b.s[2][k]];
                 parts::set_back(&mut s, ratio, g, vtr);
-                for a in 0..3 {
-                    b.s[a][k] = s[a];
+                for (a, &v) in s.iter().enumerate() {
+                    b.s[a][k] = v;
                 }
             }
             [fs[0] * ratio, fs[1] * ratio, fs[2] * ratio]
