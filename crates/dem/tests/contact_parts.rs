@@ -54,6 +54,7 @@ fn hooke_head_on_collision_has_the_oscillator_restitution_and_duration() {
         let (ia, ib) = (index_of(p, 1), index_of(p, 2));
         let e = (p.v[ib][0] - p.v[ia][0]) / v;
         let t_c = (steps - began.unwrap()) as f64 * dt;
+        eprintln!("Hooke v {v}: e = {e:.6} (oscillator {e_want:.6}), t_c = {t_c:.6} ({t_want:.6})");
         assert!(
             (e - e_want).abs() < 2e-3 * e_want,
             "v {v}: e = {e}, oscillator {e_want}"
@@ -107,6 +108,7 @@ fn rolling_resistance_decelerates_a_rolling_sphere_at_five_sevenths_mu_r_g() {
     let k0 = t.iter().position(|&x| x > 0.05).unwrap();
     let (a, _, res) = fit_line(&t[k0..], &v[k0..]);
     let want = -5.0 / 7.0 * mu_r;
+    eprintln!("rolling sds: deceleration {a:.6} (5/7 mu_r g = {want:.6}), residual {res:.2e}");
     assert!(
         (a - want).abs() < 0.01 * want.abs(),
         "deceleration {a}, sds predicts {want}"
