@@ -107,7 +107,8 @@ impl PySimulation {
     #[new]
     #[pyo3(signature = (
         ids, x, v, omega, radius, mass, box_lo, box_hi, periodic, *,
-        kn, kt, gamma_n, gamma_t, mu,
+        kn, kt, gamma_n, gamma_t, mu, normal = "hertz",
+        rolling_k = None, rolling_gamma = None, mu_roll = None,
         dt = 1e-4, skin = 0.2, gravity = None, max_overlap = 0.25, threads = 0
     ))]
     #[allow(clippy::too_many_arguments)]
@@ -126,6 +127,10 @@ impl PySimulation {
         gamma_n: f64,
         gamma_t: f64,
         mu: f64,
+        normal: &str,
+        rolling_k: Option<f64>,
+        rolling_gamma: Option<f64>,
+        mu_roll: Option<f64>,
         dt: f64,
         skin: f64,
         gravity: Option<&Bound<'_, PyAny>>,
@@ -159,6 +164,15 @@ impl PySimulation {
             gamma_n,
             gamma_t,
             mu,
+            normal: normal_of(normal)?,
+            rolling: match rolling_k {
+                None => dem::Rolling::None,
+                Some(k) => dem::Rolling::Sds {
+                    k,
+                    gamma: rolling_gamma.unwrap_or(0.0),
+                    mu: mu_roll.unwrap_or(0.0),
+                },
+            },
         };
         let settings = Settings {
             dt,
@@ -496,14 +510,30 @@ impl PySimulation {
         Ok(d)
     }
 
-    /// The contact law (LAMMPS' parameterisation) as a dict kn, kt, gamma_n, gamma_t, mu.
+    /// The contact law (LAMMPS' parameterisation) as a dict kn, kt, gamma_n, gamma_t, mu,
+    /// normal ("hertz" or "hooke"), rolling_k, rolling_gamma, mu_roll (None without rolling
+    /// resistance).
     #[getter]
     fn law<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         law_dict(py, self.inner.law())
     }
 
-    #[pyo3(signature = (kn, kt, gamma_n, gamma_t, mu))]
-    fn set_law(&mut self, kn: f64, kt: f64, gamma_n: f64, gamma_t: f64, mu: f64) -> PyResult<()> {
+    /// Replace the law; `normal` None keeps the present normal part (rolling resistance is
+    /// kept as it is).
+    #[pyo3(signature = (kn, kt, gamma_n, gamma_t, mu, normal = None))]
+    fn set_law(
+        &mut self,
+        kn: f64,
+        kt: f64,
+        gamma_n: f64,
+        gamma_t: f64,
+        mu: f64,
+        normal: Option<&str>,
+    ) -> PyResult<()> {
+        let normal = match normal {
+            Some(n) => normal_of(n)?,
+            None => self.inner.law().normal,
+        };
         self.inner
             .set_law(LawParams {
                 kn,
@@ -511,6 +541,8 @@ impl PySimulation {
                 gamma_n,
                 gamma_t,
                 mu,
+                normal,
+                rolling: self.inner.law().rolling,
             })
             .py_err()
     }
@@ -800,5 +832,24 @@ pub fn law_dict<'py>(py: Python<'py>, l: &LawParams) -> PyResult<Bound<'py, PyDi
     d.set_item("gamma_n", l.gamma_n)?;
     d.set_item("gamma_t", l.gamma_t)?;
     d.set_item("mu", l.mu)?;
+    d.set_item("normal", l.normal.name())?;
+    let (k, g, m) = match l.rolling {
+        dem::Rolling::None => (None, None, None),
+        dem::Rolling::Sds { k, gamma, mu } => (Some(k), Some(gamma), Some(mu)),
+    };
+    d.set_item("rolling_k", k)?;
+    d.set_item("rolling_gamma", g)?;
+    d.set_item("mu_roll", m)?;
     Ok(d)
+}
+
+/// The normal part named `name`, or a configuration error naming the allowed values.
+pub fn normal_of(name: &str) -> PyResult<dem::Normal> {
+    dem::Normal::from_name(name).ok_or_else(|| {
+        let allowed: Vec<&str> = dem::Normal::ALL.iter().map(|n| n.name()).collect();
+        config_error(format!(
+            "argument `normal` = {name:?}: must be one of {}",
+            allowed.join(", ")
+        ))
+    })
 }

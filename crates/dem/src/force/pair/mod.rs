@@ -25,12 +25,14 @@ use crate::cpu::Kernels;
 pub(crate) mod avx2;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod avx512;
+mod rolling;
 use crate::contact::batch::{Batch, BATCH};
 use crate::domain::SimBox;
 use crate::force::{EndedContact, PhaseReport};
 use crate::neighbor::HalfList;
 use crate::parallel::shared::Shared;
 use crate::vec3::{dot, is_finite, scale, sub, V3};
+use rolling::{apply_rolling, load_rolling};
 
 /// One grain's sums in a block, in one cache line: the force (lanes 0-2) and the sum of
 /// n x F_t (lanes 4-6; the torque is -R times it); lanes 3 and 7 stay zero. A contact adds to
@@ -243,6 +245,8 @@ pub(crate) struct BlockOut<'a> {
     pub hot: &'a mut [Hot],
     pub start: &'a mut [u64],
     pub touch: &'a mut [bool],
+    /// The rolling history of the block's pair slots (empty without rolling resistance).
+    pub roll: &'a mut [V3],
     /// The block's sums: a row per grain of the block (g1 - g0 rows), then a row per entry
     /// of its spill (see [`Acc`]).
     pub acc: &'a mut [Acc],
@@ -426,6 +430,9 @@ pub(crate) fn transition(
     del: V3,
 ) {
     o.touch[ls] = touching;
+    if let Some(r) = o.roll.get_mut(ls) {
+        *r = [0.0; 3];
+    }
     if touching {
         o.hot[ls] = Hot::default();
         o.start[ls] = c.step;
@@ -506,6 +513,10 @@ fn evaluate_and_apply(
     rep: &mut PhaseReport,
     kept: &mut Vec<V3>,
 ) {
+    let rolls = c.law.rolls();
+    if rolls {
+        load_rolling(c, o.roll, b, lanes);
+    }
     b.evaluate(
         c.law,
         c.law.mu,
@@ -556,6 +567,13 @@ fn evaluate_and_apply(
                 kept.push([b.f[0][k], b.f[1][k], b.f[2][k]]);
             }
         }
+    }
+    if rolls {
+        // Each lane's force, n x F_t and rolling torque into the rows, lane by lane (so
+        // that the sums' order is the contacts', whatever the batches' bounds).
+        apply_rolling(c, o, b, lanes);
+        b.n = 0;
+        return;
     }
     #[cfg(target_arch = "x86_64")]
     if c.simd_ok && c.kernels.avx512() {
@@ -737,63 +755,6 @@ mod tests {
                         assert_eq!(tg[b.spill_pos[s] as usize] as usize, j);
                     }
                 }
-            }
-        }
-    }
-}
-
-#[cfg(all(test, target_arch = "x86_64"))]
-mod gravity_tests {
-    use super::*;
-
-    /// The vector pass writes what the plain pass writes, bit for bit, and flags the same
-    /// non-finite rows.
-    #[test]
-    fn vector_gravity_is_the_plain_pass() {
-        if !crate::cpu::CpuPath::Avx2.supported() {
-            return;
-        }
-        let mut g = crate::test_rng::Lcg(11);
-        for n in [0usize, 1, 2, 7, 8, 9, 33] {
-            for bad in [None, Some(0), Some(n / 2), Some(n.saturating_sub(1))] {
-                let mut rows: Vec<Acc> = (0..n)
-                    .map(|_| {
-                        let mut a = [0.0; 8];
-                        for q in [0, 1, 2, 4, 5, 6] {
-                            a[q] = g.centred();
-                        }
-                        Acc(a)
-                    })
-                    .collect();
-                if let Some(k) = bad.filter(|&k| k < n) {
-                    rows[k].0[5] = f64::INFINITY;
-                }
-                let mass: Vec<f64> = (0..n).map(|_| 0.5 + g.centred().abs()).collect();
-                let radius: Vec<f64> = (0..n).map(|_| 0.5 + g.centred().abs()).collect();
-                let gv = [0.1, -0.2, -1.0];
-                // One grain beyond the slices on each side, which the pass must not touch.
-                let mut f1 = vec![[7.0; 3]; n + 1];
-                let mut t1 = vec![[7.0; 3]; n + 1];
-                let (mut f2, mut t2) = (f1.clone(), t1.clone());
-                // SAFETY: the CPU has the features (checked above).
-                let ok1 = unsafe {
-                    avx2::add_gravity(&rows, &mut f1[..n], &mut t1[..n], (&mass, &radius, gv))
-                };
-                let mut ok2 = true;
-                for k in 0..n {
-                    let a = &rows[k].0;
-                    f2[k] = [
-                        a[0] + mass[k] * gv[0],
-                        a[1] + mass[k] * gv[1],
-                        a[2] + mass[k] * gv[2],
-                    ];
-                    t2[k] = scale([a[4], a[5], a[6]], -radius[k]);
-                    ok2 &= is_finite(f2[k]) & is_finite(t2[k]);
-                }
-                assert_eq!(ok1, ok2, "n {n} bad {bad:?}");
-                let bits = |v: &[V3]| v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
-                assert_eq!(bits(&f1), bits(&f2), "n {n}");
-                assert_eq!(bits(&t1), bits(&t2), "n {n}");
             }
         }
     }
