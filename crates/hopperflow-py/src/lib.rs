@@ -1,15 +1,17 @@
 //! Thin PyO3 bindings of the `dem` engine: the private module `hopperflow._core`, re-exported
 //! by the typed Python package `hopperflow`.
 //!
-//! One file per engine area: [`simulation`] (the `Simulation` class), [`walls`],
-//! [`contacts`] (diagnostics), [`snapshot`] (checkpoints), [`errors`] (exception classes and
-//! the mapping of `dem::DemError`), [`arrays`] (numpy in and out).
+//! One file per engine area: [`simulation`] (the `Simulation` class), [`settings`] (the law,
+//! tuning and timings as dicts), [`walls`], [`contacts`] (diagnostics), [`snapshot`]
+//! (checkpoints), [`errors`] (exception classes and the mapping of `dem::DemError`),
+//! [`arrays`] (numpy in and out).
 
 use pyo3::prelude::*;
 
 mod arrays;
 mod contacts;
 mod errors;
+mod settings;
 mod simulation;
 mod snapshot;
 mod walls;
@@ -29,7 +31,7 @@ fn law_from_silbert<'py>(
     d: f64,
 ) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
     let l = dem::LawParams::from_silbert(kn, kt, gamma_n, gamma_t, mu, d);
-    simulation::law_dict(py, &l)
+    settings::law_dict(py, &l)
 }
 
 #[pymodule]

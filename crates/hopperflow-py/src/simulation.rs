@@ -6,9 +6,10 @@
 
 use crate::arrays::{self, out_1d, out_i32x3s, out_vec3s, Rows};
 use crate::errors::{config_error, IntoPy};
-use crate::{contacts, snapshot, walls};
+use crate::settings::{law_dict, normal_of};
+use crate::{contacts, settings, snapshot, walls};
 use dem::vec3::V3;
-use dem::{CpuPath, LawParams, Particles, Settings, SimBox, Wall};
+use dem::{LawParams, Particles, Settings, SimBox, Wall};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -477,37 +478,7 @@ impl PySimulation {
     /// candidate_builds. For profiling: never affects results.
     #[getter]
     fn timings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let t = self.inner.timings();
-        let d = PyDict::new(py);
-        for (k, v) in [
-            ("integrate", t.integrate),
-            ("neighbor", t.neighbor),
-            ("pairs", t.pairs),
-            ("gather", t.gather),
-            ("walls", t.walls),
-            ("force_idle", t.force_idle),
-            ("keep_start", t.keep_start),
-        ] {
-            d.set_item(k, v)?;
-        }
-        for (k, v) in [
-            ("steps", t.steps),
-            ("builds", t.builds),
-            ("candidate_builds", t.candidate_builds),
-        ] {
-            d.set_item(k, v)?;
-        }
-        // The CPU path running, and the trial's quickest force phase per path (seconds;
-        // paths not tried, or before the trial ends, left out).
-        d.set_item("cpu_path", t.cpu_path.name())?;
-        let trial = PyDict::new(py);
-        for (p, s) in CpuPath::ALL.iter().zip(t.cpu_trial) {
-            if !s.is_nan() {
-                trial.set_item(p.name(), s)?;
-            }
-        }
-        d.set_item("cpu_trial", trial)?;
-        Ok(d)
+        settings::timings_dict(py, &self.inner.timings())
     }
 
     /// The contact law (LAMMPS' parameterisation) as a dict kn, kt, gamma_n, gamma_t, mu,
@@ -679,16 +650,7 @@ impl PySimulation {
     /// a dict.
     #[getter]
     fn tuning<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let t = self.inner.tuning();
-        let d = PyDict::new(py);
-        d.set_item("vector_overlap", t.vector_overlap)?;
-        d.set_item("candidate_margin", t.candidate_margin)?;
-        d.set_item("block_grains", t.block_grains)?;
-        d.set_item("fused_combine", t.fused_combine)?;
-        d.set_item("sort_grains", t.sort_grains)?;
-        d.set_item("min_grains_per_thread", t.min_grains_per_thread)?;
-        d.set_item("cpu_path", t.cpu_path.map(CpuPath::name))?;
-        Ok(d)
+        settings::tuning_dict(py, self.inner.tuning())
     }
 
     /// Change knobs for tests and tuning; those not given keep their values.
@@ -712,16 +674,7 @@ impl PySimulation {
         min_grains_per_thread: Option<usize>,
         cpu_path: Option<&str>,
     ) -> PyResult<()> {
-        // "auto": time the candidates again; a path's name: run it.
-        let path = match cpu_path {
-            None => None,
-            Some("auto") => Some(None),
-            Some(name) => Some(Some(CpuPath::from_name(name).ok_or_else(|| {
-                config_error(format!(
-                    "cpu_path = {name:?} is invalid: must be \"auto\", \"avx512\", \"avx2\" or \"scalar\""
-                ))
-            })?)),
-        };
+        let path = cpu_path.map(settings::cpu_path_of).transpose()?;
         self.inner
             .tune(|t| {
                 t.vector_overlap = vector_overlap.unwrap_or(t.vector_overlap);
@@ -823,33 +776,4 @@ fn axis_of(axis: Option<&Bound<'_, PyAny>>) -> PyResult<[f64; 2]> {
         Some(a) => cfg(arrays::vec2(a, &arg("axis"))),
         None => Ok([0.0, 0.0]),
     }
-}
-
-pub fn law_dict<'py>(py: Python<'py>, l: &LawParams) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    d.set_item("kn", l.kn)?;
-    d.set_item("kt", l.kt)?;
-    d.set_item("gamma_n", l.gamma_n)?;
-    d.set_item("gamma_t", l.gamma_t)?;
-    d.set_item("mu", l.mu)?;
-    d.set_item("normal", l.normal.name())?;
-    let (k, g, m) = match l.rolling {
-        dem::Rolling::None => (None, None, None),
-        dem::Rolling::Sds { k, gamma, mu } => (Some(k), Some(gamma), Some(mu)),
-    };
-    d.set_item("rolling_k", k)?;
-    d.set_item("rolling_gamma", g)?;
-    d.set_item("mu_roll", m)?;
-    Ok(d)
-}
-
-/// The normal part named `name`, or a configuration error naming the allowed values.
-pub fn normal_of(name: &str) -> PyResult<dem::Normal> {
-    dem::Normal::from_name(name).ok_or_else(|| {
-        let allowed: Vec<&str> = dem::Normal::ALL.iter().map(|n| n.name()).collect();
-        config_error(format!(
-            "argument `normal` = {name:?}: must be one of {}",
-            allowed.join(", ")
-        ))
-    })
 }
