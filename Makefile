@@ -28,12 +28,21 @@ SYS_DEPS ?= chromium fonts-dejavu-core libvulkan1 mesa-vulkan-drivers \
             libegl1 libgl1 libopengl0 libglx0 libfontconfig1 libglib2.0-0 libxkbcommon0 \
             libxcb-image0 libxcb-render-util0 libxcb-util1 libxcb-xkb1
 
+# The MPI build (`cargo build --features mpi`: rsmpi over the system's MPICH) needs MPICH's
+# headers, compiler wrapper and launcher, and libclang for the bindings. Debian's, not the
+# venv's mpich wheel (LAMMPS'): the MPI programs are built with /usr/bin/mpicc and run with
+# MPIRUN, the launcher of the same MPICH.
+MPI_DEPS ?= libmpich-dev mpich libclang-dev
+MPIRUN   ?= $(shell command -v mpirun.mpich 2>/dev/null || echo mpirun)
+MPI_ENV  := MPICC=$(shell command -v mpicc.mpich 2>/dev/null || echo mpicc) HOPPERFLOW_MPIRUN=$(MPIRUN)
+
 VENV_ABS  := $(abspath $(VENV))
 VPY       := $(VENV_ABS)/bin/python
 DEPS_OK   := $(VENV_ABS)/.hopperflow-deps.stamp
 EXT_OK    := $(VENV_ABS)/.hopperflow-ext.stamp
 SYS_OK    := $(VENV_ABS)/.hopperflow-sys.stamp
 READERS_OK := $(VENV_ABS)/.hopperflow-readers.stamp
+MPI_OK    := $(VENV_ABS)/.hopperflow-mpi.stamp
 RUST_SRC  := $(shell find crates -path '*/src/*.rs' 2>/dev/null) \
              Cargo.toml Cargo.lock $(wildcard crates/*/Cargo.toml)
 
@@ -47,7 +56,7 @@ TEST_ENV := LD_LIBRARY_PATH="$(VENV_ABS)/lib$${LD_LIBRARY_PATH:+:$$LD_LIBRARY_PA
 # reject NaN; the engine does (crates/dem/src/walls.rs).
 CLIPPY_ALLOW :=
 
-.PHONY: all setup run test bench clean check-rust check-python
+.PHONY: all setup run test bench clean check-rust check-mpi check-python
 
 all: test
 
@@ -77,7 +86,22 @@ $(SYS_OK): | $(VPY)
 	  echo "  (install them to run the report.html browser test and OVITO's rendering)"; \
 	fi
 
-setup: $(EXT_OK) $(READERS_OK) $(SYS_OK)
+# MPI for `--features mpi`: installed as root with apt-get; else a message (the MPI tests then
+# skip, saying so).
+$(MPI_OK): | $(VPY)
+	@if command -v mpicc >/dev/null 2>&1 && command -v mpirun >/dev/null 2>&1 \
+	    && ldconfig -p | grep -q libclang; then \
+	  touch $@; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(MPI_DEPS) \
+	  && touch $@; \
+	else \
+	  echo "make setup: not root or no apt-get: MPI is not installed; to build and test"; \
+	  echo "  the MPI decomposition (cargo --features mpi) install an MPI with its compiler"; \
+	  echo "  wrapper and launcher, and libclang (Debian: $(MPI_DEPS))"; \
+	fi
+
+setup: $(EXT_OK) $(READERS_OK) $(SYS_OK) $(MPI_OK)
 
 
 run: setup
@@ -93,11 +117,21 @@ check-rust: setup
 	HOPPERFLOW_NO_AVX512=1 cargo test --release -p hopperflow-dem --test determinism --test wall_contacts
 	HOPPERFLOW_AVX512=1 cargo test --release -p hopperflow-dem --test determinism --test wall_contacts
 
+# The MPI build: clippy, and the rank-count test (the slabs example under $(MPIRUN) -np 2
+# and -np 3 against one process), where MPI is installed.
+check-mpi: setup
+	@if [ -f $(MPI_OK) ]; then \
+	  $(MPI_ENV) cargo clippy -p hopperflow-dem --features mpi --all-targets -- -D warnings $(CLIPPY_ALLOW) && \
+	  $(MPI_ENV) cargo test --release -p hopperflow-dem --features mpi --test mpi_ranks -- --nocapture; \
+	else \
+	  echo "check-mpi: skipped: MPI is not installed (see make setup)"; \
+	fi
+
 check-python: setup
 	$(VENV_ABS)/bin/ruff check python tests fuzz bench validation
 	$(TEST_ENV) $(VPY) -m pytest -q tests
 
-test: check-rust check-python
+test: check-rust check-mpi check-python
 
 bench: setup
 	cargo bench -p hopperflow-dem --bench kernels

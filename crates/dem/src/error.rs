@@ -43,6 +43,20 @@ pub enum DemError {
         what: String,
         advice: String,
     },
+    /// The box split into slabs along z has fewer layers of neighbor cells than processes.
+    #[error(
+        "the scenario is too small for {ranks} processes: its box has {layers} layers of \
+         neighbor cells along z ({height} high each: at least the neighbor cutoff), and \
+         each process needs at least one; run on at most {layers} processes"
+    )]
+    TooFewLayers {
+        ranks: usize,
+        layers: usize,
+        height: f64,
+    },
+    /// The processes of a split box disagree (a fault of the decomposition, not of the input).
+    #[error("domain decomposition: {0}")]
+    Split(String),
     /// A snapshot given to `restore` is inconsistent.
     #[error("invalid snapshot: {0}")]
     BadSnapshot(String),

@@ -28,9 +28,9 @@ pub struct Particles {
     pub collisions: Vec<u32>,
     /// Step at which the grain's last collision began (`NO_STEP` if none yet).
     pub last_collision: Vec<u64>,
-    /// How many of the grains, at the end of the arrays, are ghosts: copies of other
-    /// processes' grains (see `domain::Exchange`); the others are owned. Zero in one process.
-    ghosts: usize,
+    /// The owned grains' index range, where the others are ghosts: copies of other
+    /// processes' grains (see `domain::Exchange`). `None`: all are owned (one process).
+    owned: Option<(usize, usize)>,
 }
 
 /// Marker for "no step recorded".
@@ -110,8 +110,27 @@ impl Particles {
             passes: vec![0; n],
             collisions: vec![0; n],
             last_collision: vec![NO_STEP; n],
-            ghosts: 0,
+            owned: None,
         })
+    }
+
+    /// No grains.
+    pub fn empty() -> Self {
+        Self {
+            id: Vec::new(),
+            x: Vec::new(),
+            v: Vec::new(),
+            omega: Vec::new(),
+            force: Vec::new(),
+            torque: Vec::new(),
+            radius: Vec::new(),
+            mass: Vec::new(),
+            image: Vec::new(),
+            passes: Vec::new(),
+            collisions: Vec::new(),
+            last_collision: Vec::new(),
+            owned: None,
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -137,24 +156,32 @@ impl Particles {
     /// Apply a permutation: `new[k] = old[perm[k]]`.
     /// The owned grains' indices: the grains this process integrates.
     pub fn owned(&self) -> std::ops::Range<usize> {
-        0..self.len() - self.ghosts.min(self.len())
+        match self.owned {
+            Some((a, b)) => a.min(self.len())..b.min(self.len()),
+            None => 0..self.len(),
+        }
     }
 
-    /// The ghosts' indices, after the owned grains: they take part in contacts with owned
-    /// grains, and are replaced at every neighbor build.
-    pub fn ghosts(&self) -> std::ops::Range<usize> {
-        self.owned().end..self.len()
+    /// How many grains are ghosts: copies of other processes' grains, which take part in
+    /// contacts with owned grains and are replaced at every neighbor build.
+    pub fn n_ghosts(&self) -> usize {
+        self.len() - self.owned().len()
     }
 
     /// Mark the last `n` grains as ghosts (at most all).
     pub fn set_ghosts(&mut self, n: usize) {
-        self.ghosts = n.min(self.len());
+        let n = n.min(self.len());
+        self.owned = (n > 0).then(|| (0, self.len() - n));
     }
 
-    /// Re-order the grains: grain `k` becomes the one at `perm[k]`. Ghosts must stay ghosts
-    /// (a permutation of the owned grains, the ghosts in place after them).
+    /// Mark the grains `r` as the owned ones, the others as ghosts.
+    pub fn set_owned(&mut self, r: std::ops::Range<usize>) {
+        self.owned = (r != (0..self.len())).then_some((r.start, r.end));
+    }
+
+    /// Re-order the grains: grain `k` becomes the one at `perm[k]`. The owned range stays as
+    /// it is (with ghosts, the exchange sets it after re-ordering: `Exchange::ordered`).
     pub fn permute(&mut self, perm: &[usize]) {
-        debug_assert!(self.ghosts().all(|k| perm[k] == k), "ghosts moved");
         fn p<T: Copy>(a: &mut Vec<T>, perm: &[usize]) {
             let b: Vec<T> = perm.iter().map(|&k| a[k]).collect();
             *a = b;

@@ -13,6 +13,10 @@
 use crate::error::{out_of_range, DemError, Result};
 use crate::state::Particles;
 use crate::vec3::V3;
+
+#[cfg(feature = "mpi")]
+pub mod mpi;
+pub mod slabs;
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
@@ -169,16 +173,91 @@ pub(crate) unsafe fn min_image_256(v: __m256d, l: f64) -> __m256d {
     _mm256_blendv_pd(v1, _mm256_sub_pd(v, lv), gt)
 }
 
+/// The layers of neighbor cells along z: the grid's (`neighbor`'s cells, at least a cutoff
+/// wide), so that a pair of grains within the cutoff lies in one layer or two adjacent ones.
+/// A split of the box into slabs cuts it between layers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Layers {
+    pub n: usize,
+    pub lo: f64,
+    pub inv_width: f64,
+}
+
+impl Layers {
+    /// The layer of a grain at height `z` (the grid's rule: outside the box, the edge layer).
+    #[inline]
+    pub fn of(&self, z: f64) -> usize {
+        let f = ((z - self.lo) * self.inv_width).floor();
+        if f < 0.0 {
+            0
+        } else {
+            (f as usize).min(self.n - 1)
+        }
+    }
+}
+
 /// Where the grains of other processes come from (see the module documentation).
 ///
 /// [`Exchange::exchange`] runs at every neighbor build, after the wrap and before the grains
-/// are re-ordered and the lists built: it would send the owned grains that left this
-/// process's part of the box to their new owners, take in the grains that entered it, and
-/// replace the ghosts (`Particles::set_ghosts`) by copies of the neighbours' grains within
-/// `cutoff` of its faces. Contact memory is carried by grain ids across it, as across the
-/// re-ordering.
+/// are re-ordered and the lists built: it sends the owned grains that left this process's
+/// part of the box to their new owners, takes in the grains that entered it, and the copies
+/// of the neighbours' grains near its faces (ghosts), leaving the grains in the order of
+/// their global indices at the last build (so that the engine's stable sort by cell gives
+/// the one-process order, restricted to the grains held). [`Exchange::ordered`] then sets
+/// the new global indices and the owned range. Contact memory is carried by grain ids across
+/// it ([`Exchange::share`]), as across the re-ordering.
+///
+/// Between neighbor builds [`Exchange::update_ghosts`] copies the owners' positions,
+/// velocities and spins into the ghosts before every force pass, and the reductions make
+/// the decisions that every process must take alike (a neighbor build, the cell size).
+/// In one process every method but `exchange` keeps its default: nothing to do.
 pub trait Exchange: std::fmt::Debug + Send + Sync {
-    fn exchange(&mut self, sbox: &SimBox, p: &mut Particles, cutoff: f64) -> Result<()>;
+    fn exchange(&mut self, sbox: &SimBox, p: &mut Particles, layers: &Layers) -> Result<()>;
+
+    /// After the grains are in cell order: set the owned range and the global indices.
+    fn ordered(&mut self, _p: &mut Particles, _layers: &Layers) -> Result<()> {
+        Ok(())
+    }
+
+    /// Whether the box is split across processes (else every default below holds).
+    fn is_split(&self) -> bool {
+        false
+    }
+
+    /// The global index (in the one-process order) of each grain held, and the number of
+    /// grains of all processes: `None` in one process.
+    fn global_index(&self) -> Option<(&[u64], u64)> {
+        None
+    }
+
+    /// Copy the owners' positions, velocities and spins into the ghosts.
+    fn update_ghosts(&mut self, _p: &mut Particles) -> Result<()> {
+        Ok(())
+    }
+
+    /// Whether `b` holds on some process.
+    fn any(&mut self, b: bool) -> bool {
+        b
+    }
+
+    /// The largest of `x` over the processes.
+    fn max(&mut self, x: f64) -> f64 {
+        x
+    }
+
+    /// The words of every process, in rank order (the contact records at a neighbor build).
+    fn share(&mut self, words: Vec<u64>) -> Vec<u64> {
+        words
+    }
+
+    /// The words of every process, in rank order, on the first process (`None` on the
+    /// others).
+    fn gather(&mut self, words: Vec<u64>) -> Option<Vec<u64>> {
+        Some(words)
+    }
+
+    /// Time spent on the owned grains' work since the last call (for balancing the split).
+    fn add_cost(&mut self, _secs: f64) {}
 }
 
 /// One process holds the whole box: every grain is owned, none is a ghost.
@@ -186,7 +265,7 @@ pub trait Exchange: std::fmt::Debug + Send + Sync {
 pub struct SingleProcess;
 
 impl Exchange for SingleProcess {
-    fn exchange(&mut self, _sbox: &SimBox, p: &mut Particles, _cutoff: f64) -> Result<()> {
+    fn exchange(&mut self, _sbox: &SimBox, p: &mut Particles, _layers: &Layers) -> Result<()> {
         p.set_ghosts(0);
         Ok(())
     }

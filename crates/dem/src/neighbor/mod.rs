@@ -9,7 +9,7 @@
 pub mod candidates;
 
 use crate::cpu::Kernels;
-use crate::domain::SimBox;
+use crate::domain::{Layers, SimBox};
 use crate::vec3::{dot, V3};
 use rayon::prelude::*;
 
@@ -137,7 +137,13 @@ impl Grid {
 /// alone, hence deterministic.
 pub fn cell_order(b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> Vec<usize> {
     let rmax = radius.iter().cloned().fold(0.0, f64::max);
-    let grid = Grid::new(b, 2.0 * rmax + skin);
+    cell_order_by(b, x, 2.0 * rmax + skin)
+}
+
+/// [`cell_order`] on cells at least `cell` wide (twice the largest radius of all processes'
+/// grains plus the skin, where the box is split).
+pub fn cell_order_by(b: &SimBox, x: &[V3], cell: f64) -> Vec<usize> {
+    let grid = Grid::new(b, cell);
     let keys: Vec<usize> = x.par_iter().map(|&xi| grid.flat(grid.coord(xi))).collect();
     let mut perm: Vec<usize> = (0..x.len()).collect();
     perm.par_sort_by_key(|&k| (keys[k], k));
@@ -153,9 +159,33 @@ pub fn build_half_list(b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> HalfL
 /// [`build_half_list`] on the CPU path `k` (its vector distance tests where it has them):
 /// the same list on every path (the tests below compare them).
 pub fn build_half_list_on(k: Kernels, b: &SimBox, x: &[V3], radius: &[f64], skin: f64) -> HalfList {
-    let n = x.len();
     let rmax = radius.iter().cloned().fold(0.0, f64::max);
-    let grid = Grid::new(b, 2.0 * rmax + skin);
+    build_half_list_by(k, b, x, radius, skin, 2.0 * rmax + skin)
+}
+
+/// The layers along z of the cells at least `cell` wide (the slabs of a split box are cut
+/// between them).
+pub fn z_layers(b: &SimBox, cell: f64) -> Layers {
+    let g = Grid::new(b, cell);
+    Layers {
+        n: g.dims[2],
+        lo: g.lo[2],
+        inv_width: g.inv_width[2],
+    }
+}
+
+/// [`build_half_list_on`] on cells at least `cell` wide (at least twice the largest radius
+/// plus the skin).
+pub fn build_half_list_by(
+    k: Kernels,
+    b: &SimBox,
+    x: &[V3],
+    radius: &[f64],
+    skin: f64,
+    cell: f64,
+) -> HalfList {
+    let n = x.len();
+    let grid = Grid::new(b, cell);
     let cells: Vec<usize> = x.par_iter().map(|&xi| grid.flat(grid.coord(xi))).collect();
     // Counting sort of grains into cells (stable: ascending index within a cell).
     let nc = grid.n_cells();

@@ -33,7 +33,7 @@ use crate::force::{PhaseReport, WallCand};
 use crate::integrate;
 use crate::integrate::DriftReport;
 use crate::neighbor::candidates;
-use crate::neighbor::{build_half_list_on, cell_order, HalfList};
+use crate::neighbor::{build_half_list_by, build_half_list_on, cell_order_by, z_layers, HalfList};
 use crate::parallel::shared::Shared;
 use crate::parallel::team::{lock, take};
 use crate::state::Particles;
@@ -48,6 +48,7 @@ mod forces;
 mod rebuild;
 mod settings;
 mod snapshot;
+mod split;
 mod step;
 
 pub use crate::force::EndedContact;
@@ -99,6 +100,9 @@ pub struct Simulation {
     trial: Option<Trial>,
     /// The grains of other processes, at each neighbor build (see `domain::Exchange`).
     exchange: Box<dyn Exchange>,
+    /// The width of the neighbor cells at the last neighbor build (twice the largest radius
+    /// of every process's grains, plus the skin).
+    cell: f64,
     walls: Vec<(u64, Wall)>,
     next_wall_id: u64,
     x_ref: Vec<V3>,
@@ -254,6 +258,7 @@ impl Simulation {
             kernels: Kernels::preferred(),
             trial: Trial::new(crate::cpu::candidates()),
             exchange: Box::new(SingleProcess),
+            cell: 0.0,
             pool,
         })
     }

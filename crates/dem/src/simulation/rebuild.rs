@@ -20,9 +20,14 @@ impl Simulation {
         // In list order, in parallel: the touching slots, then a record for each, written in
         // place (an indexed collect: the records are not held twice, and they are at the
         // peak of a rebuild's memory).
+        // (Of a split box, the slots whose first grain is owned: each pair once over the
+        // processes, and the ghosts' own contacts are not kept.)
+        let owned = self.p.owned();
         let touching: Vec<u32> = (0..mem.len() as u32)
             .into_par_iter()
-            .filter(|&slot| mem.touch[slot as usize])
+            .filter(|&slot| {
+                mem.touch[slot as usize] && owned.contains(&(owner[slot as usize] as usize))
+            })
             .collect();
         let pairs: Vec<PairRecord> = touching
             .par_iter()
@@ -35,7 +40,7 @@ impl Simulation {
             .collect();
         let mut walls = Vec::new();
         for (c, h) in self.wall_cand.iter().zip(&self.wall_hist) {
-            if h.touching {
+            if h.touching && owned.contains(&(c.grain as usize)) {
                 if let Some((wid, _)) = self.walls.get(c.slot as usize) {
                     walls.push(WallRecord {
                         id: id[c.grain as usize],
@@ -61,6 +66,12 @@ impl Simulation {
             self.records()
         } else {
             (Vec::new(), Vec::new())
+        };
+        // Of a split box, every process's records (each finds its pair among the grains held).
+        let (pairs, walls) = if self.exchange.is_split() {
+            self.share_records(pairs, walls)
+        } else {
+            (pairs, walls)
         };
         // The records are all that is needed of the old lists: free them before the new ones
         // are built (the peak memory of a rebuild is then one set of lists, not two).
@@ -105,18 +116,22 @@ impl Simulation {
                 return Err(self.unstable(k, what));
             }
         }
-        // The grains that other processes hold (none in one process).
-        let cutoff = 2.0 * self.p.max_radius() + self.set.skin;
-        self.exchange.exchange(&self.sbox, &mut self.p, cutoff)?;
-        if self.tuning.sort_grains {
+        // The grains that other processes hold (none in one process), on cells as wide for
+        // every process.
+        let rmax = self.exchange.max(self.p.max_radius());
+        self.cell = 2.0 * rmax + self.set.skin;
+        let layers = z_layers(&self.sbox, self.cell);
+        self.exchange.exchange(&self.sbox, &mut self.p, &layers)?;
+        if self.tuning.sort_grains || self.exchange.is_split() {
             // Cell order (z slowest): a grain's list partners then lie a few hundred
             // indices above it, so the pair phase reads them from cache, and spills are
             // short. Contact memory is carried by id, so it survives the re-ordering.
-            let perm = cell_order(&self.sbox, &self.p.x, &self.p.radius, self.set.skin);
+            let perm = cell_order_by(&self.sbox, &self.p.x, self.cell);
             if perm.iter().enumerate().any(|(k, &q)| k != q) {
                 self.p.permute(&perm);
             }
         }
+        self.exchange.ordered(&mut self.p, &layers)?;
         self.x_ref.clear();
         self.x_ref.extend_from_slice(&self.p.x);
         self.build_from_ref(pairs, WallStore::new(walls));
@@ -262,10 +277,20 @@ impl Simulation {
     pub(super) fn build_from_ref(&mut self, pairs: Vec<PairRecord>, walls: WallStore) {
         let n = self.p.len();
         let (x_ref, radius) = (&self.x_ref, &self.p.radius);
-        self.verlet = build_half_list_on(self.kernels, &self.sbox, x_ref, radius, self.set.skin);
+        let (k, skin) = (self.kernels, self.set.skin);
+        self.verlet = if self.exchange.is_split() {
+            build_half_list_by(k, &self.sbox, x_ref, radius, skin, self.cell)
+        } else {
+            build_half_list_on(k, &self.sbox, x_ref, radius, skin)
+        };
         // Blocks and spills are the Verlet list's: a candidate's spill entry is its Verlet
-        // slot's, so they need no rebuild with the candidates.
-        self.blocks = Blocks::build(&self.verlet, n, self.tuning.block_grains);
+        // slot's, so they need no rebuild with the candidates. (Of a split box, the
+        // one-process blocks restricted to the grains held.)
+        let block = self.tuning.block_grains;
+        self.blocks = match self.exchange.global_index() {
+            Some((g, n_global)) => Blocks::build_split(&self.verlet, g, n_global as usize, block),
+            None => Blocks::build(&self.verlet, n, block),
+        };
         self.block_cost.clear();
         let spills = self.blocks.spill_start.last().copied().unwrap_or(0);
         self.acc = vec![Acc::default(); spills];
@@ -290,6 +315,9 @@ impl Simulation {
             }
             _ => None,
         };
+        if self.exchange.is_split() {
+            self.uniform = self.uniform_everywhere();
+        }
         self.pair_mem = attach_pairs(&self.list, &self.p.id, pairs, c_mem);
         let id = &self.p.id;
 

@@ -103,6 +103,7 @@ impl Simulation {
         let next = defer.then(|| self.next_drift(self.trigger()));
         let drifted = self.compute_forces(true, keep, next)?;
         let t3 = Instant::now();
+        self.exchange.add_cost((t3 - t2).as_secs_f64());
         // 4. Closing half kick (inside a run: left to the next step's drift).
         if !defer {
             integrate::final_integrate(&mut self.p, self.set.dt, self.kernels);
@@ -151,11 +152,20 @@ impl Simulation {
     /// else new contact candidates where one may have moved half their margin. Whether it
     /// was a neighbor build.
     fn refresh_lists(&mut self, moved: Moved) -> Result<bool> {
-        if self.force_rebuild || moved.far {
+        // (Of a split box: whether an owned grain moved so far on some process; the ghosts'
+        // drift here is not theirs, which their owners run.)
+        let far = if self.exchange.is_split() {
+            let mine = self.force_rebuild || (moved.far && self.owned_moved(self.trigger()));
+            self.exchange.any(mine)
+        } else {
+            self.force_rebuild || moved.far
+        };
+        if far {
             self.rebuild(true, false)?;
             self.timings.builds += 1;
             return Ok(true);
         }
+        self.exchange.update_ghosts(&mut self.p)?;
         // (0.49, not 0.5, for the rounding of the travel's sums.)
         if moved.fast || self.travel > 0.49 * self.margin() {
             self.rebuild_candidates();
