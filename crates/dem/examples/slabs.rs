@@ -8,6 +8,8 @@
 //! `hopper_flow` runs it (its one-process hashes are those the project records).
 //! `HOPPERFLOW_ONE_PROCESS=1` runs without any split (the reference, no MPI calls but the
 //! initialisation); otherwise every process runs its slab, and process 0 prints.
+//! `HOPPERFLOW_MIN_GRAINS_PER_THREAD=0` runs THREADS threads in each process even on a small
+//! system.
 
 #[path = "common/data.rs"]
 mod data;
@@ -39,7 +41,7 @@ fn tube() -> (Particles, SimBox, Vec<Wall>) {
                 }
                 id.push(id.len() as u64 + 1);
                 x.push(p);
-                v.push([0.0, 1.0, 2.0].map(|_| 4.0 * (rnd() - 0.5)));
+                v.push([0.0, 1.0, 2.0].map(|_| 12.0 * (rnd() - 0.5)));
                 w.push([0.0, 1.0, 2.0].map(|_| 2.0 * (rnd() - 0.5)));
                 let rad = 0.45 + 0.1 * rnd();
                 r.push(rad);
@@ -102,6 +104,13 @@ fn main() {
     let mut sim = Simulation::new(p, sbox, LawParams::default(), settings).unwrap();
     for w in walls {
         sim.add_wall(w).unwrap();
+    }
+    // `HOPPERFLOW_MIN_GRAINS_PER_THREAD=0`: the threads even on a small system.
+    if let Some(m) = std::env::var("HOPPERFLOW_MIN_GRAINS_PER_THREAD")
+        .ok()
+        .and_then(|s| s.parse().ok())
+    {
+        sim.tune(|t| t.min_grains_per_thread = m).unwrap();
     }
     let (rank, size) = {
         use dem::domain::slabs::Comm;

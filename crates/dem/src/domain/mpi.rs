@@ -74,24 +74,14 @@ impl Comm for MpiComm {
         let scounts: Vec<i32> = send.iter().map(|v| count(v.len())).collect();
         let mut rcounts = vec![0i32; send.len()];
         self.world.all_to_all_into(&scounts[..], &mut rcounts[..]);
-        let sbuf: Vec<u64> = send.concat();
-        let total: usize = rcounts.iter().map(|&c| c as usize).sum();
-        let mut rbuf = vec![0u64; total];
-        let (sd, rd) = (displs(&scounts), displs(&rcounts));
-        {
-            let sp = Partition::new(&sbuf[..], &scounts[..], &sd[..]);
-            let mut rp = PartitionMut::new(&mut rbuf[..], &rcounts[..], &rd[..]);
-            self.world.all_to_all_varcount_into(&sp, &mut rp);
-        }
-        let mut out = Vec::with_capacity(send.len());
-        let mut at = 0;
-        for &c in &rcounts {
-            out.push(rbuf[at..at + c as usize].to_vec());
-            at += c as usize;
-        }
-        out
+        self.all_to_all_counted(send, &scounts, &rcounts)
     }
 
+    fn all_to_all_known(&self, send: &[Vec<u64>], recv_counts: &[usize]) -> Vec<Vec<u64>> {
+        let scounts: Vec<i32> = send.iter().map(|v| count(v.len())).collect();
+        let rcounts: Vec<i32> = recv_counts.iter().map(|&c| count(c)).collect();
+        self.all_to_all_counted(send, &scounts, &rcounts)
+    }
     fn sum(&self, x: &mut [u64]) {
         let mine = x.to_vec();
         self.world
@@ -145,5 +135,31 @@ impl Comm for MpiComm {
             root.gather_varcount_into(words);
             None
         }
+    }
+}
+
+impl MpiComm {
+    fn all_to_all_counted(
+        &self,
+        send: &[Vec<u64>],
+        scounts: &[i32],
+        rcounts: &[i32],
+    ) -> Vec<Vec<u64>> {
+        let sbuf: Vec<u64> = send.concat();
+        let total: usize = rcounts.iter().map(|&c| c as usize).sum();
+        let mut rbuf = vec![0u64; total];
+        let (sd, rd) = (displs(scounts), displs(rcounts));
+        {
+            let sp = Partition::new(&sbuf[..], scounts, &sd[..]);
+            let mut rp = PartitionMut::new(&mut rbuf[..], rcounts, &rd[..]);
+            self.world.all_to_all_varcount_into(&sp, &mut rp);
+        }
+        let mut out = Vec::with_capacity(send.len());
+        let mut at = 0;
+        for &c in rcounts {
+            out.push(rbuf[at..at + c as usize].to_vec());
+            at += c as usize;
+        }
+        out
     }
 }

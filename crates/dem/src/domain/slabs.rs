@@ -28,6 +28,11 @@ pub trait Comm: std::fmt::Debug + Send + Sync {
     fn size(&self) -> usize;
     /// Send `send[q]` to process q; what each process sent to this one, by rank.
     fn all_to_all(&self, send: &[Vec<u64>]) -> Vec<Vec<u64>>;
+    /// [`Comm::all_to_all`] where this process knows how many words each sends it.
+    fn all_to_all_known(&self, send: &[Vec<u64>], recv_counts: &[usize]) -> Vec<Vec<u64>> {
+        let _ = recv_counts;
+        self.all_to_all(send)
+    }
     /// Element-wise sum over the processes, in place.
     fn sum(&self, x: &mut [u64]);
     fn max(&self, x: f64) -> f64;
@@ -363,7 +368,8 @@ impl<C: Comm> Exchange for Slabs<C> {
                 w
             })
             .collect();
-        let got = self.comm.all_to_all(&send);
+        let counts: Vec<usize> = self.recv.iter().map(|r| r.len() * GHOST_WORDS).collect();
+        let got = self.comm.all_to_all_known(&send, &counts);
         for (s, (w, ks)) in got.iter().zip(&self.recv).enumerate() {
             if w.len() != ks.len() * GHOST_WORDS {
                 return Err(DemError::Split(format!(
