@@ -122,7 +122,8 @@ check-rust: setup
 check-mpi: setup
 	@if [ -f $(MPI_OK) ]; then \
 	  $(MPI_ENV) cargo clippy -p hopperflow-dem --features mpi --all-targets -- -D warnings $(CLIPPY_ALLOW) && \
-	  $(MPI_ENV) cargo test --release -p hopperflow-dem --features mpi --test mpi_ranks -- --nocapture; \
+	  $(MPI_ENV) cargo build --release -p hopperflow-dem --features mpi --example slabs && \
+	  $(MPI_ENV) cargo test --release -p hopperflow-dem --features mpi --test mpi_ranks -- --nocapture --test-threads=1; \
 	else \
 	  echo "check-mpi: skipped: MPI is not installed (see make setup)"; \
 	fi

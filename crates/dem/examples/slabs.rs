@@ -1,15 +1,16 @@
 //! The box split into slabs along z over MPI (`--features mpi`), printing a hash of the
 //! final state's bits that must not depend on the number of processes. Usage:
-//! `mpirun -np N target/release/examples/slabs [tube|hopper] [STEPS] [THREADS] [DATA] [RF]`
+//! `mpirun -np N target/release/examples/slabs [tube|hopper|cone] [STEPS] [THREADS] [DATA] [RF|N]`
 //!
 //! `tube`: about 2300 grains of slightly different radii, thrown at random inside a vertical
 //! cylinder, periodic along z, under gravity (neighbor builds, migration across slabs and
 //! across the periodic boundary, walls). `hopper`: the shared settled packing as
-//! `hopper_flow` runs it (its one-process hashes are those the project records).
+//! `hopper_flow` runs it (its one-process hashes are those the project records); `cone`: its
+//! first N grains (6000: the bottom of the cone, a dense packing) flowing out.
 //! `HOPPERFLOW_ONE_PROCESS=1` runs without any split (the reference, no MPI calls but the
 //! initialisation); otherwise every process runs its slab, and process 0 prints.
 //! `HOPPERFLOW_MIN_GRAINS_PER_THREAD=0` runs THREADS threads in each process even on a small
-//! system.
+//! system; `HOPPERFLOW_BLOCK_GRAINS=k` work blocks of about k grains.
 
 #[path = "common/data.rs"]
 mod data;
@@ -76,6 +77,24 @@ fn hopper(path: &str, rf: f64) -> (Particles, SimBox, Vec<Wall>) {
     (p, sbox, vec![wall.unwrap()])
 }
 
+/// The first `n` grains of the settled packing (its ids rise with height: the bottom of the
+/// cone, dense), flowing out of the hopper.
+fn cone(path: &str, n: usize) -> (Particles, SimBox, Vec<Wall>) {
+    let (p, sbox, walls) = hopper(path, 3.0);
+    let keep: Vec<usize> = p.order_by_id().into_iter().take(n).collect();
+    let pick = |v: &Vec<[f64; 3]>| keep.iter().map(|&k| v[k]).collect::<Vec<_>>();
+    let q = Particles::new(
+        keep.iter().map(|&k| p.id[k]).collect(),
+        pick(&p.x),
+        pick(&p.v),
+        pick(&p.omega),
+        keep.iter().map(|&k| p.radius[k]).collect(),
+        keep.iter().map(|&k| p.mass[k]).collect(),
+    )
+    .expect("particles");
+    (q, sbox, walls)
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let which = args.get(1).map(String::as_str).unwrap_or("tube");
@@ -86,13 +105,15 @@ fn main() {
         .map(String::as_str)
         .unwrap_or("../shared/reference/hopper_settled_N40000.data");
     let rf: f64 = args.get(5).and_then(|s| s.parse().ok()).unwrap_or(3.0);
+    let n_cone: usize = args.get(5).and_then(|s| s.parse().ok()).unwrap_or(6000);
     let one = std::env::var("HOPPERFLOW_ONE_PROCESS").is_ok_and(|v| v == "1");
     let (_universe, comm) = init().expect("MPI initialisation (serialized threads)");
     let (p, sbox, walls) = match which {
         "tube" => tube(),
         "hopper" => hopper(path, rf),
+        "cone" => cone(path, n_cone),
         other => {
-            eprintln!("unknown system {other:?}: tube or hopper");
+            eprintln!("unknown system {other:?}: tube, hopper or cone");
             std::process::exit(2);
         }
     };
@@ -111,6 +132,14 @@ fn main() {
         .and_then(|s| s.parse().ok())
     {
         sim.tune(|t| t.min_grains_per_thread = m).unwrap();
+    }
+    // `HOPPERFLOW_BLOCK_GRAINS=k`: work blocks of about k grains (many blocks on a small
+    // system, so that sums cross blocks and slabs).
+    if let Some(b) = std::env::var("HOPPERFLOW_BLOCK_GRAINS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+    {
+        sim.tune(|t| t.block_grains = b).unwrap();
     }
     let (rank, size) = {
         use dem::domain::slabs::Comm;

@@ -1,5 +1,5 @@
-//! Results do not depend on the number of MPI processes: the `slabs` example (built by
-//! `cargo test --features mpi` beside this test) run under `mpirun -np 2` and `-np 3` (more
+//! Results do not depend on the number of MPI processes: the `slabs` example (built by the
+//! test, in its profile) run under `mpirun -np 2` and `-np 3` (more
 //! processes than cores is fine) prints the state hash of the run in one process, bitwise.
 //! `HOPPERFLOW_MPIRUN` names the launcher (default: `mpirun.mpich` where it exists, else
 //! `mpirun`), `HOPPERFLOW_MPI_RANKS` the process counts (default "2 3").
@@ -8,11 +8,26 @@
 use std::path::PathBuf;
 use std::process::Command;
 
+/// The example, built afresh (`cargo test` does not rebuild examples it only compiles
+/// for checking) in this test's profile: target/<profile>/deps/mpi_ranks-<hash> ->
+/// target/<profile>/examples/slabs.
 fn example() -> PathBuf {
-    // target/<profile>/deps/mpi_ranks-<hash> -> target/<profile>/examples/slabs
-    let exe = std::env::current_exe().expect("test executable");
-    let dir = exe.parent().and_then(|d| d.parent()).expect("target dir");
-    dir.join("examples").join("slabs")
+    static BUILT: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    BUILT
+        .get_or_init(|| {
+            let exe = std::env::current_exe().expect("test executable");
+            let dir = exe.parent().and_then(|d| d.parent()).expect("target dir");
+            let mut build = Command::new(env!("CARGO"));
+            build.args(["build", "-p", "hopperflow-dem", "--features", "mpi"]);
+            build.args(["--example", "slabs"]);
+            if dir.file_name().is_some_and(|n| n == "release") {
+                build.arg("--release");
+            }
+            let status = build.status().expect("run cargo build");
+            assert!(status.success(), "building the slabs example failed");
+            dir.join("examples").join("slabs")
+        })
+        .clone()
 }
 
 fn launcher() -> String {
@@ -48,13 +63,16 @@ fn hash_of(out: std::process::Output, what: &str) -> String {
     line["state hash ".len()..].to_string()
 }
 
-#[test]
-fn the_state_hash_does_not_depend_on_the_number_of_processes() {
+/// The hash of `args` run in one process, and under `mpirun -np N` for each N of
+/// `HOPPERFLOW_MPI_RANKS` (with THREADS threads each): all must agree.
+fn agree(args: &[&str], threads: &str, env: &[(&str, &str)]) {
     let ex = example();
     assert!(ex.exists(), "{} not built", ex.display());
-    let steps = "600";
     let one = Command::new(&ex)
-        .args(["tube", steps, "1"])
+        .args(args)
+        .arg("1")
+        .args(&extra(args))
+        .envs(env.iter().copied())
         .env("HOPPERFLOW_ONE_PROCESS", "1")
         .output()
         .expect("run the example");
@@ -64,10 +82,52 @@ fn the_state_hash_does_not_depend_on_the_number_of_processes() {
         let out = Command::new(launcher())
             .args(["-np", np])
             .arg(&ex)
-            .args(["tube", steps, "1"])
+            .args(args)
+            .arg(threads)
+            .args(&extra(args))
+            .envs(env.iter().copied())
             .output()
             .expect("run mpirun");
-        let got = hash_of(out, &format!("{np} processes"));
-        assert_eq!(got, want, "{np} processes against one");
+        let got = hash_of(out, &format!("{np} processes, {threads} threads each"));
+        assert_eq!(got, want, "{np} processes against one ({args:?})");
     }
+}
+
+/// The data file and grain count for `cone`.
+fn extra(args: &[&str]) -> Vec<String> {
+    if args[0] == "cone" {
+        vec![data().display().to_string(), "6000".into()]
+    } else {
+        Vec::new()
+    }
+}
+
+fn data() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/reference/hopper_settled_N40000.data")
+}
+
+/// The tube (periodic along z, a cylinder wall, grains thrown at random: 6 neighbor builds
+/// in 600 steps, grains crossing slabs and the periodic boundary), 2 threads per process.
+#[test]
+fn a_gas_in_a_periodic_tube_does_not_depend_on_the_number_of_processes() {
+    let env = [
+        ("HOPPERFLOW_BLOCK_GRAINS", "200"),
+        ("HOPPERFLOW_MIN_GRAINS_PER_THREAD", "0"),
+    ];
+    agree(&["tube", "600"], "2", &env);
+}
+
+/// A dense packing flowing out of the hopper (the shared packing's 6000 lowest grains), in
+/// work blocks of 500 grains, so that a grain's many contacts are summed over several
+/// blocks held by different processes: the one-process order is what the slabs must keep
+/// (with each process's own blocks instead, this test fails).
+#[test]
+fn a_dense_hopper_flow_does_not_depend_on_the_number_of_processes() {
+    assert!(
+        data().exists(),
+        "the shared packing {} is missing",
+        data().display()
+    );
+    agree(&["cone", "300"], "1", &[("HOPPERFLOW_BLOCK_GRAINS", "500")]);
 }
