@@ -135,6 +135,7 @@ check-python: setup
 test: check-rust check-mpi check-python
 
 bench: setup
+	@if [ -f $(MPI_OK) ]; then $(MPI_ENV) cargo build --release -p hopperflow-dem --features mpi --example slabs; fi
 	cargo bench -p hopperflow-dem --bench kernels
 	$(TEST_ENV) $(VPY) bench/scaling.py --max-n $${BENCH_MAX_N:-1000000}
 	$(TEST_ENV) $(VPY) bench/compare_lammps.py --steps $${BENCH_STEPS:-5000} --repeats $${BENCH_REPEATS:-2}

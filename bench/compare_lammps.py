@@ -8,7 +8,9 @@ Each measurement runs in its own subprocess (so that peak memory is that process
 codes alternating, and times only the stepping loop (LAMMPS' "Loop time", hopperflow's
 ``Simulation.run``). On 2 threads LAMMPS runs both ways, 2 OpenMP threads and 2 MPI ranks
 (``mpiexec -n 2 lmp``, each rank's peak memory measured by /usr/bin/time and summed), and
-the faster is the one compared. Prints grain-steps per second of each, their ratio, and the
+the faster is the one compared; hopperflow also runs on 2 MPI ranks of 1 thread (the slabs
+example, built with ``--features mpi``, under the system MPICH's ``mpirun.mpich``), printed
+beside its 2 threads and LAMMPS' 2 MPI ranks. Prints grain-steps per second of each, their ratio, and the
 peak resident memory per grain of each, and ends with the line scripts read:
 
     ratio hopperflow/lammps grain-steps/s: 1 thread X.XX, 2 threads Y.YY
@@ -113,6 +115,32 @@ def _run_lammps_mpi(folder: str, steps: int, rf: str, log: str, env: dict[str, s
     return {"loop": loop, "n": n}, rss
 
 
+SLABS = ROOT / "target" / "release" / "examples" / "slabs"
+
+
+def _run_hopperflow_mpi(steps: int, rf: str, env: dict[str, str]) -> tuple[dict[str, float], float]:
+    """hopperflow on 2 MPI ranks (1 thread each): the slabs example (`--features mpi`) under
+    the system MPICH's launcher; return its loop time and the summed peak RSS."""
+    mpirun = next((Path(d) / "mpirun.mpich" for d in ("/usr/bin", "/usr/local/bin")
+                   if (Path(d) / "mpirun.mpich").exists()), None)
+    if not (SLABS.exists() and mpirun and Path("/usr/bin/time").exists()):
+        raise FileNotFoundError("the slabs example (make bench builds it where MPI is installed), "
+                                "mpirun.mpich or /usr/bin/time missing")
+    with tempfile.TemporaryDirectory() as rss_dir:
+        timed = (f'exec /usr/bin/time -f "maxrss_kb %M" -o "{rss_dir}/rank.${{PMI_RANK:-$$}}" '
+                 f'"{SLABS}" "$@"')
+        cmd = [str(mpirun), "-np", "2", "sh", "-c", timed, "slabs", "hopper", str(steps), "1",
+               str(DATA), rf]
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+        if proc.returncode != 0:
+            raise SystemExit(f"hopperflow on 2 MPI ranks failed:\n{proc.stderr[-3000:]}")
+        rss = sum(float(k) * 1024.0 for f in sorted(Path(rss_dir).iterdir())
+                  for k in re.findall(r"maxrss_kb (\d+)", f.read_text()))
+    loop = float(re.findall(r"^loop ([0-9.eE+-]+) s", proc.stdout, re.M)[-1])
+    n = int(re.findall(r"grains (\d+)", proc.stdout)[-1])
+    return {"loop": loop, "n": n}, rss
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=5000, help="steps per run (at least 5000 for the report)")
@@ -130,7 +158,7 @@ def main() -> None:
             os.symlink(SHARED / "reference" / name, Path(tmp) / name)
         for threads in (1, 2):
             best: dict[str, tuple[float, float]] = {}
-            codes = ["lammps", "hopperflow"] + (["lammps_mpi"] if threads == 2 else [])
+            codes = ["lammps", "hopperflow"] + (["lammps_mpi", "hopperflow_mpi"] if threads == 2 else [])
             for rep in range(a.repeats):
                 for code in codes:
                     e = dict(env, OMP_NUM_THREADS=str(threads))
@@ -143,11 +171,18 @@ def main() -> None:
                         except FileNotFoundError as exc:
                             print(f"  (LAMMPS on 2 MPI ranks skipped: {exc})")
                             continue
+                    elif code == "hopperflow_mpi":
+                        try:
+                            res, rss = _run_hopperflow_mpi(a.steps, str(a.rf), dict(env, OMP_NUM_THREADS="1"))
+                        except FileNotFoundError as exc:
+                            print(f"  (hopperflow on 2 MPI ranks skipped: {exc})")
+                            continue
                     else:
                         res, rss = _run_child(HOPPERFLOW_CHILD, [str(DATA), str(a.steps), str(threads), str(a.rf)], e)
                     rate = res["n"] * a.steps / res["loop"]
                     n_grains = float(res["n"])
-                    label = {"lammps": "lammps" if threads == 1 else "lammps-omp", "lammps_mpi": "lammps-mpi"}.get(code, code)
+                    label = {"lammps": "lammps" if threads == 1 else "lammps-omp", "lammps_mpi": "lammps-mpi",
+                             "hopperflow_mpi": "hopperflow-mpi"}.get(code, code)
                     print(f"  {label:<10s} threads {threads} repeat {rep}: {rate:.4e} grain-steps/s "
                           f"(loop {res['loop']:.2f} s), peak RSS {rss / res['n']:.0f} B/grain", flush=True)
                     prev = best.get(code)
@@ -167,6 +202,14 @@ def main() -> None:
     r2 = results["hopperflow_2"]["grain_steps_per_s"] / best_l2
     scale = results["hopperflow_2"]["grain_steps_per_s"] / results["hopperflow_1"]["grain_steps_per_s"]
     print(f"hopperflow 2 threads / 1 thread: {scale:.2f}")
+    if "hopperflow_mpi_2" in results:
+        h2, hm = results["hopperflow_2"], results["hopperflow_mpi_2"]
+        line = (f"2 MPI ranks: hopperflow {hm['grain_steps_per_s']:.4e} grain-steps/s "
+                f"({hm['grain_steps_per_s'] / h2['grain_steps_per_s']:.2f} x its 2 threads)")
+        if "lammps_mpi_2" in results:
+            lm = results["lammps_mpi_2"]["grain_steps_per_s"]
+            line += f", lammps {lm:.4e} (hopperflow/lammps {hm['grain_steps_per_s'] / lm:.2f})"
+        print(line)
     print(f"lammps' best on 2: {results['lammps_2']['how']}")
     for t in (1, 2):
         print(f"peak memory per grain, {t} thread(s): hopperflow {results[f'hopperflow_{t}']['peak_rss_per_grain']:.0f} B, "

@@ -149,7 +149,13 @@ fn main() {
         sim.set_exchange(Box::new(Slabs::new(comm)));
     }
     let t0 = Instant::now();
-    let run = sim.run(1).and_then(|_| sim.run(steps));
+    let mut loop_secs = 0.0;
+    let run = sim.run(1).and_then(|_| {
+        let t1 = Instant::now();
+        let r = sim.run(steps);
+        loop_secs = t1.elapsed().as_secs_f64();
+        r
+    });
     if let Err(e) = run {
         eprintln!("process {rank}: {e}");
         std::process::exit(1);
@@ -172,5 +178,6 @@ fn main() {
             held - owned
         );
         println!("state hash {hash:016x}");
+        println!("loop {loop_secs:.4} s for {steps} steps");
     }
 }

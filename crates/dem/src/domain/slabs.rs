@@ -414,3 +414,124 @@ impl<C: Comm> Exchange for Slabs<C> {
         self.cost += secs;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One process that says there are `size`: the collectives see only its own part.
+    #[derive(Debug)]
+    struct Alone {
+        rank: usize,
+        size: usize,
+    }
+
+    impl Comm for Alone {
+        fn rank(&self) -> usize {
+            self.rank
+        }
+        fn size(&self) -> usize {
+            self.size
+        }
+        fn all_to_all(&self, send: &[Vec<u64>]) -> Vec<Vec<u64>> {
+            (0..self.size)
+                .map(|q| {
+                    if q == self.rank {
+                        send[q].clone()
+                    } else {
+                        Vec::new()
+                    }
+                })
+                .collect()
+        }
+        fn sum(&self, _x: &mut [u64]) {}
+        fn max(&self, x: f64) -> f64 {
+            x
+        }
+        fn any(&self, b: bool) -> bool {
+            b
+        }
+        fn all_gather(&self, words: &[u64]) -> Vec<u64> {
+            words.repeat(self.size)
+        }
+        fn gather(&self, words: &[u64]) -> Option<Vec<u64>> {
+            (self.rank == 0).then(|| words.to_vec())
+        }
+    }
+
+    fn grains(z: &[f64]) -> Particles {
+        let n = z.len();
+        Particles::new(
+            (1..=n as u64).collect(),
+            z.iter().map(|&z| [0.0, 0.0, z]).collect(),
+            vec![[0.0; 3]; n],
+            vec![[0.0; 3]; n],
+            vec![0.5; n],
+            vec![1.0; n],
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn too_few_layers_for_the_processes_is_a_clear_error() {
+        let sbox = SimBox::new([0.0; 3], [4.0, 4.0, 3.6], [false, false, true]).unwrap();
+        let layers = Layers {
+            n: 3,
+            lo: 0.0,
+            inv_width: 3.0 / 3.6,
+        };
+        let mut s = Slabs::new(Alone { rank: 0, size: 4 });
+        let err = s
+            .exchange(&sbox, &mut grains(&[0.5, 1.5]), &layers)
+            .unwrap_err();
+        assert!(matches!(
+            err,
+            DemError::TooFewLayers {
+                ranks: 4,
+                layers: 3,
+                ..
+            }
+        ));
+        assert!(err.to_string().contains("at most 3 processes"), "{err}");
+    }
+
+    #[test]
+    fn each_process_keeps_its_layers_and_the_two_beside_them() {
+        // Ten layers of height 1, one grain in each; four processes, periodic along z.
+        let sbox = SimBox::new([0.0; 3], [4.0, 4.0, 10.0], [false, false, true]).unwrap();
+        let layers = Layers {
+            n: 10,
+            lo: 0.0,
+            inv_width: 1.0,
+        };
+        let z: Vec<f64> = (0..10).map(|k| k as f64 + 0.5).collect();
+        let mut held = Vec::new();
+        for rank in 0..4 {
+            let mut s = Slabs::new(Alone { rank, size: 4 });
+            let mut p = grains(&z);
+            s.exchange(&sbox, &mut p, &layers).unwrap();
+            // Equal shares of ten grains: 2, 3, 2, 3 layers (or so), at least one each.
+            let c = s.cuts().to_vec();
+            assert_eq!((c[0], c[4]), (0, 10));
+            assert!(c.windows(2).all(|w| w[1] > w[0]), "{c:?}");
+            let mine = c[rank]..c[rank + 1];
+            let below = (c[rank] + 9) % 10;
+            let above = c[rank + 1] % 10;
+            let mut want: Vec<u64> = (0..10u64)
+                .filter(|&l| {
+                    mine.contains(&(l as usize)) || l as usize == below || l as usize == above
+                })
+                .map(|l| l + 1)
+                .collect();
+            want.sort_unstable();
+            let mut got = p.id.clone();
+            got.sort_unstable();
+            assert_eq!(got, want, "process {rank}, cuts {c:?}");
+            held.push(c);
+        }
+        assert!(
+            held.windows(2).all(|w| w[0] == w[1]),
+            "the same cuts everywhere"
+        );
+    }
+}
