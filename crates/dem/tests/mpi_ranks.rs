@@ -71,7 +71,7 @@ fn agree(args: &[&str], threads: &str, env: &[(&str, &str)]) {
     let one = Command::new(&ex)
         .args(args)
         .arg("1")
-        .args(&extra(args))
+        .args(extra(args))
         .envs(env.iter().copied())
         .env("HOPPERFLOW_ONE_PROCESS", "1")
         .output()
@@ -84,7 +84,7 @@ fn agree(args: &[&str], threads: &str, env: &[(&str, &str)]) {
             .arg(&ex)
             .args(args)
             .arg(threads)
-            .args(&extra(args))
+            .args(extra(args))
             .envs(env.iter().copied())
             .output()
             .expect("run mpirun");

@@ -256,9 +256,9 @@ impl<C: Comm> Exchange for Slabs<C> {
         let mut dest = Vec::new();
         let words = if self.first {
             let mut mine = Vec::new();
-            for k in 0..p.len() {
-                self.ghost_ranks(lay[k], periodic, &mut dest);
-                if self.owner(lay[k]) == rank || dest.contains(&rank) {
+            for (k, &l) in lay.iter().enumerate() {
+                self.ghost_ranks(l, periodic, &mut dest);
+                if self.owner(l) == rank || dest.contains(&rank) {
                     pack(p, k, self.key[k], &mut mine);
                 }
             }
