@@ -27,7 +27,10 @@ impl Simulation {
         // A step that fails leaves the state mid-step (drifted, half kicked, some blocks a
         // step further): the run's start is kept, to go back to and replay the good steps.
         let t0 = Instant::now();
-        let start = (nsteps > 0).then(|| (self.snapshot(), self.ended.len(), self.intervals.len()));
+        // (Of a split box, a process cannot go back alone: the others wait in the step's
+        // collectives. The error is returned as it stands, for the program to end the job.)
+        let start = (nsteps > 0 && !self.exchange.is_split())
+            .then(|| (self.snapshot(), self.ended.len(), self.intervals.len()));
         self.timings.keep_start += t0.elapsed().as_secs_f64();
         let mut done = 0;
         // The pool's other threads wait for each step's parallel sections spinning (see
