@@ -102,7 +102,9 @@ pub fn to_py(e: DemError) -> PyErr {
         | DemError::Length { .. }
         | DemError::DuplicateId(_)
         | DemError::BoxTooSmall { .. }
+        | DemError::TooFewLayers { .. }
         | DemError::NoSuchWall(_) => raise(py, |c| &c.config, msg),
+        DemError::Split(_) => raise(py, |c| &c.base, msg),
         DemError::Unstable { .. } => raise(py, |c| &c.unstable, msg),
         DemError::BadSnapshot(_) => raise(py, |c| &c.snapshot, msg),
     })
