@@ -34,7 +34,7 @@ use crate::integrate;
 use crate::integrate::DriftReport;
 use crate::motion::{self, WallMotion};
 use crate::neighbor::candidates;
-use crate::neighbor::{build_half_list_on, cell_order, HalfList};
+use crate::neighbor::{build_half_list_by, build_half_list_on, cell_order_by, z_layers, HalfList};
 use crate::parallel::shared::Shared;
 use crate::parallel::team::{lock, take};
 use crate::state::Particles;
@@ -49,6 +49,7 @@ mod forces;
 mod rebuild;
 mod settings;
 mod snapshot;
+mod split;
 mod step;
 
 pub use crate::force::EndedContact;
@@ -100,6 +101,9 @@ pub struct Simulation {
     trial: Option<Trial>,
     /// The grains of other processes, at each neighbor build (see `domain::Exchange`).
     exchange: Box<dyn Exchange>,
+    /// The width of the neighbor cells at the last neighbor build (twice the largest radius
+    /// of every process's grains, plus the skin).
+    cell: f64,
     /// The walls at their base position (see `motion`), and the motions of those that
     /// move, by wall id.
     walls: Vec<(u64, Wall)>,
@@ -263,6 +267,7 @@ impl Simulation {
             kernels: Kernels::preferred(),
             trial: Trial::new(crate::cpu::candidates()),
             exchange: Box::new(SingleProcess),
+            cell: 0.0,
             pool,
         })
     }

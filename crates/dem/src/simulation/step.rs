@@ -27,7 +27,10 @@ impl Simulation {
         // A step that fails leaves the state mid-step (drifted, half kicked, some blocks a
         // step further): the run's start is kept, to go back to and replay the good steps.
         let t0 = Instant::now();
-        let start = (nsteps > 0).then(|| (self.snapshot(), self.ended.len(), self.intervals.len()));
+        // (Of a split box, a process cannot go back alone: the others wait in the step's
+        // collectives. The error is returned as it stands, for the program to end the job.)
+        let start = (nsteps > 0 && !self.exchange.is_split())
+            .then(|| (self.snapshot(), self.ended.len(), self.intervals.len()));
         self.timings.keep_start += t0.elapsed().as_secs_f64();
         let mut done = 0;
         // The pool's other threads wait for each step's parallel sections spinning (see
@@ -103,6 +106,7 @@ impl Simulation {
         let next = defer.then(|| self.next_drift(self.trigger()));
         let drifted = self.compute_forces(true, keep, next)?;
         let t3 = Instant::now();
+        self.exchange.add_cost((t3 - t2).as_secs_f64());
         // 4. Closing half kick (inside a run: left to the next step's drift).
         if !defer {
             integrate::final_integrate(&mut self.p, self.set.dt, self.kernels);
@@ -153,18 +157,29 @@ impl Simulation {
     /// was a neighbor build.
     fn refresh_lists(&mut self, moved: Moved) -> Result<bool> {
         // A wall that moved half the skin since the build may reach grains that are not
-        // its candidates (a grain moves at most half the skin before a build too).
+        // its candidates (a grain moves at most half the skin before a build too). The
+        // walls' motion is a function of time: every process finds the same.
         let walls_far = !self.motions.is_empty()
             && crate::motion::max_shift_sq(
                 &self.motions,
                 self.wall_build_time,
                 self.force_time(true),
             ) > self.trigger();
-        if self.force_rebuild || moved.far || walls_far {
+        // (Of a split box: whether an owned grain moved so far on some process; the ghosts'
+        // drift here is not theirs, which their owners run.)
+        let far = if self.exchange.is_split() {
+            let mine =
+                self.force_rebuild || walls_far || (moved.far && self.owned_moved(self.trigger()));
+            self.exchange.any(mine)
+        } else {
+            self.force_rebuild || moved.far || walls_far
+        };
+        if far {
             self.rebuild(true, false)?;
             self.timings.builds += 1;
             return Ok(true);
         }
+        self.exchange.update_ghosts(&mut self.p)?;
         // (0.49, not 0.5, for the rounding of the travel's sums.)
         if moved.fast || self.travel > 0.49 * self.margin() {
             self.rebuild_candidates();
