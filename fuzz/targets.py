@@ -161,7 +161,9 @@ def _check_accepted_scenario(sc: Any) -> None:
     if bad:
         raise FuzzFailure("scenario", raw, f"accepted with non-finite derived quantities {bad}")
     law = sc.engine_law()
-    if not all(math.isfinite(v) for v in law.values()):
+    # the numbers of the law (its parts' names are strings, an absent part's numbers None)
+    numbers = [v for v in law.values() if isinstance(v, (int, float)) and not isinstance(v, bool)]
+    if not all(math.isfinite(v) for v in numbers):
         raise FuzzFailure("scenario", raw, f"accepted with a non-finite engine law {law}")
     g, gr, nu = sc.geometry, sc.grains, sc.numerics
     try:

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import errno
 import hashlib
+import io
 import json
 import os
 import re
@@ -210,7 +211,11 @@ def _write_h5(
     digest: str,
 ) -> None:
     h5py = _h5py()
-    with h5py.File(tmp, "w") as f:
+    # The file is made in memory and written with one plain write: a full disk or another
+    # write error is then one OSError here, not HDF5's errors while it frees a half-written
+    # file.
+    image = io.BytesIO()
+    with h5py.File(image, "w") as f:
         f.attrs["format"] = FORMAT
         f.attrs["format_version"] = FORMAT_VERSION
         f.attrs["hopperflow_version"] = hopperflow_version()
@@ -223,8 +228,9 @@ def _write_h5(
         gp.attrs["state"] = state_json
         for k, a in arrays.items():
             gp.create_dataset(k, data=a)
-        f.flush()
-    with open(tmp, "rb+") as fh:
+    with open(tmp, "wb") as fh:
+        fh.write(image.getbuffer())
+        fh.flush()
         os.fsync(fh.fileno())
 
 

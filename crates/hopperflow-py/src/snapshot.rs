@@ -7,10 +7,10 @@
 //! - `x_ref` (N or 0, 3): positions at the last neighbor build;
 //! - pair records: `pair_id_a`, `pair_id_b` (K,) uint64 (id_a < id_b), `pair_s` (K, 3) (the
 //!   tangential displacement, oriented for id_a), `pair_impulse` (K,), `pair_start_step`
-//!   (K,) uint64, `pair_touching` (K,) bool, `pair_roll` (K, 3) (the rolling history;
-//!   absent means zero);
+//!   (K,) uint64, `pair_touching` (K,) bool, `pair_roll` (K, 3) (the rolling history, only
+//!   with rolling resistance; absent means zero);
 //! - wall records: `wall_grain` (W,) uint64, `wall_wall` (W,) uint64, `wall_facet` (W,)
-//!   uint32, `wall_s` (W, 3), `wall_impulse`, `wall_start_step`, `wall_touching`, `wall_roll`;
+//!   uint32, `wall_s` (W, 3), `wall_impulse`, `wall_start_step`, `wall_touching`, `wall_roll` (as `pair_roll`);
 //! - walls present: `walldef_id` (W',) uint64, `walldef_kind` (0 plane, 1 revolution),
 //!   `walldef_curvature` (0 flat, 1 hertz, 2 lammps) uint8, `walldef_mu` float64,
 //!   `walldef_params` (flat float64; plane: point, normal; revolution: axis x, y, then the
@@ -62,8 +62,12 @@ pub fn to_dict<'py>(py: Python<'py>, s: &Snapshot) -> PyResult<Bound<'py, PyDict
     d.set_item("pair_id_b", out_1d(py, pr.iter().map(|r| r.id_b).collect()))?;
     let ps: Vec<_> = pr.iter().map(|r| r.hist.s).collect();
     d.set_item("pair_s", out_vec3s(py, &ps))?;
-    let proll: Vec<_> = pr.iter().map(|r| r.hist.roll).collect();
-    d.set_item("pair_roll", out_vec3s(py, &proll))?;
+    // The rolling histories only where the law has rolling resistance (absent: zero).
+    let rolling = !matches!(s.law.rolling, dem::Rolling::None);
+    if rolling {
+        let proll: Vec<_> = pr.iter().map(|r| r.hist.roll).collect();
+        d.set_item("pair_roll", out_vec3s(py, &proll))?;
+    }
     d.set_item(
         "pair_impulse",
         out_1d(py, pr.iter().map(|r| r.hist.impulse).collect()),
@@ -86,8 +90,10 @@ pub fn to_dict<'py>(py: Python<'py>, s: &Snapshot) -> PyResult<Bound<'py, PyDict
     )?;
     let ws: Vec<_> = wr.iter().map(|r| r.hist.s).collect();
     d.set_item("wall_s", out_vec3s(py, &ws))?;
-    let wroll: Vec<_> = s.walls.iter().map(|r| r.hist.roll).collect();
-    d.set_item("wall_roll", out_vec3s(py, &wroll))?;
+    if rolling {
+        let wroll: Vec<_> = s.walls.iter().map(|r| r.hist.roll).collect();
+        d.set_item("wall_roll", out_vec3s(py, &wroll))?;
+    }
     d.set_item(
         "wall_impulse",
         out_1d(py, wr.iter().map(|r| r.hist.impulse).collect()),
