@@ -45,14 +45,6 @@ pytestmark = [
 ]
 
 
-@pytest.fixture(scope="module")
-def lammps_ok() -> None:
-    try:
-        lh.load_lammps()
-    except lh.LammpsUnavailable as e:  # pragma: no cover - depends on the machine
-        pytest.skip(f"LAMMPS unavailable: {e}")
-
-
 def _sim(data: Any, periodic: tuple[bool, bool, bool], box_lo: Any, box_hi: Any, threads: int = 0) -> Simulation:
     return Simulation(
         data.ids, data.x, data.v, data.omega, data.radius, data.mass,
@@ -77,6 +69,22 @@ def _report(name: str, diff: float, scale: float) -> float:
     rel = diff / scale
     print(f"  {name:<28s} max |diff| = {diff:.3e}   relative to scale {scale:.3e}: {rel:.3e}")
     return rel
+
+
+def _trajectory_errors(sim: Any, ref: dict[str, Any], fmean: float, t: float, m: float, r: float) -> list[float]:
+    """The largest differences of positions, velocities, spins, forces and torques from LAMMPS'
+    ``ref`` after a time ``t``, each relative to its scale from the mean contact force
+    ``fmean`` (grains of mass ``m`` and radius ``r``)."""
+    inertia = 0.4 * m * r * r
+    return [
+        _report("position (unwrapped)", float(np.max(np.abs(sim.get("x_unwrapped") - ref["x_unwrapped"]))),
+                fmean * t * t / m),
+        _report("velocity", float(np.max(np.abs(sim.get("v") - ref["v"]))), fmean * t / m),
+        _report("angular velocity", float(np.max(np.abs(sim.get("omega") - ref["omega"]))),
+                fmean * r * t / inertia),
+        _report("force", float(np.max(np.abs(sim.get("force") - ref["f"]))), fmean),
+        _report("torque", float(np.max(np.abs(sim.get("torque") - ref["torque"]))), fmean * r),
+    ]
 
 
 def test_one_step_pair_forces_match_lammps(lammps_ok: None) -> None:
@@ -144,19 +152,10 @@ def test_hundred_steps_periodic_slab_on_floor_match_lammps(lammps_ok: None, tmp_
     t = nsteps * DT
     m = float(np.mean(data.mass))
     r = float(np.mean(data.radius))
-    inertia = 0.4 * m * r * r
     print(f"\n{nsteps} steps, {len(data.ids)} grains, {len(keys)} contacts "
           f"({int(across.sum())} across the periodic x boundary), <F> = {fmean:.4f} mg")
     assert across.sum() > 0, "the test should exercise contacts across the periodic boundary"
-    worst = [
-        _report("position (unwrapped)", float(np.max(np.abs(sim.get("x_unwrapped") - ref["x_unwrapped"]))),
-                fmean * t * t / m),
-        _report("velocity", float(np.max(np.abs(sim.get("v") - ref["v"]))), fmean * t / m),
-        _report("angular velocity", float(np.max(np.abs(sim.get("omega") - ref["omega"]))),
-                fmean * r * t / inertia),
-        _report("force", float(np.max(np.abs(sim.get("force") - ref["f"]))), fmean),
-        _report("torque", float(np.max(np.abs(sim.get("torque") - ref["torque"]))), fmean * r),
-    ]
+    worst = _trajectory_errors(sim, ref, fmean, t, m, r)
     ckeys, cf = _contact_table(sim.contacts())
     ref_keys = np.stack([ref["c_i"], ref["c_j"]], axis=1).astype(np.int64)
     assert np.array_equal(ckeys, ref_keys), "the two codes find different contacts"

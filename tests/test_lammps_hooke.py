@@ -30,20 +30,12 @@ import pytest
 import lammps_harness as lh
 from hopperflow import Simulation
 from hopperflow.lammps_data import read_lammps_data
-from test_lammps_compare import DATA, DT, TOL, _contact_table, _report, _slab
+from test_lammps_compare import DATA, DT, TOL, _contact_table, _report, _slab, _trajectory_errors
 
 KN, GN, MU = 2.0e4, 100.0, 0.5
 KT = 2.0 / 7.0 * KN
 
 pytestmark = [pytest.mark.skipif(not DATA.exists(), reason=f"{DATA} not found")]
-
-
-@pytest.fixture(scope="module")
-def lammps_ok() -> None:
-    try:
-        lh.load_lammps()
-    except lh.LammpsUnavailable as e:  # pragma: no cover - depends on the machine
-        pytest.skip(f"LAMMPS unavailable: {e}")
 
 
 def _classic(gt: float) -> str:
@@ -116,19 +108,10 @@ def test_hundred_steps_hooke_slab_on_floor_match_lammps(lammps_ok: None, tmp_pat
     t = nsteps * DT
     m = float(np.mean(data.mass))
     r = float(np.mean(data.radius))
-    inertia = 0.4 * m * r * r
     ckeys, cf = _contact_table(sim.contacts())
     print(f"\nHooke, {nsteps} steps, {len(data.ids)} grains, {len(ckeys)} contacts, "
           f"<F> = {fmean:.4f} mg")
-    worst = [
-        _report("position (unwrapped)", float(np.max(np.abs(sim.get("x_unwrapped") - ref["x_unwrapped"]))),
-                fmean * t * t / m),
-        _report("velocity", float(np.max(np.abs(sim.get("v") - ref["v"]))), fmean * t / m),
-        _report("angular velocity", float(np.max(np.abs(sim.get("omega") - ref["omega"]))),
-                fmean * r * t / inertia),
-        _report("force", float(np.max(np.abs(sim.get("force") - ref["f"]))), fmean),
-        _report("torque", float(np.max(np.abs(sim.get("torque") - ref["torque"]))), fmean * r),
-    ]
+    worst = _trajectory_errors(sim, ref, fmean, t, m, r)
     ref_keys = np.stack([ref["c_i"], ref["c_j"]], axis=1).astype(np.int64)
     assert np.array_equal(ckeys, ref_keys), "the two codes find different contacts"
     worst.append(_report("contact force", float(np.max(np.abs(cf - ref["c_f"]))), fmean))

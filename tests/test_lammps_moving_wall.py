@@ -35,14 +35,6 @@ from test_lammps_compare import DATA, DT, MU, TOL, _report, _sim
 pytestmark = [pytest.mark.skipif(not DATA.exists(), reason=f"{DATA} not found")]
 
 
-@pytest.fixture(scope="module")
-def lammps_ok() -> None:
-    try:
-        lh.load_lammps()
-    except lh.LammpsUnavailable as e:  # pragma: no cover - depends on the machine
-        pytest.skip(f"LAMMPS unavailable: {e}")
-
-
 def _wiggle(dim: str, amp: float, period: float) -> list[str]:
     return [
         "fix floor all wall/gran hertz/history 4.0e5 NULL 100.0 NULL 0.5 0 zplane 0.0 NULL "

@@ -26,7 +26,7 @@ import pytest
 import lammps_harness as lh
 from hopperflow import Simulation
 from hopperflow.lammps_data import read_lammps_data
-from test_lammps_compare import DATA, DT, TOL, _report, _slab
+from test_lammps_compare import DATA, DT, TOL, _report, _slab, _trajectory_errors
 
 GN = 100.0
 KR, GR = 1.0e3, 5.0
@@ -37,14 +37,6 @@ LAWS = {
 }
 
 pytestmark = [pytest.mark.skipif(not DATA.exists(), reason=f"{DATA} not found")]
-
-
-@pytest.fixture(scope="module")
-def lammps_ok() -> None:
-    try:
-        lh.load_lammps()
-    except lh.LammpsUnavailable as e:  # pragma: no cover - depends on the machine
-        pytest.skip(f"LAMMPS unavailable: {e}")
 
 
 def _model(normal: str, mur: float) -> str:
@@ -105,16 +97,7 @@ def test_hundred_steps_rolling_slab_on_floor_match_lammps(lammps_ok: None, tmp_p
     t = nsteps * DT
     m = float(np.mean(data.mass))
     r = float(np.mean(data.radius))
-    inertia = 0.4 * m * r * r
     print(f"\n{normal} with rolling, {nsteps} steps, {len(data.ids)} grains, <F> = {fmean:.4f} mg;"
           f" mean |omega change| {np.mean(np.linalg.norm(sim.get('omega') - w0, axis=1)):.3e}")
-    worst = [
-        _report("position (unwrapped)", float(np.max(np.abs(sim.get("x_unwrapped") - ref["x_unwrapped"]))),
-                fmean * t * t / m),
-        _report("velocity", float(np.max(np.abs(sim.get("v") - ref["v"]))), fmean * t / m),
-        _report("angular velocity", float(np.max(np.abs(sim.get("omega") - ref["omega"]))),
-                fmean * r * t / inertia),
-        _report("force", float(np.max(np.abs(sim.get("force") - ref["f"]))), fmean),
-        _report("torque", float(np.max(np.abs(sim.get("torque") - ref["torque"]))), fmean * r),
-    ]
+    worst = _trajectory_errors(sim, ref, fmean, t, m, r)
     assert max(worst) < TOL
