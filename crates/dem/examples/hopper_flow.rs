@@ -8,7 +8,7 @@
 //! (`Tuning::candidate_margin`); `HOPPERFLOW_NO_SIMD`, `HOPPERFLOW_NO_AVX512` and
 //! `HOPPERFLOW_AVX512` narrow the CPU paths the simulation times (see `dem::cpu`).
 
-use dem::{Curvature, LawParams, Settings, SimBox, Simulation, Wall};
+use dem::{LawParams, Settings, SimBox, Simulation};
 use std::time::Instant;
 
 #[path = "common/data.rs"]
@@ -39,20 +39,7 @@ fn main() {
         ..Settings::default()
     };
     let mut sim = Simulation::new(p, sbox, LawParams::default(), settings).unwrap();
-    sim.add_wall(
-        Wall::hopper(
-            [0.0, 0.0],
-            10.0,
-            rf,
-            0.0,
-            50.0,
-            160.0,
-            0.5,
-            Curvature::Lammps,
-        )
-        .unwrap(),
-    )
-    .unwrap();
+    sim.add_wall(data::reference_hopper(rf)).unwrap();
     if let Some(m) = std::env::var("HOPPERFLOW_MARGIN_OF_SKIN")
         .ok()
         .and_then(|s| s.parse().ok())

@@ -64,17 +64,7 @@ fn hopper(path: &str, rf: f64) -> (Particles, SimBox, Vec<Wall>) {
         [false, false, true],
     )
     .unwrap();
-    let wall = Wall::hopper(
-        [0.0, 0.0],
-        10.0,
-        rf,
-        0.0,
-        50.0,
-        160.0,
-        0.5,
-        Curvature::Lammps,
-    );
-    (p, sbox, vec![wall.unwrap()])
+    (p, sbox, vec![data::reference_hopper(rf)])
 }
 
 /// The first `n` grains of the settled packing (its ids rise with height: the bottom of the

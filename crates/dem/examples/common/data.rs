@@ -1,6 +1,22 @@
-//! The reader of the shared LAMMPS data file, for the examples.
+//! The reader of the shared LAMMPS data file and its hopper, for the examples.
 
-use dem::Particles;
+use dem::{Curvature, Particles, Wall};
+
+/// The hopper of `../shared/reference/lammps_hopper_flow.in` with the aperture `rf`: R = 10 d,
+/// z_f = 50 d, height 160 d, mu_wall 0.5, LAMMPS' curvature convention.
+pub fn reference_hopper(rf: f64) -> Wall {
+    Wall::hopper(
+        [0.0, 0.0],
+        10.0,
+        rf,
+        0.0,
+        50.0,
+        160.0,
+        0.5,
+        Curvature::Lammps,
+    )
+    .expect("the reference hopper is valid")
+}
 
 /// The grains of a LAMMPS data file (atom style sphere) and its box (xlo xhi ylo yhi zlo zhi).
 pub fn read_data(path: &str) -> (Particles, [f64; 6]) {
