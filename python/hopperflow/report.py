@@ -763,9 +763,10 @@ def _check_lines(outp: Path, runs: list[RunData], plan: Any) -> list[str]:
                   + ("-" if math.isnan(c) else f"{c / e:.2f}") + " |" for k, e, w, c in erows if e > 0]
         lines += ["", f"Finished runs: estimated {e_tot / 3600:.2f} h, took {w_tot / 3600:.2f} h"
                   f" ({w_tot / e_tot:.2f} of the estimate; flow phases only, the packings are not counted)."
-                  " The processor time over the threads is what a run had of the machine: where it is"
-                  " below the wall time, other work shared the machine; '-' where a run resumed from a"
-                  " checkpoint older than that record."]
+                  " The processor time over the threads is what a run had of the machine: it is below"
+                  " the wall time where other work shared the machine, or where the engine used fewer"
+                  " threads than it was given (it runs systems under 4000 grains per thread on one);"
+                  " '-' where a run resumed from a checkpoint older than that record."]
     return lines
 
 
