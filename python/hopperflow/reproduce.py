@@ -677,20 +677,19 @@ def publish(out: str | Path, dest: str | Path, plan: Plan) -> Path:
     report."""
     src, dst = Path(out), Path(dest)
     dst.mkdir(parents=True, exist_ok=True)
-    left: list[str] = []
-    unpublished: list[str] = []
+    left: list[tuple[str, int]] = []  # (path in the study's folder, bytes)
     for sub, pattern in (("figures", "*.png"), ("data", "*.csv"), ("data", "summary.json")):
         (dst / sub).mkdir(exist_ok=True)
         for f in sorted((src / sub).glob(pattern)):
             if f.stat().st_size > PUBLISH_MAX_BYTES:
-                left.append(f"{sub}/{f.name} ({f.stat().st_size / 2**20:.1f} MiB)")
-                unpublished.append(f"{sub}/{f.name}")
+                left.append((f"{sub}/{f.name}", f.stat().st_size))
                 (dst / sub / f.name).unlink(missing_ok=True)
                 continue
             shutil.copy2(f, dst / sub / f.name)
     note = dst / "not-published.txt"
     if left:
-        note.write_text("Too large for the repository, kept in the study's output folder:\n" + "\n".join(left) + "\n")
+        note.write_text("Too large for the repository, kept in the study's output folder:\n"
+                        + "".join(f"{rel} ({size / 2**20:.1f} MiB)\n" for rel, size in left))
     else:
         note.unlink(missing_ok=True)
     for name in ("plan.json", "estimate.txt", "estimate.json"):
@@ -698,7 +697,7 @@ def publish(out: str | Path, dest: str | Path, plan: Plan) -> Path:
             shutil.copy2(src / name, dst / name)
     if (src / "report.md").exists():
         text = (src / "report.md").read_text()
-        for rel in unpublished:
+        for rel, _ in left:
             # a link to a file left out would be dead in the published copy
             text = text.replace(f"]({rel})", "](not-published.txt)")
         (dst / "report.md").write_text(text)
