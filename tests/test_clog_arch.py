@@ -109,7 +109,16 @@ def test_example_loads_and_round_trips() -> None:
         ({"clog.check_interval": 5.0}, "clog.check_interval", "at most clog.window"),
         ({"clog.packings": 900}, "clog.packings", "at most clog.clogs"),
         ({"clog.restart": "shake"}, "clog.restart", 'one of "reinsert", "kick", "air", "vibrate"'),
-        ({"clog.restart": "vibrate", "clog.vibrate_amplitude": 9.0}, "clog.vibrate_amplitude", "below half"),
+        (
+            {"clog.restart": "vibrate", "clog.vibrated_apertures": [], "clog.vibrate_amplitude": 9.0},
+            "clog.vibrate_amplitude",
+            "below half",
+        ),
+        ({"clog.vibrate_amplitude": 9.0}, "clog.vibrate_amplitude", "below half"),  # the vibrated members
+        ({"clog.restart": "vibrate"}, "clog.vibrated_apertures", "must be empty"),
+        ({"clog.vibrated_clogs": 3}, "clog.vibrated_clogs", "at least clog.packings = 20"),
+        ({"clog.vibrated_apertures": [4.5]}, "clog.vibrated_apertures", "geometry.radius = 4) d"),
+        ({"clog.vibrated_apertures": "1.2"}, "clog.vibrated_apertures", "list of numbers"),
         ({"clog.vibrate_frequency": 0.0}, "clog.vibrate_frequency", "(0, inf) 1/tau"),
         ({"clog.vibrate_gamma": -1.0}, "clog.vibrate_gamma", "[0, inf)"),
         ({"clog.air_steps": 0}, "clog.air_steps", "[1, 100]"),

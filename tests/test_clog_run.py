@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from pathlib import Path
@@ -203,6 +204,22 @@ def test_cli_clog_runs_resumes_and_refuses(tmp_path: Path, capsys: pytest.Captur
     assert members[0].stat().st_mtime_ns == stamp  # skipped, not rerun
     assert cli_main(["clog", str(scen), "--out", str(out), "--clogs", "3", "-q"]) == 2  # another scenario
     assert math.isfinite(float((out / "data" / "apertures.csv").read_text().splitlines()[1].split(",")[3]))
+    # The vibration case extends the started ensemble: only the vibrated members run.
+    vib = ["--set", "clog.vibrated_apertures=[1.0]", "--set", "clog.vibrated_clogs=1"]
+    assert cli_main(["clog", str(scen), "--out", str(out), "--clogs", "1", *vib, "-q"]) == 2  # needs --resume
+    assert cli_main(["clog", str(scen), "--out", str(out), "--clogs", "1", "--resume", *vib, "-q"]) == 0
+    assert members[0].stat().st_mtime_ns == stamp
+    vrec = json.loads((out / "members" / "vibrate" / "r_f-1" / "packing-000.json").read_text())
+    assert vrec["restart"] == "vibrate" and vrec["vibrated"] and vrec["n_grains"] == 200
+    assert sorted(out.glob("members/*/*.json")) == members  # the main ensemble's records only
+    report = (out / "report.md").read_text()
+    assert "## The vibration case" in report and "Γ = 1.97" in report, report
+    assert "the vibrated members" in next(line for line in report.splitlines() if line.startswith("| vibration"))
+    rows = (out / "data" / "vibrated.csv").read_text().splitlines()
+    assert len(rows) == 2 and rows[1].startswith("2.0,1.0,1,")
+    with (out / "avalanches.csv").open() as f:
+        restarts = {row["restart"] for row in csv.DictReader(f)}
+    assert restarts == {"reinsert", "vibrate"}
 
 
 def test_vibrated_clogs_break_conserve_grains_and_record_durations(

@@ -215,3 +215,12 @@ def test_report_of_vibrated_clog_durations(tmp_path, alpha: float, verdict: str)
     assert verdict in row, row
     assert (tmp_path / "figures" / "clog_durations.png").stat().st_size > 1000
     assert len((tmp_path / "data" / "clog_durations.csv").read_text().splitlines()) == 601
+
+
+def test_power_tail_of_identical_durations_is_not_fitted() -> None:
+    """Durations that do not spread (all at t_min, as two clogs timed alike) have no finite
+    maximum-likelihood alpha: the fit says so instead of dividing by zero."""
+    f = cs.power_tail(np.array([5.25, 5.25]))
+    assert math.isnan(f.alpha) and f.n_tail == 2
+    g = cs.power_tail(np.array([1.0, 1.0, 1.0, 2.0, 4.0, 9.0]), min_tail=2, n_boot=50)
+    assert math.isfinite(g.alpha) and g.alpha > 1

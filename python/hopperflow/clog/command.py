@@ -86,14 +86,17 @@ def main(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         summary = run_ensemble(cs, out, jobs=args.jobs, resume=args.resume, progress=say)
         wall = time.perf_counter() - t0
-        n = max(summary["clogs"], 1)
+        n = max(summary["clogs"] + summary["vibrated_clogs"], 1)
         cost = {
             "wall-clock s of this command": wall,
             "processes": summary["jobs"],
             "process-s pouring (this command; one engine thread each)": summary["pour_cpu_s"],
             "process-s in members (this command)": summary["member_cpu_s"],
             "clogs in the folder": summary["clogs"],
-            "process-s per clog (members run by this command / clogs in the folder)": summary["member_cpu_s"]
+            "vibrated clogs in the folder": summary["vibrated_clogs"],
+            "process-s per clog (members run by this command / clogs in the folder, vibrated included)": summary[
+                "member_cpu_s"
+            ]
             / n,
         }
     path = write_report(out, cs, cost=cost)

@@ -172,6 +172,16 @@ class ClogConfig(_Section):
         lo=0,
         lo_open=True,
     )
+    vibrated_apertures: list[float] = _f(
+        [],
+        "d",
+        "the vibration case beside the main ensemble: at these apertures a second set of members opens the "
+        'same packings and breaks every clog with the "vibrate" restart (clog.vibrate_*), timing the clogs; '
+        "empty: none. Changing it (or vibrated_clogs) extends a started ensemble",
+    )
+    vibrated_clogs: int = _f(
+        0, "clogs", "clogs wanted per aperture of clog.vibrated_apertures", lo=0
+    )
     max_restarts: int = _f(
         50, "restarts", "restarts tried in a row on one clog before the packing is given up", lo=1
     )
@@ -194,8 +204,8 @@ class ClogConfig(_Section):
         for f in self.fields():
             path = f"{self.TABLE}.{f.name}"
             value = getattr(self, f.name)
-            if f.name == "apertures":
-                if not isinstance(value, (list, tuple)) or not value:
+            if f.name in ("apertures", "vibrated_apertures"):
+                if not isinstance(value, (list, tuple)) or (not value and f.name == "apertures"):
                     raise ScenarioError(path, value, "must be a non-empty list of numbers")
                 out = []
                 for item in value:
@@ -206,7 +216,7 @@ class ClogConfig(_Section):
                     out.append(float(item))
                 if len(set(out)) != len(out):
                     raise ScenarioError(path, value, "must not repeat an aperture")
-                self.apertures = sorted(out)
+                setattr(self, f.name, sorted(out))
                 continue
             value = _coerce(path, value, hints[f.name])
             setattr(self, f.name, value)
@@ -268,6 +278,14 @@ class ClogScenario:
                     f"each aperture must be in [geometry.r_f_pour = {g.r_f_pour:g}, geometry.radius = "
                     f"{g.radius:g}) d",
                 )
+        for r in c.vibrated_apertures:
+            if not (g.r_f_pour <= r < g.radius):
+                raise ScenarioError(
+                    "clog.vibrated_apertures",
+                    r,
+                    f"each aperture must be in [geometry.r_f_pour = {g.r_f_pour:g}, geometry.radius = "
+                    f"{g.radius:g}) d",
+                )
         if c.check_interval > c.window:
             raise ScenarioError(
                 "clog.check_interval", c.check_interval, f"must be at most clog.window = {c.window:g} tau"
@@ -278,7 +296,20 @@ class ClogScenario:
                 c.packings,
                 f"must be at most clog.clogs = {c.clogs} (each packing gives clogs)",
             )
-        if c.restart == "vibrate" and c.vibration_amplitude >= 0.5 * g.height:
+        if c.vibrated_apertures:
+            if c.restart == "vibrate":
+                raise ScenarioError(
+                    "clog.vibrated_apertures",
+                    c.vibrated_apertures,
+                    'must be empty when clog.restart = "vibrate" (every member vibrates already)',
+                )
+            if c.vibrated_clogs < c.packings:
+                raise ScenarioError(
+                    "clog.vibrated_clogs",
+                    c.vibrated_clogs,
+                    f"must be at least clog.packings = {c.packings} when clog.vibrated_apertures is given",
+                )
+        if (c.restart == "vibrate" or c.vibrated_apertures) and c.vibration_amplitude >= 0.5 * g.height:
             raise ScenarioError(
                 "clog.vibrate_amplitude",
                 c.vibration_amplitude,
@@ -354,7 +385,7 @@ def schema_markdown() -> str:
         t = str(hints[f.name]).replace("<class '", "").replace("'>", "")
         allowed = (
             "each in [geometry.r_f_pour, geometry.radius)"
-            if f.name == "apertures"
+            if f.name in ("apertures", "vibrated_apertures")
             else _range_text(f.metadata)
         )
         val = getattr(default, f.name)

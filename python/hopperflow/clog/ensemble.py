@@ -9,8 +9,9 @@ folder and
    ``numerics.seed + k``) that are not there yet, in parallel;
 3. runs the members (:mod:`hopperflow.clog.member`): every aperture of ``clog.apertures``
    opens every packing, each member running until its share of ``clog.clogs``
-   (ceil(clogs / packings) clogs); each member's record goes to
-   ``members/r_f-<r>/packing-<k>.json``, written atomically (a temporary file renamed) when the
+   (ceil(clogs / packings) clogs), and so does each of ``clog.vibrated_apertures`` with the
+   "vibrate" restart (the vibration case); each member's record goes to
+   ``members/r_f-<r>/packing-<k>.json`` (``members/vibrate/r_f-<r>/...`` for the vibrated ones), written atomically (a temporary file renamed) when the
    member ends, so an interrupted ensemble loses only the members then running, and a resumed
    one skips the finished members (each is deterministic from its packing and seed, so
    rerunning one gives the same record);
@@ -36,7 +37,7 @@ from hopperflow.clog import config
 from hopperflow.clog.member import MemberSpec, pour_packing, run_member
 from hopperflow.scenario import ScenarioError
 
-__all__ = ["AVALANCHE_COLUMNS", "load_members", "plan", "run_ensemble", "write_tables"]
+__all__ = ["AVALANCHE_COLUMNS", "EXTENT_FIELDS", "load_members", "plan", "run_ensemble", "write_tables"]
 
 AVALANCHE_COLUMNS = (
     "r_f",
@@ -63,14 +64,28 @@ AVALANCHE_COLUMNS = (
     "restart_note",
     "wall_s",
     "restart_wall_s",
+    "restart",
+    "clog_duration",
+    "clog_censored",
 )
 
 
 def plan(cs: config.ClogScenario) -> list[MemberSpec]:
-    """Every member: each aperture with each packing, ceil(clogs / packings) clogs each."""
+    """Every member: each aperture with each packing, ceil(clogs / packings) clogs each; then
+    the vibrated members, each of ``clog.vibrated_apertures`` with each packing,
+    ceil(vibrated_clogs / packings) clogs each."""
     c = cs.clog
     per = math.ceil(c.clogs / c.packings)
-    return [MemberSpec(r, k, per) for r in c.apertures for k in range(c.packings)]
+    out = [MemberSpec(r, k, per) for r in c.apertures for k in range(c.packings)]
+    if c.vibrated_apertures:
+        per_v = math.ceil(c.vibrated_clogs / c.packings)
+        out += [MemberSpec(r, k, per_v, "vibrate") for r in c.vibrated_apertures for k in range(c.packings)]
+    return out
+
+
+#: Fields that only say how many vibrated members there are: a started ensemble resumed with
+#: other values keeps its members and runs (or leaves out) the vibrated ones.
+EXTENT_FIELDS = ("vibrated_apertures", "vibrated_clogs")
 
 
 def packing_path(out: Path, k: int) -> Path:
@@ -110,13 +125,17 @@ def _check_folder(cs: config.ClogScenario, out: Path, resume: bool) -> None:
     stored = out / "scenario.toml"
     if stored.exists():
         old = config.load(stored)
-        if old.to_dict() != cs.to_dict():
+        new_d, old_d = cs.to_dict(), old.to_dict()
+        for d in (new_d, old_d):
+            for k in EXTENT_FIELDS:
+                d["clog"].pop(k, None)
+        if old_d != new_d:
             diff = [
                 f"{t}.{k}"
-                for t in cs.to_dict()
-                if isinstance(cs.to_dict()[t], dict)
-                for k in cs.to_dict()[t]
-                if old.to_dict().get(t, {}).get(k) != cs.to_dict()[t][k]
+                for t in new_d
+                if isinstance(new_d[t], dict)
+                for k in new_d[t]
+                if old_d.get(t, {}).get(k) != new_d[t][k]
             ]
             raise ScenarioError(
                 "--out",
@@ -173,9 +192,12 @@ def run_ensemble(
     member_wall = 0.0
     if todo:
         n_proc = min(jobs, len(todo))
+        n_vib = sum(1 for s in todo if s.restart)
         say(
             f"running {len(todo)} members ({len(cs.clog.apertures)} apertures x {cs.clog.packings} packings, "
-            f"{specs[0].clogs} clogs each) on {n_proc} processes"
+            f"{specs[0].clogs} clogs each"
+            + (f"; {n_vib} of them vibrated, at r_f = {cs.clog.vibrated_apertures}" if n_vib else "")
+            + f") on {n_proc} processes"
         )
         with ctx.Pool(n_proc) as pool:
             for k, r in enumerate(
@@ -185,17 +207,21 @@ def run_ensemble(
                 el = time.perf_counter() - t1
                 eta = el / k * (len(todo) - k)
                 say(
-                    f"  [{done + k}/{len(specs)}] r_f = {r['r_f']:g} packing {r['packing']}: {r['clogs']} clogs in "
+                    f"  [{done + k}/{len(specs)}] r_f = {r['r_f']:g} packing {r['packing']}"
+                    + (" (vibrated)" if r.get("vibrated") else "")
+                    + f": {r['clogs']} clogs in "
                     f"{r['sim_time']:.0f} tau, {r['wall_s']:.0f} s"
                     + (" STUCK" if r["stuck"] else "")
                     + f"; ETA {eta / 60:.1f} min"
                 )
     members = load_members(o)
-    write_tables(o, members)
+    vibrated = load_members(o, vibrated=True)
+    write_tables(o, members + vibrated)
     n_clogs = sum(m["clogs"] for m in members)
     return {
-        "members": len(members),
+        "members": len(members) + len(vibrated),
         "clogs": n_clogs,
+        "vibrated_clogs": sum(m["clogs"] for m in vibrated),
         "wall_s": time.perf_counter() - t0,
         "pour_cpu_s": pour_wall,
         "member_cpu_s": member_wall,
@@ -203,9 +229,11 @@ def run_ensemble(
     }
 
 
-def load_members(out: str | Path) -> list[dict[str, Any]]:
-    """Every finished member record of an ensemble folder (sorted by aperture and packing)."""
-    recs = [json.loads(p.read_text()) for p in sorted(Path(out).glob("members/*/*.json"))]
+def load_members(out: str | Path, *, vibrated: bool = False) -> list[dict[str, Any]]:
+    """Every finished member record of an ensemble folder (sorted by aperture and packing):
+    the main ensemble's, or with ``vibrated`` those of ``clog.vibrated_apertures``."""
+    pattern = "members/vibrate/*/*.json" if vibrated else "members/r_f-*/*.json"
+    recs = [json.loads(p.read_text()) for p in sorted(Path(out).glob(pattern))]
     return sorted(recs, key=lambda r: (r["r_f"], r["packing"]))
 
 
@@ -219,7 +247,7 @@ def write_tables(out: str | Path, members: Iterable[dict[str, Any]]) -> None:
         w.writerow(AVALANCHE_COLUMNS)
         for m in members:
             for a in m["avalanches"]:
-                w.writerow([a.get(k, "") for k in AVALANCHE_COLUMNS])
+                w.writerow([m.get("restart", "") if k == "restart" else a.get(k, "") for k in AVALANCHE_COLUMNS])
     os.replace(tmp, o / "avalanches.csv")
     cols = (
         "r_f",
@@ -233,6 +261,7 @@ def write_tables(out: str | Path, members: Iterable[dict[str, Any]]) -> None:
         "sim_time",
         "n_grains",
         "restart",
+        "vibrated",
     )
     tmp = o / ".members.csv.tmp"
     with tmp.open("w", newline="") as f:

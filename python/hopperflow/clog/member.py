@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -55,15 +55,18 @@ __all__ = ["MemberSpec", "pour_packing", "run_member"]
 
 @dataclass(frozen=True)
 class MemberSpec:
-    """One member: packing ``packing`` opened at ``r_f``, until ``clogs`` clogs."""
+    """One member: packing ``packing`` opened at ``r_f``, until ``clogs`` clogs; ``restart``,
+    where given, replaces ``clog.restart`` (the vibrated members of ``clog.vibrated_apertures``)."""
 
     r_f: float
     packing: int
     clogs: int
+    restart: str = ""
 
     @property
     def key(self) -> str:
-        return f"r_f-{self.r_f:g}/packing-{self.packing:03d}"
+        base = f"r_f-{self.r_f:g}/packing-{self.packing:03d}"
+        return f"{self.restart}/{base}" if self.restart else base
 
     @property
     def seed(self) -> int:
@@ -126,7 +129,7 @@ def run_member(
     from the opening, is recorded besides); returns its record: ``avalanches`` (one dict per avalanche),
     ``jammed`` (J(D)), costs. ``max_wall_s`` stops early (flagged ``truncated``)."""
     sc = packing_scenario(cs, spec.packing).updated({"geometry.r_f": spec.r_f})
-    c = cs.clog
+    c = replace(cs.clog, restart=spec.restart) if spec.restart else cs.clog
     t_wall0 = time.perf_counter()
     run = HopperRun.from_packing(sc, packing_path, write=False, outputs=False, threads=1)
     run.open(spec.r_f)
@@ -263,6 +266,7 @@ def run_member(
         "sim_time": float(sim.time) - float(run.state.open_time or 0.0),
         "n_grains": int(sim.n),
         "restart": c.restart,
+        "vibrated": bool(spec.restart),
     }
 
 

@@ -1,7 +1,8 @@
 """The clogging report: analyse an ensemble folder, write ``figures/*.png``, ``data/*.csv`` and
 ``report.md``, each result beside the literature's (in the manner of ``hopperflow reproduce``).
 
-Everything is recomputed from ``members/*/*.json``, so the report can be rewritten at any time,
+Everything is recomputed from the member records (``members/r_f-*/*.json``, and the vibrated
+members' ``members/vibrate/r_f-*/*.json`` for the vibration case), so the report can be rewritten at any time,
 also from a partial ensemble. Conventions: D = 2 r_f, in grain diameters d; an avalanche is
 the grains through the aperture between a restart and the next clog (the first avalanche
 after the opening and censored avalanches are left out; avalanches of size 0, restarts that
@@ -118,7 +119,9 @@ def _g(x: float, p: int = 3) -> str:
     return "n/a" if x is None or not math.isfinite(x) else f"{x:.{p}g}"
 
 
-def _figures(folder: Path, aps: list[Aperture], fits: st.MeanSizeFits | None) -> list[str]:
+def _figures(
+    folder: Path, aps: list[Aperture], fits: st.MeanSizeFits | None, timed: list[Aperture]
+) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -189,7 +192,6 @@ def _figures(folder: Path, aps: list[Aperture], fits: st.MeanSizeFits | None) ->
     plt.close(fig)
     made.append("jam_probability.png")
     # clog durations under vibration: P(T > t)
-    timed = [a for a in aps if a.durations.size + a.durations_censored.size > 0]
     if timed:
         fig, ax = plt.subplots(figsize=(5, 4))
         rows = []
@@ -229,6 +231,47 @@ LITERATURE = {
 }
 
 
+def _vibrated_section(o: Path, vaps: list[Aperture], cs: ClogScenario | None) -> list[str]:
+    """The vibration case's table (and ``data/vibrated.csv``): per aperture of
+    ``clog.vibrated_apertures``, the clogs timed and their durations' tail."""
+    head = [
+        "D", "r_f", "clogs", "mean_s", "broken", "censored", "mean_T", "median_T", "alpha", "alpha_lo",
+        "alpha_hi", "t_min", "n_tail", "ks", "p_mean_exists", "wall_s", "sim_time",
+    ]  # fmt: skip
+    rows: list[list[Any]] = []
+    for a in vaps:
+        t = a.dtail
+        fit = [t.alpha, t.lo, t.hi, t.t_min, t.n_tail, t.ks, t.p_mean_exists] if t else [math.nan] * 7
+        d = a.durations
+        rows.append([
+            a.D, a.r_f, a.clogs, a.mean[0], d.size, a.durations_censored.size,
+            float(d.mean()) if d.size else math.nan, float(np.median(d)) if d.size else math.nan,
+            *fit, a.wall_s, a.sim_time,
+        ])  # fmt: skip
+    _csv(o / "data" / "vibrated.csv", head, rows)
+    L = ["## The vibration case", ""]
+    if cs is not None:
+        c = cs.clog
+        L += [
+            f"Members opening the same packings at D = {', '.join(f'{a.D:g}' for a in vaps)} d, every clog "
+            f"broken by vibrating the hopper walls vertically (A = {c.vibration_amplitude:.3g} d, f = "
+            f"{c.vibrate_frequency:g}/tau, Γ = {c.vibration_gamma:.3g}; at most {c.vibrate_max_time:g} tau, "
+            "then censored); the duration T of a clog is the time it survived the vibration.",
+            "",
+        ]
+    L += [
+        "| D/d | clogs | <s> | broken | censored | mean T [tau] | median T [tau] | α (95 % CI) | T_min [tau] | tail | P(α > 2) | process-s / clog |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for a, r in zip(vaps, rows, strict=True):
+        L.append(
+            f"| {a.D:g} | {a.clogs} | {_g(a.mean[0])} | {r[4]} | {r[5]} | {_g(r[6])} | {_g(r[7])} | "
+            f"{_g(r[8])} ({_g(r[9])}-{_g(r[10])}) | {_g(r[11])} | {r[12] if a.dtail else 'n/a'} | "
+            f"{_g(r[14], 2)} | {_g(a.wall_s / max(a.clogs, 1), 3)} |"
+        )
+    return [*L, ""]
+
+
 def write_report(
     folder: str | Path, cs: ClogScenario | None = None, *, cost: dict[str, Any] | None = None
 ) -> Path:
@@ -236,6 +279,8 @@ def write_report(
     o = Path(folder)
     members = load_members(o)
     aps = analyse(members)
+    vaps = analyse(load_members(o, vibrated=True))
+    timed = [a for a in aps + vaps if a.durations.size + a.durations_censored.size > 0]
     rows = [
         [
             a.D,
@@ -300,7 +345,7 @@ def write_report(
     else:
         fit_note = f"{len(have)} apertures with clogs; the fits need at least 4"
     col = st.collapse({a.D: a.sizes for a in have}) if len(have) >= 2 else None
-    figs = _figures(o, aps, fits)
+    figs = _figures(o, aps, fits, timed)
     L: list[str] = ["# Clogging report", ""]
     if cs is not None:
         g, gr = cs.scenario.geometry, cs.scenario.grains
@@ -388,7 +433,6 @@ def write_report(
         + ", ".join(_g(x, 3) for x in ns)
         + " (D increasing) | see the table |"
     )
-    timed = [a for a in aps if a.durations.size + a.durations_censored.size > 0]
     if timed:
         parts, verdicts = [], []
         for a in timed:
@@ -414,17 +458,19 @@ def write_report(
                 )
                 + (" (fewer than 50 durations: indicative)" if a.durations.size < 50 else "")
             )
-        vib = ""
+        vib = "the vibrated members (clog.vibrated_apertures): " if vaps else ""
         if cs is not None:
             c = cs.clog
-            vib = f"Γ = {c.vibration_gamma:.3g}, f = {c.vibrate_frequency:g}/tau: "
+            vib += f"Γ = {c.vibration_gamma:.3g}, f = {c.vibrate_frequency:g}/tau: "
         L.append(f"| vibration | {LITERATURE['vib']} | {vib}" + "; ".join(parts) + " | " + "; ".join(verdicts) + " |")
     else:
         L.append(
             f'| vibration | {LITERATURE["vib"]} | not measured: no clog durations (they are measured under '
-            'clog.restart = "vibrate") | not measured |'
+            'clog.restart = "vibrate" or at clog.vibrated_apertures) | not measured |'
         )
     L += [""]
+    if vaps:
+        L += _vibrated_section(o, vaps, cs)
     if cost:
         L += (
             ["## Cost", "", "| quantity | value |", "|---|---|"]

@@ -351,7 +351,9 @@ class PowerTail:
 
 
 def _alpha(t: FloatArray, t_min: float) -> float:
-    return 1.0 + t.size / float(np.sum(np.log(t / t_min)))
+    s = float(np.sum(np.log(t / t_min)))
+    # Every duration at t_min: the likelihood grows without bound in alpha.
+    return 1.0 + t.size / s if s > 0 else math.inf
 
 
 def _ks_power(t: FloatArray, t_min: float, alpha: float) -> float:
@@ -389,12 +391,16 @@ def power_tail(
             if tail.size < min(min_tail, a.size) or tail.size < 2:
                 continue
             al = _alpha(tail, float(tm))
+            if not math.isfinite(al):
+                continue
             ks = _ks_power(tail, float(tm), al)
             if ks < best[0]:
                 best = (ks, float(tm))
         t_min = best[1]
     tail = a[a >= t_min]
     al = _alpha(tail, t_min)
+    if not math.isfinite(al):  # no spread above t_min: nothing to fit
+        return PowerTail(math.nan, math.nan, math.nan, float(t_min), int(tail.size), math.nan, math.nan)
     ks = _ks_power(tail, t_min, al)
     rng = _rng(seed)
     boots = np.array([_alpha(tail[rng.integers(0, tail.size, tail.size)], t_min) for _ in range(n_boot)])
