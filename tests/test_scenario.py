@@ -256,3 +256,22 @@ def test_docs_cover_every_field() -> None:
         for f in s.fields():
             assert re.search(rf"`{f.name}`", text), f"{s.TABLE}.{f.name} missing from docs/scenario.md"
     assert schema_markdown() in text, "docs/scenario.md field tables are stale: paste schema_markdown()"
+
+
+def test_cache_keys_leave_out_later_fields_at_their_default() -> None:
+    """The keys of cached packings and runs do not change when a field is added at its
+    default (caches made before it existed are still found), and do change when it is set."""
+    from hopperflow.protocol import packing_key
+    from hopperflow.scenario import KEY_LATER_FIELDS
+
+    sc = Scenario()
+    key = sc.key_dict()
+    before = sc.to_dict()
+    for table, name in KEY_LATER_FIELDS:
+        assert name in before[table] and name not in key[table]
+        del before[table][name]
+    assert key == before
+    hooke = sc.updated({"law.normal": "hooke"})
+    assert hooke.key_dict()["law"]["normal"] == "hooke"
+    assert packing_key(hooke) != packing_key(sc)
+    assert packing_key(sc.updated({"law.mu_roll": 0.1, "law.rolling_k": 1e3})) != packing_key(sc)

@@ -387,7 +387,7 @@ def _apply_wall(sim: Any, op: dict[str, Any]) -> int | None:
 def packing_key(sc: Scenario) -> str:
     """A short hash of everything that shapes the settled packing (all but the flow aperture,
     the flow protocol, threads and output), naming the cached packing of :func:`prepare_packing`."""
-    d = sc.to_dict()
+    d = sc.key_dict()
     d["geometry"].pop("r_f", None)
     d["numerics"].pop("threads", None)
     d.pop("output", None)

@@ -106,7 +106,7 @@ class RunSpec:
 
     def digest(self, scenario: Scenario) -> str:
         d = asdict(self)
-        d["scenario"] = scenario.to_dict()
+        d["scenario"] = scenario.key_dict()
         d["scenario"].get("numerics", {}).pop("threads", None)
         d["scenario"].pop("output", None)
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]

@@ -71,6 +71,16 @@ def _base_config_error() -> type[Exception]:
 ConfigError = _base_config_error()
 
 
+#: Fields added to the scenario after the keys of cached results were fixed, with their
+#: defaults: :meth:`Scenario.key_dict` leaves them out while they hold these values. A new
+#: field joins this table when it is added.
+KEY_LATER_FIELDS: dict[tuple[str, str], Any] = {
+    ("law", "normal"): "hertz",
+    ("law", "rolling_gamma"): 0.0,
+    ("law", "mu_roll"): 0.0,
+}
+
+
 class ScenarioError(ConfigError):  # type: ignore[misc, valid-type]
     """A scenario problem: a :class:`hopperflow.ConfigError` that also carries, as attributes,
     the dotted ``field`` (``"geometry.r_f"``), the offending ``value`` and the ``allowed`` range.
@@ -770,6 +780,17 @@ class Scenario:
         for s in SECTIONS:
             sec = getattr(self, s.TABLE).to_dict()
             out[s.TABLE] = {k: v for k, v in sec.items() if v is not None}
+        return out
+
+    def key_dict(self) -> dict[str, Any]:
+        """:meth:`to_dict` for the keys of cached results (packings, runs): the fields added
+        after those keys were fixed (:data:`KEY_LATER_FIELDS`) are left out while they hold
+        their default, so a cache made before they existed is still found."""
+        out = self.to_dict()
+        for (table, key), default in KEY_LATER_FIELDS.items():
+            sec = out.get(table, {})
+            if key in sec and sec[key] == default:
+                del sec[key]
         return out
 
     def sections(self) -> Iterator[_Section]:
