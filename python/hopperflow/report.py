@@ -793,7 +793,9 @@ def write_report(out: str | Path, plan: Any, wall_s: float | None = None) -> Pat
     figs = sorted((outp / "figures").glob("*.png"))
     for p in figs:
         lines.append(f"- [{p.stem}](figures/{p.name}) ([data](data/{p.stem}.csv))" if (outp / "data" / f"{p.stem}.csv").exists() else f"- [{p.stem}](figures/{p.name})")
-    lines += ["", "![flow rate](figures/flow_rate.png)", "", "## Runs", "", "| run | r_f [d] | springs | stop | duration [tau] | grains/tau | wall |", "|---|---|---|---|---|---|---|"]
+    if (outp / "figures" / "flow_rate.png").exists():
+        lines += ["", "![flow rate](figures/flow_rate.png)"]
+    lines += ["", "## Runs", "", "| run | r_f [d] | springs | stop | duration [tau] | grains/tau | wall |", "|---|---|---|---|---|---|---|"]
     total = 0.0
     for r in runs:
         fl = r.flow
