@@ -11,12 +11,27 @@
 //! initialisation); otherwise every process runs its slab, and process 0 prints.
 //! `HOPPERFLOW_MIN_GRAINS_PER_THREAD=0` runs THREADS threads in each process even on a small
 //! system; `HOPPERFLOW_BLOCK_GRAINS=k` work blocks of about k grains.
+//!
+//! Every run is 1 + STEPS steps; `HOPPERFLOW_SLABS_MODE` chooses how the split one gets
+//! there (each must print the hashes of the plain one-process run):
+//! - `restore:K`: every process runs the first 1 + K steps alone, snapshots, restores the
+//!   snapshot into a new simulation, splits it and runs the rest;
+//! - `recount:K`: split over all N processes for 1 + K steps, snapshot (the whole state on
+//!   every process), then the rest on the first N - 1 processes (alone if N = 2), restored
+//!   from it (a resume on another number of processes);
+//! - `unsplit:R`: split, 1 step, then R runs of STEPS / R steps (the last takes the rest),
+//!   each followed by `unsplit` (every process then holds the whole state).
+//!
+//! Besides the state hash (positions, velocities, spins) it prints the hash of the whole
+//! final snapshot (every grain's state and counters, the places of the last neighbor
+//! build, the contact records) and of the diagnostics (flow-plane crossings, collision
+//! intervals, ended contacts).
 
 #[path = "common/data.rs"]
 mod data;
 
-use dem::domain::mpi::init;
-use dem::domain::slabs::Slabs;
+use dem::domain::mpi::{init, MpiComm};
+use dem::domain::slabs::{Comm, Slabs};
 use dem::{Curvature, LawParams, Particles, Settings, SimBox, Simulation, Wall};
 use std::time::Instant;
 
@@ -85,89 +100,215 @@ fn cone(path: &str, n: usize) -> (Particles, SimBox, Vec<Wall>) {
     (q, sbox, walls)
 }
 
-fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let which = args.get(1).map(String::as_str).unwrap_or("tube");
-    let steps: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(1000);
-    let threads: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(1);
-    let path = args
-        .get(4)
-        .map(String::as_str)
-        .unwrap_or("../shared/reference/hopper_settled_N40000.data");
-    let rf: f64 = args.get(5).and_then(|s| s.parse().ok()).unwrap_or(3.0);
-    let n_cone: usize = args.get(5).and_then(|s| s.parse().ok()).unwrap_or(6000);
-    let one = std::env::var("HOPPERFLOW_ONE_PROCESS").is_ok_and(|v| v == "1");
-    let (_universe, comm) = init().expect("MPI initialisation (serialized threads)");
-    let (p, sbox, walls) = match which {
-        "tube" => tube(),
-        "hopper" => hopper(path, rf),
-        "cone" => cone(path, n_cone),
-        other => {
-            eprintln!("unknown system {other:?}: tube, hopper or cone");
-            std::process::exit(2);
+/// FNV-1a over words.
+fn fnv(words: impl IntoIterator<Item = u64>) -> u64 {
+    let mut hash: u64 = 0xcbf29ce484222325;
+    for w in words {
+        hash = (hash ^ w).wrapping_mul(0x100000001b3);
+    }
+    hash
+}
+
+fn fnv_text(text: &str) -> u64 {
+    fnv(text.bytes().map(u64::from))
+}
+
+/// What is compared: the recorded diagnostics of every run, collected as they are taken.
+#[derive(Default)]
+struct Diag {
+    intervals: Vec<dem::CollisionInterval>,
+    ended: Vec<dem::EndedContact>,
+}
+
+impl Diag {
+    fn take(&mut self, sim: &mut Simulation) {
+        self.intervals.extend(sim.take_intervals());
+        self.ended.extend(sim.take_ended());
+    }
+}
+
+struct Case {
+    which: String,
+    path: String,
+    rf: f64,
+    n_cone: usize,
+    threads: usize,
+}
+
+impl Case {
+    fn build(&self) -> Simulation {
+        let (p, sbox, walls) = match self.which.as_str() {
+            "tube" => tube(),
+            "hopper" => hopper(&self.path, self.rf),
+            "cone" => cone(&self.path, self.n_cone),
+            other => {
+                eprintln!("unknown system {other:?}: tube, hopper or cone");
+                std::process::exit(2);
+            }
+        };
+        let settings = Settings {
+            threads: self.threads,
+            ..Settings::default()
+        };
+        let mut sim = Simulation::new(p, sbox, LawParams::default(), settings).unwrap();
+        for w in walls {
+            sim.add_wall(w).unwrap();
         }
-    };
-    let n = p.len();
-    let settings = Settings {
-        threads,
-        ..Settings::default()
-    };
-    let mut sim = Simulation::new(p, sbox, LawParams::default(), settings).unwrap();
-    for w in walls {
-        sim.add_wall(w).unwrap();
+        // `HOPPERFLOW_MIN_GRAINS_PER_THREAD=0`: the threads even on a small system.
+        if let Some(m) = env_num("HOPPERFLOW_MIN_GRAINS_PER_THREAD") {
+            sim.tune(|t| t.min_grains_per_thread = m).unwrap();
+        }
+        // `HOPPERFLOW_BLOCK_GRAINS=k`: work blocks of about k grains (many blocks on a small
+        // system, so that sums cross blocks and slabs).
+        if let Some(b) = env_num("HOPPERFLOW_BLOCK_GRAINS") {
+            sim.tune(|t| t.block_grains = b).unwrap();
+        }
+        // The diagnostics: the tube's mid-height (grains cross it both ways, and across the
+        // periodic boundary), the hopper's orifice.
+        let plane = if self.which == "tube" { 20.7 } else { 0.0 };
+        sim.set_flow_plane(Some(plane)).unwrap();
+        sim.set_record_intervals(true);
+        sim.set_record_ended(true);
+        sim
     }
-    // `HOPPERFLOW_MIN_GRAINS_PER_THREAD=0`: the threads even on a small system.
-    if let Some(m) = std::env::var("HOPPERFLOW_MIN_GRAINS_PER_THREAD")
-        .ok()
-        .and_then(|s| s.parse().ok())
-    {
-        sim.tune(|t| t.min_grains_per_thread = m).unwrap();
-    }
-    // `HOPPERFLOW_BLOCK_GRAINS=k`: work blocks of about k grains (many blocks on a small
-    // system, so that sums cross blocks and slabs).
-    if let Some(b) = std::env::var("HOPPERFLOW_BLOCK_GRAINS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-    {
-        sim.tune(|t| t.block_grains = b).unwrap();
-    }
-    let (rank, size) = {
-        use dem::domain::slabs::Comm;
-        (comm.rank(), comm.size())
-    };
-    if !one {
-        sim.set_exchange(Box::new(Slabs::new(comm)));
-    }
-    let t0 = Instant::now();
-    let mut loop_secs = 0.0;
-    let run = sim.run(1).and_then(|_| {
-        let t1 = Instant::now();
-        let r = sim.run(steps);
-        loop_secs = t1.elapsed().as_secs_f64();
-        r
-    });
-    if let Err(e) = run {
+}
+
+fn env_num(name: &str) -> Option<usize> {
+    std::env::var(name).ok().and_then(|s| s.parse().ok())
+}
+
+fn run(sim: &mut Simulation, steps: u64, rank: usize) {
+    if let Err(e) = sim.run(steps) {
         eprintln!("process {rank}: {e}");
         std::process::exit(1);
     }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let case = Case {
+        which: args.get(1).cloned().unwrap_or_else(|| "tube".into()),
+        threads: args.get(3).and_then(|s| s.parse().ok()).unwrap_or(1),
+        path: args
+            .get(4)
+            .cloned()
+            .unwrap_or_else(|| "../shared/reference/hopper_settled_N40000.data".into()),
+        rf: args.get(5).and_then(|s| s.parse().ok()).unwrap_or(3.0),
+        n_cone: args.get(5).and_then(|s| s.parse().ok()).unwrap_or(6000),
+    };
+    let steps: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(1000);
+    let one = std::env::var("HOPPERFLOW_ONE_PROCESS").is_ok_and(|v| v == "1");
+    let mode = std::env::var("HOPPERFLOW_SLABS_MODE").unwrap_or_default();
+    let (mode, k) = match mode.split_once(':') {
+        Some((m, k)) => (m.to_string(), k.parse::<u64>().expect("MODE:K, K a number")),
+        None => (mode.clone(), 0),
+    };
+    let (_universe, comm) = init().expect("MPI initialisation (serialized threads)");
+    let (rank, size) = (comm.rank(), comm.size());
+    let mut sim = case.build();
+    let n = sim.particles().len();
+    let mut diag = Diag::default();
+    let t0 = Instant::now();
+    let mut loop_secs = 0.0;
+    if one || mode.is_empty() {
+        if !one {
+            sim.set_exchange(Box::new(Slabs::new(comm)));
+        }
+        run(&mut sim, 1, rank);
+        let t1 = Instant::now();
+        run(&mut sim, steps, rank);
+        loop_secs = t1.elapsed().as_secs_f64();
+    } else if mode == "restore" {
+        let k = k.min(steps);
+        run(&mut sim, 1, rank);
+        run(&mut sim, k, rank);
+        diag.take(&mut sim);
+        let snap = sim.snapshot();
+        sim = case.build();
+        sim.restore(snap).expect("restore");
+        sim.set_exchange(Box::new(Slabs::new(comm)));
+        run(&mut sim, steps - k, rank);
+    } else if mode == "recount" {
+        let k = k.min(steps);
+        let fewer: Option<MpiComm> = comm.first(size.saturating_sub(1).max(1));
+        sim.set_exchange(Box::new(Slabs::new(comm)));
+        run(&mut sim, 1, rank);
+        run(&mut sim, k, rank);
+        diag.take(&mut sim);
+        let snap = sim.snapshot();
+        let Some(fewer) = fewer else {
+            return; // Not among the processes that resume.
+        };
+        sim = case.build();
+        sim.restore(snap).expect("restore");
+        if fewer.size() > 1 {
+            sim.set_exchange(Box::new(Slabs::new(fewer)));
+        }
+        run(&mut sim, steps - k, rank);
+    } else if mode == "unsplit" {
+        let r = k.max(1);
+        sim.set_exchange(Box::new(Slabs::new(comm)));
+        run(&mut sim, 1, rank);
+        for c in 0..r {
+            let each = steps / r;
+            let this = if c + 1 == r {
+                steps - each * (r - 1)
+            } else {
+                each
+            };
+            run(&mut sim, this, rank);
+            sim.unsplit().expect("unsplit");
+            assert_eq!(sim.particles().len(), n, "the whole state after unsplit");
+            assert_eq!(sim.particles().n_ghosts(), 0, "no ghosts after unsplit");
+        }
+    } else {
+        eprintln!("unknown HOPPERFLOW_SLABS_MODE {mode:?}: restore:K, recount:K or unsplit:R");
+        std::process::exit(2);
+    }
+    diag.take(&mut sim);
     let secs = t0.elapsed().as_secs_f64();
     let held = sim.particles().len();
     let owned = sim.particles().owned().len();
+    // (Collective where split: every process takes part.)
+    let snap = sim.snapshot();
     let all = sim.gather_particles();
     if let Some(pp) = all {
-        let mut hash: u64 = 0xcbf29ce484222325;
-        for v in pp.x.iter().chain(&pp.v).chain(&pp.omega).flatten() {
-            hash = (hash ^ v.to_bits()).wrapping_mul(0x100000001b3);
-        }
+        let hash = fnv(pp
+            .x
+            .iter()
+            .chain(&pp.v)
+            .chain(&pp.omega)
+            .flatten()
+            .map(|v| v.to_bits()));
         let ranks = if one { 1 } else { size };
         println!(
-            "{which} grains {n} (gathered {}) ranks {ranks} threads {threads} steps {} time {secs:.3} s builds {} (process 0: {owned} owned, {} ghosts)",
+            "{} grains {n} (gathered {}) ranks {ranks} threads {} steps {} time {secs:.3} s builds {} (process 0: {owned} owned, {} ghosts)",
+            case.which,
             pp.len(),
+            case.threads,
             steps + 1,
             sim.n_builds(),
             held - owned
         );
         println!("state hash {hash:016x}");
+        let whole = format!(
+            "{} {:?} {:?} {:?} {:?} {}",
+            snap.step, snap.particles, snap.x_ref, snap.pairs, snap.walls, snap.n_passed
+        );
+        println!(
+            "snapshot hash {:016x} ({} pair records, {} wall records)",
+            fnv_text(&whole),
+            snap.pairs.len(),
+            snap.walls.len()
+        );
+        let d = format!("{:?} {:?}", diag.intervals, diag.ended);
+        println!(
+            "diagnostics hash {:016x} (passed {}, {} intervals, {} ended contacts)",
+            fnv_text(&d),
+            sim.n_passed(),
+            diag.intervals.len(),
+            diag.ended.len()
+        );
         println!("loop {loop_secs:.4} s for {steps} steps");
     }
 }

@@ -1,6 +1,11 @@
 //! Results do not depend on the number of MPI processes: the `slabs` example (built by the
 //! test, in its profile) run under `mpirun -np 2` and `-np 3` (more
-//! processes than cores is fine) prints the state hash of the run in one process, bitwise.
+//! processes than cores is fine) prints the hashes of the run in one process, bitwise: of
+//! the state, of the whole final snapshot (every grain's state and counters, the places of
+//! the last neighbor build, the contact records) and of the diagnostics (flow-plane
+//! crossings, collision intervals, ended contacts). Also when the split run starts from a
+//! one-process snapshot, resumes from its own snapshot on another number of processes, or
+//! is unsplit after each of several runs (`HOPPERFLOW_SLABS_MODE`, see the example).
 //! `HOPPERFLOW_MPIRUN` names the launcher (default: `mpirun.mpich` where it exists, else
 //! `mpirun`), `HOPPERFLOW_MPI_RANKS` the process counts (default "2 3").
 #![cfg(feature = "mpi")]
@@ -47,7 +52,8 @@ fn launcher() -> String {
     }
 }
 
-fn hash_of(out: std::process::Output, what: &str) -> String {
+/// The lines of hashes the example prints (state, snapshot, diagnostics).
+fn hashes_of(out: std::process::Output, what: &str) -> Vec<String> {
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -55,17 +61,23 @@ fn hash_of(out: std::process::Output, what: &str) -> String {
         out.status,
         String::from_utf8_lossy(&out.stderr)
     );
-    let line = text
-        .lines()
-        .find(|l| l.starts_with("state hash "))
-        .unwrap_or_else(|| panic!("{what}: no state hash in\n{text}"));
+    let lines: Vec<String> = ["state hash ", "snapshot hash ", "diagnostics hash "]
+        .iter()
+        .map(|h| {
+            text.lines()
+                .find(|l| l.starts_with(h))
+                .unwrap_or_else(|| panic!("{what}: no {h}in\n{text}"))
+                .to_string()
+        })
+        .collect();
     eprintln!("{what}: {}", text.lines().next().unwrap_or(""));
-    line["state hash ".len()..].to_string()
+    lines
 }
 
-/// The hash of `args` run in one process, and under `mpirun -np N` for each N of
-/// `HOPPERFLOW_MPI_RANKS` (with THREADS threads each): all must agree.
-fn agree(args: &[&str], threads: &str, env: &[(&str, &str)]) {
+/// The hashes of `args` run in one process, and under `mpirun -np N` for each N of
+/// `HOPPERFLOW_MPI_RANKS` (with THREADS threads each), the split run reached as `mode`
+/// says (`HOPPERFLOW_SLABS_MODE`; "" a plain split run): all must agree.
+fn agree(args: &[&str], threads: &str, env: &[(&str, &str)], mode: &str) {
     let ex = example();
     assert!(ex.exists(), "{} not built", ex.display());
     let one = Command::new(&ex)
@@ -76,7 +88,8 @@ fn agree(args: &[&str], threads: &str, env: &[(&str, &str)]) {
         .env("HOPPERFLOW_ONE_PROCESS", "1")
         .output()
         .expect("run the example");
-    let want = hash_of(one, "one process");
+    let want = hashes_of(one, "one process");
+    eprintln!("  {}", want.join("\n  "));
     let ranks = std::env::var("HOPPERFLOW_MPI_RANKS").unwrap_or_else(|_| "2 3".into());
     for np in ranks.split_whitespace() {
         let out = Command::new(launcher())
@@ -86,10 +99,14 @@ fn agree(args: &[&str], threads: &str, env: &[(&str, &str)]) {
             .arg(threads)
             .args(extra(args))
             .envs(env.iter().copied())
+            .env("HOPPERFLOW_SLABS_MODE", mode)
             .output()
             .expect("run mpirun");
-        let got = hash_of(out, &format!("{np} processes, {threads} threads each"));
-        assert_eq!(got, want, "{np} processes against one ({args:?})");
+        let what = format!("{np} processes, {threads} threads each, mode {mode:?}");
+        let got = hashes_of(out, &what);
+        for (g, w) in got.iter().zip(&want) {
+            assert_eq!(g, w, "{what} against one process ({args:?})");
+        }
     }
 }
 
@@ -107,15 +124,25 @@ fn data() -> PathBuf {
         .join("../../../shared/reference/hopper_settled_N40000.data")
 }
 
+const TUBE_ENV: [(&str, &str); 2] = [
+    ("HOPPERFLOW_BLOCK_GRAINS", "200"),
+    ("HOPPERFLOW_MIN_GRAINS_PER_THREAD", "0"),
+];
+const CONE_ENV: [(&str, &str); 1] = [("HOPPERFLOW_BLOCK_GRAINS", "500")];
+
+fn check_data() {
+    assert!(
+        data().exists(),
+        "the shared packing {} is missing",
+        data().display()
+    );
+}
+
 /// The tube (periodic along z, a cylinder wall, grains thrown at random: 6 neighbor builds
 /// in 600 steps, grains crossing slabs and the periodic boundary), 2 threads per process.
 #[test]
 fn a_gas_in_a_periodic_tube_does_not_depend_on_the_number_of_processes() {
-    let env = [
-        ("HOPPERFLOW_BLOCK_GRAINS", "200"),
-        ("HOPPERFLOW_MIN_GRAINS_PER_THREAD", "0"),
-    ];
-    agree(&["tube", "600"], "2", &env);
+    agree(&["tube", "600"], "2", &TUBE_ENV, "");
 }
 
 /// A dense packing flowing out of the hopper (the shared packing's 6000 lowest grains), in
@@ -124,10 +151,33 @@ fn a_gas_in_a_periodic_tube_does_not_depend_on_the_number_of_processes() {
 /// (with each process's own blocks instead, this test fails).
 #[test]
 fn a_dense_hopper_flow_does_not_depend_on_the_number_of_processes() {
-    assert!(
-        data().exists(),
-        "the shared packing {} is missing",
-        data().display()
-    );
-    agree(&["cone", "300"], "1", &[("HOPPERFLOW_BLOCK_GRAINS", "500")]);
+    check_data();
+    agree(&["cone", "300"], "1", &CONE_ENV, "");
+}
+
+/// A split run that starts from a one-process snapshot taken mid-run (lists valid, built
+/// 250 steps earlier than the split) continues as the one process would have (splitting
+/// with a fresh neighbor build at the current positions instead, this test fails).
+#[test]
+fn a_split_run_resumes_a_one_process_snapshot_bitwise() {
+    agree(&["tube", "600"], "2", &TUBE_ENV, "restore:250");
+    check_data();
+    agree(&["cone", "300"], "1", &CONE_ENV, "restore:120");
+}
+
+/// A split run's snapshot resumes on another number of processes (N - 1: alone for N = 2).
+#[test]
+fn a_split_run_resumes_on_another_number_of_processes_bitwise() {
+    agree(&["tube", "600"], "2", &TUBE_ENV, "recount:250");
+    check_data();
+    agree(&["cone", "300"], "1", &CONE_ENV, "recount:120");
+}
+
+/// Runs each followed by `unsplit` (every process holding the whole state between them,
+/// as the Python binding does) are the one-process run.
+#[test]
+fn runs_unsplit_after_each_are_the_one_process_run() {
+    agree(&["tube", "600"], "2", &TUBE_ENV, "unsplit:4");
+    check_data();
+    agree(&["cone", "300"], "1", &CONE_ENV, "unsplit:3");
 }

@@ -215,8 +215,39 @@ pub trait Exchange: std::fmt::Debug + Send + Sync {
     fn exchange(&mut self, sbox: &SimBox, p: &mut Particles, layers: &Layers) -> Result<()>;
 
     /// After the grains are in cell order: set the owned range and the global indices.
-    fn ordered(&mut self, _p: &mut Particles, _layers: &Layers) -> Result<()> {
+    /// `at`: the grains' positions at this build (the layers are theirs).
+    fn ordered(&mut self, _p: &mut Particles, _at: &[V3], _layers: &Layers) -> Result<()> {
         Ok(())
+    }
+
+    /// Split a whole one-process state whose lists are valid (restored, or between runs):
+    /// as [`Exchange::exchange`] before the first build, but the layers are those of the
+    /// positions at the last neighbor build, `x_ref`, kept alongside the grains (every
+    /// process holds every grain, in the one-process order, so nothing is sent).
+    fn split_at(
+        &mut self,
+        _sbox: &SimBox,
+        p: &mut Particles,
+        _x_ref: &mut Vec<V3>,
+        _layers: &Layers,
+    ) -> Result<()> {
+        p.set_ghosts(0);
+        Ok(())
+    }
+
+    /// Whether every process holds every grain (before the first build of a split, or in
+    /// one process).
+    fn holds_all(&self) -> bool {
+        true
+    }
+
+    /// Back to holding every grain: every process has been given the whole one-process
+    /// state, which the next build splits again.
+    fn restart(&mut self) {}
+
+    /// The words of every process, in rank order, on every process.
+    fn all_gather(&self, words: Vec<u64>) -> Vec<u64> {
+        words
     }
 
     /// Whether the box is split across processes (else every default below holds).

@@ -7,8 +7,8 @@
 use super::slabs::Comm;
 use mpi::collective::SystemOperation;
 use mpi::datatype::{Partition, PartitionMut};
-use mpi::environment::Universe;
-use mpi::topology::SimpleCommunicator;
+pub use mpi::environment::Universe;
+use mpi::topology::{Color, SimpleCommunicator};
 use mpi::traits::*;
 use mpi::Threading;
 
@@ -43,6 +43,27 @@ pub fn init() -> Option<(Universe, MpiComm)> {
 impl MpiComm {
     pub fn world(&self) -> &SimpleCommunicator {
         &self.world
+    }
+
+    /// The same processes in a communicator of their own (`MPI_Comm_dup`), e.g. one per
+    /// split simulation of a program. Collective.
+    pub fn duplicate(&self) -> MpiComm {
+        MpiComm {
+            world: self.world.duplicate(),
+        }
+    }
+
+    /// The first `n` processes as a communicator of their own, on them (`None` on the
+    /// others): e.g. to resume on fewer processes. Collective: every process must call it.
+    pub fn first(&self, n: usize) -> Option<MpiComm> {
+        let color = if (self.world.rank() as usize) < n {
+            Color::with_value(0)
+        } else {
+            Color::undefined()
+        };
+        self.world
+            .split_by_color(color)
+            .map(|world| MpiComm { world })
     }
 }
 

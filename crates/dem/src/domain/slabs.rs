@@ -21,6 +21,7 @@
 use super::{Exchange, Layers, SimBox};
 use crate::error::{DemError, Result};
 use crate::state::Particles;
+use crate::vec3::V3;
 
 /// The collective operations the slabs need, over the processes of a split box.
 pub trait Comm: std::fmt::Debug + Send + Sync {
@@ -285,9 +286,16 @@ impl<C: Comm> Exchange for Slabs<C> {
         Ok(())
     }
 
-    fn ordered(&mut self, p: &mut Particles, layers: &Layers) -> Result<()> {
+    fn ordered(&mut self, p: &mut Particles, at: &[V3], layers: &Layers) -> Result<()> {
         let rank = self.comm.rank();
-        let lay: Vec<usize> = p.x.iter().map(|x| layers.of(x[2])).collect();
+        if at.len() != p.len() {
+            return Err(DemError::Split(format!(
+                "{} positions for {} grains held",
+                at.len(),
+                p.len()
+            )));
+        }
+        let lay: Vec<usize> = at.iter().map(|x| layers.of(x[2])).collect();
         if lay.windows(2).any(|w| w[0] > w[1]) {
             return Err(DemError::Split("grains not in layer order".into()));
         }
@@ -343,6 +351,75 @@ impl<C: Comm> Exchange for Slabs<C> {
         }
         p.set_owned(lo..hi);
         Ok(())
+    }
+
+    fn split_at(
+        &mut self,
+        sbox: &SimBox,
+        p: &mut Particles,
+        x_ref: &mut Vec<V3>,
+        layers: &Layers,
+    ) -> Result<()> {
+        let (rank, size) = (self.comm.rank(), self.comm.size());
+        if !self.first {
+            return Err(DemError::Split(
+                "split_at on a box already split (unsplit it first)".into(),
+            ));
+        }
+        if layers.n < size {
+            return Err(DemError::TooFewLayers {
+                ranks: size,
+                layers: layers.n,
+                height: 1.0 / layers.inv_width,
+            });
+        }
+        if x_ref.len() != p.len() {
+            return Err(DemError::Split(format!(
+                "{} reference positions for {} grains",
+                x_ref.len(),
+                p.len()
+            )));
+        }
+        self.periodic = sbox.periodic[2];
+        let lay: Vec<usize> = x_ref.iter().map(|x| layers.of(x[2])).collect();
+        let mut hist = vec![0u64; layers.n];
+        for &l in &lay {
+            hist[l] += 1;
+        }
+        self.cuts.clear();
+        self.balance(&hist, &vec![1.0; size]);
+        self.cost = 0.0;
+        // Every process holds the one-process state: the grains kept, in its order.
+        let mut dest = Vec::new();
+        let mut keep = Vec::new();
+        for (k, &l) in lay.iter().enumerate() {
+            self.ghost_ranks(l, self.periodic, &mut dest);
+            if self.owner(l) == rank || dest.contains(&rank) {
+                keep.push(k);
+            }
+        }
+        p.set_owned(0..p.len());
+        p.permute(&keep);
+        *x_ref = keep.iter().map(|&k| x_ref[k]).collect();
+        self.key = keep.iter().map(|&k| k as u64).collect();
+        self.first = false;
+        Ok(())
+    }
+
+    fn holds_all(&self) -> bool {
+        self.first
+    }
+
+    fn restart(&mut self) {
+        self.first = true;
+        self.key.clear();
+        for v in self.send.iter_mut().chain(self.recv.iter_mut()) {
+            v.clear();
+        }
+    }
+
+    fn all_gather(&self, words: Vec<u64>) -> Vec<u64> {
+        self.comm.all_gather(&words)
     }
 
     fn is_split(&self) -> bool {
@@ -533,5 +610,34 @@ mod tests {
             held.windows(2).all(|w| w[0] == w[1]),
             "the same cuts everywhere"
         );
+    }
+
+    #[test]
+    fn a_whole_state_is_split_by_the_places_of_its_last_build() {
+        // Ten layers of height 1, one grain in each by its place at the last build (x_ref),
+        // but every grain has since moved a layer up: the layers are x_ref's.
+        let sbox = SimBox::new([0.0; 3], [4.0, 4.0, 10.0], [false, false, true]).unwrap();
+        let layers = Layers {
+            n: 10,
+            lo: 0.0,
+            inv_width: 1.0,
+        };
+        let z: Vec<f64> = (0..10).map(|k| k as f64 + 0.5).collect();
+        let moved: Vec<f64> = z.iter().map(|z| (z + 1.0) % 10.0).collect();
+        for rank in 0..4 {
+            let mut by_ref = Slabs::new(Alone { rank, size: 4 });
+            let mut p = grains(&moved);
+            let mut x_ref: Vec<V3> = z.iter().map(|&z| [0.0, 0.0, z]).collect();
+            by_ref.split_at(&sbox, &mut p, &mut x_ref, &layers).unwrap();
+            let mut fresh = Slabs::new(Alone { rank, size: 4 });
+            let mut q = grains(&z);
+            fresh.exchange(&sbox, &mut q, &layers).unwrap();
+            assert_eq!(by_ref.cuts(), fresh.cuts(), "process {rank}");
+            assert_eq!(p.id, q.id, "process {rank}: the grains of the fresh split at x_ref");
+            assert_eq!(x_ref, q.x, "process {rank}: x_ref kept alongside");
+            assert!(!by_ref.holds_all());
+            let err = by_ref.split_at(&sbox, &mut p, &mut x_ref, &layers);
+            assert!(err.is_err(), "a split box is not split again");
+        }
     }
 }

@@ -318,6 +318,8 @@ impl Simulation {
             }
         }
         if comb.want_intervals {
+            // (Of a split box, the owned grains': a ghost's are its owner's.)
+            found.retain(|c| self.owns(c.id));
             self.intervals.extend(found);
         }
         // The moving average of each block's cost; a sample above twice the average (a
@@ -345,7 +347,10 @@ impl Simulation {
         self.timings.integrate += drift_secs / threads;
         let report = report.merge(wall_report);
         if record {
-            self.ended.extend(report.ended);
+            // (Of a split box, those whose first grain is owned: each contact once.)
+            let mut ended = report.ended;
+            ended.retain(|e| self.owns(e.id));
+            self.ended.extend(ended);
         }
         if let Some((_, k, what)) = report.worst {
             return Err(self.unstable(k, what));

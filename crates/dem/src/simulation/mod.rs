@@ -189,6 +189,13 @@ pub struct Simulation {
     flow_plane: Option<f64>,
     /// Downward crossings of the flow plane since the start.
     n_passed: u64,
+    /// Of a split box: the crossings, and the sum of the grains' counters, when it was
+    /// split (the total is the first plus what the owned grains' counters gained since);
+    /// the owned grains' ids, sorted (the diagnostics keep the owned grains'); and whether
+    /// the next `run` splits a whole state with valid lists (see `set_exchange`).
+    passed_base: (u64, u64),
+    owned_ids: Vec<u64>,
+    resplit: bool,
     record_intervals: bool,
     intervals: Vec<CollisionInterval>,
     timings: Timings,
@@ -257,6 +264,9 @@ impl Simulation {
             pending: None,
             flow_plane: None,
             n_passed: 0,
+            passed_base: (0, 0),
+            owned_ids: Vec::new(),
+            resplit: false,
             record_intervals: false,
             intervals: Vec::new(),
             timings: Timings {
@@ -429,8 +439,12 @@ impl Simulation {
         self.record_intervals = on;
     }
 
+    /// The collision intervals recorded since the last call, sorted by step, then grain id
+    /// (of a split box, those of every process, on every process).
     pub fn take_intervals(&mut self) -> Vec<CollisionInterval> {
-        std::mem::take(&mut self.intervals)
+        let mut v = std::mem::take(&mut self.intervals);
+        v.sort_unstable_by_key(|c| (c.step, c.id, c.steps));
+        v
     }
 
     /// Time spent per phase of the step so far.
@@ -438,8 +452,26 @@ impl Simulation {
         self.timings
     }
 
+    /// The contacts ended since the last call, sorted by their last step, then grain
+    /// contacts before wall contacts, then ids (of a split box, those of every process, on
+    /// every process).
     pub fn take_ended(&mut self) -> Vec<EndedContact> {
-        std::mem::take(&mut self.ended)
+        let mut v = std::mem::take(&mut self.ended);
+        let key = |e: &EndedContact| {
+            let pos = e.position.map(f64::to_bits);
+            let imp = e.impulse.to_bits();
+            (
+                e.end_step,
+                e.is_wall,
+                e.id,
+                e.partner,
+                e.start_step,
+                imp,
+                pos,
+            )
+        };
+        v.sort_unstable_by_key(key);
+        v
     }
 
     // ---- walls -----------------------------------------------------------------------------

@@ -1,6 +1,7 @@
 //! Rebuilds: wrapping into the box, re-ordering, the Verlet list, the contact candidates
 //! and the wall candidates, with the contact memory carried over by grain ids.
 
+use super::split::passes_sum;
 use super::*;
 
 impl Simulation {
@@ -121,6 +122,9 @@ impl Simulation {
         let rmax = self.exchange.max(self.p.max_radius());
         self.cell = 2.0 * rmax + self.set.skin;
         let layers = z_layers(&self.sbox, self.cell);
+        if self.exchange.is_split() && self.exchange.holds_all() {
+            self.passed_base = (self.n_passed, passes_sum(&self.p.passes));
+        }
         self.exchange.exchange(&self.sbox, &mut self.p, &layers)?;
         if self.tuning.sort_grains || self.exchange.is_split() {
             // Cell order (z slowest): a grain's list partners then lie a few hundred
@@ -131,9 +135,12 @@ impl Simulation {
                 self.p.permute(&perm);
             }
         }
-        self.exchange.ordered(&mut self.p, &layers)?;
         self.x_ref.clear();
         self.x_ref.extend_from_slice(&self.p.x);
+        self.exchange.ordered(&mut self.p, &self.x_ref, &layers)?;
+        if self.exchange.is_split() {
+            self.note_owned();
+        }
         // (The walls where they stand for these positions.)
         self.wall_build_time = self.force_time(!setup);
         self.build_from_ref(pairs, WallStore::new(walls));

@@ -30,7 +30,13 @@ pub struct Snapshot {
 }
 
 impl Simulation {
+    /// The state, to continue exactly with [`Simulation::restore`]. Of a split box, the
+    /// whole one-process state, on every process (collective: every process must call
+    /// it), so that it resumes on any number of processes.
     pub fn snapshot(&self) -> Snapshot {
+        if self.exchange.is_split() && !self.exchange.holds_all() {
+            return self.snapshot_split();
+        }
         let (pairs, walls) = if let Some(p) = &self.pending {
             p.clone()
         } else if self.pair_mem.len() == self.list.nbr.len() {
@@ -60,7 +66,26 @@ impl Simulation {
 
     /// Continue exactly from a snapshot: grains, contact memory, walls, law and settings
     /// (all but the thread count) become the snapshot's.
+    ///
+    /// Of a split box (collective), every process takes the whole state, and the next
+    /// `run` splits it as [`Simulation::set_exchange`] does.
     pub fn restore(&mut self, s: Snapshot) -> Result<()> {
+        if !self.exchange.is_split() {
+            return self.restore_whole(s);
+        }
+        let exchange = std::mem::replace(&mut self.exchange, Box::new(SingleProcess));
+        let restored = self.restore_whole(s);
+        self.exchange = exchange;
+        if restored.is_ok() {
+            // (A state that needs its setup splits at it, as a fresh one.)
+            self.exchange.restart();
+            self.resplit = !self.needs_setup;
+        }
+        restored
+    }
+
+    /// [`Simulation::restore`] in one process.
+    fn restore_whole(&mut self, s: Snapshot) -> Result<()> {
         s.law.validate()?;
         let settings = Settings {
             threads: self.set.threads,

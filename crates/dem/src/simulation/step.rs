@@ -38,7 +38,12 @@ impl Simulation {
         let steps = |s: &mut Self, n: u64, done: &mut u64| {
             pool.install(|| crate::parallel::team::with_crew(|| s.run_steps(n, done)))
         };
+        let marks = (self.intervals.len(), self.ended.len());
         let Err(e) = steps(self, nsteps, &mut done) else {
+            // (Of a split box: the totals and the records of every process, on each.)
+            if self.exchange.is_split() {
+                self.finish_split_run(marks);
+            }
             return Ok(());
         };
         if let Some((snap, ended, intervals)) = start {
@@ -57,6 +62,12 @@ impl Simulation {
 
     /// `run`'s steps, on the pool's threads; `done` counts those completed.
     fn run_steps(&mut self, nsteps: u64, done: &mut u64) -> Result<()> {
+        if self.resplit {
+            self.resplit = false;
+            if !self.needs_setup {
+                self.split_from_ref()?;
+            }
+        }
         if self.needs_setup {
             self.setup()?;
         }
