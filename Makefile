@@ -67,8 +67,11 @@ $(DEPS_OK): pyproject.toml | $(VPY)
 	$(VPY) -m pip install --quiet --disable-pip-version-check $(PY_DEPS)
 	touch $@
 
-$(EXT_OK): $(DEPS_OK) $(RUST_SRC) pyproject.toml
-	VIRTUAL_ENV=$(VENV_ABS) PATH="$(VENV_ABS)/bin:$$PATH" $(VENV_ABS)/bin/maturin develop --release --quiet
+# With MPI installed ($(MPI_OK)), the extension has the cargo feature `mpi`
+# (`Simulation.split_across_processes`, `mpirun.mpich -np N hopperflow run ...`).
+$(EXT_OK): $(DEPS_OK) $(RUST_SRC) pyproject.toml | $(MPI_OK)
+	if [ -f $(MPI_OK) ]; then feat="--features mpi"; else feat=""; fi; \
+	$(MPI_ENV) VIRTUAL_ENV=$(VENV_ABS) PATH="$(VENV_ABS)/bin:$$PATH" $(VENV_ABS)/bin/maturin develop --release --quiet $$feat
 	touch $@
 
 $(READERS_OK): | $(VPY)
@@ -122,6 +125,7 @@ check-rust: setup
 check-mpi: setup
 	@if [ -f $(MPI_OK) ]; then \
 	  $(MPI_ENV) cargo clippy -p hopperflow-dem --features mpi --all-targets -- -D warnings $(CLIPPY_ALLOW) && \
+	  $(MPI_ENV) cargo clippy -p hopperflow-py --features mpi --all-targets -- -D warnings $(CLIPPY_ALLOW) && \
 	  $(MPI_ENV) cargo build --release -p hopperflow-dem --features mpi --example slabs && \
 	  $(MPI_ENV) cargo test --release -p hopperflow-dem --features mpi --test mpi_ranks -- --nocapture --test-threads=1; \
 	else \

@@ -17,9 +17,15 @@ __all__ = [
     "ConfigError",
     "DataFileError",
     "HopperflowError",
+    "MpiError",
     "SnapshotError",
     "UnstableError",
 ]
+
+
+class MpiError(HopperflowError, RuntimeError):
+    """A run under ``mpirun`` cannot split its simulation (no MPI in this build, or MPI
+    cannot be initialised)."""
 
 
 class DataFileError(HopperflowError, ValueError):

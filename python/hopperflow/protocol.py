@@ -328,10 +328,11 @@ def build_simulation(
 ) -> Any:
     """A ``hopperflow._core.Simulation`` of these grains in the scenario's box and law, no walls.
 
-    The box is periodic in z over [0, height] (the aperture at z = 0), closed in x and y."""
+    The box is periodic in z over [0, height] (the aperture at z = 0), closed in x and y.
+    Under ``mpirun`` with :func:`hopperflow.mpi.enable`, split across the processes."""
     lo, hi = _box(sc)
     n = sc.numerics
-    return _core().Simulation(
+    sim = _core().Simulation(
         np.asarray(ids, dtype=np.uint64),
         np.asarray(x, dtype=np.float64),
         np.asarray(v, dtype=np.float64),
@@ -348,6 +349,11 @@ def build_simulation(
         max_overlap=n.max_overlap,
         threads=n.threads if threads is None else threads,
     )
+    # Under mpirun (hopperflow.mpi.enable): split across the processes.
+    from . import mpi
+
+    mpi.split(sim)
+    return sim
 
 
 def _hopper_op(sc: Scenario, r_f: float) -> dict[str, Any]:
@@ -974,7 +980,10 @@ class HopperRun:
             self.sim.run(target - s)
             now = _time.perf_counter()
             took = now - ts
-            if took > 0:  # pieces of about 0.2 s (results do not depend on it)
+            # Pieces of about 0.2 s (results do not depend on it); split across processes,
+            # fixed ones, so that every process runs the same pieces (their runs meet in
+            # collectives).
+            if took > 0 and getattr(self.sim, "size", 1) == 1:
                 self._substeps = int(min(100_000, max(100, (target - s) * 0.2 / took)))
             if target < end:
                 self._fire_periodic()

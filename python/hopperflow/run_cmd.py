@@ -18,10 +18,12 @@ line naming the field and what is allowed) or a failed run; 130 when stopped by 
 from __future__ import annotations
 
 import argparse
+import io
 import math
 import shutil
 import signal
 import sys
+import tempfile
 import time
 import tomllib
 from collections.abc import Iterator, Sequence
@@ -30,6 +32,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
 
+from hopperflow import mpi
 from hopperflow.checkpoint import CheckpointError, CheckpointSeries
 from hopperflow.protocol import (
     HopperRun,
@@ -267,6 +270,23 @@ def run_scenario(args: argparse.Namespace, *, stream: TextIO | None = None) -> i
     if args.threads is not None and args.threads < 0:
         raise ScenarioError("--threads", args.threads, "must be in [0, inf) threads (0: all cores)")
     folder = Path(args.out if args.out is not None else sc.output.folder)
+    # Under mpirun: every process runs the protocol on the split simulation; only process 0
+    # writes into the output folder, the others into a scratch folder of their own.
+    launch = mpi.launched()
+    if args.mpi or launch is not None:
+        mpi.enable()
+    if launch is not None and launch[0] > 0 and not getattr(args, "rank_scratch", False):
+        scratch = Path(tempfile.mkdtemp(prefix=f"hopperflow-rank{launch[0]}-"))
+        try:
+            if args.resume and (folder / "checkpoints").is_dir():
+                shutil.copytree(folder / "checkpoints", scratch / "checkpoints")
+            quiet = argparse.Namespace(**{**vars(args), "out": str(scratch), "quiet": True})
+            quiet.rank_scratch = True
+            if args.reuse_packing is not None:
+                quiet.reuse_packing = str(scratch / "packings")
+            return run_scenario(quiet, stream=io.StringIO())
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
     display = ProgressDisplay(quiet=args.quiet, bar=None if not args.no_bar else False)
     ckpts = CheckpointSeries(folder / "checkpoints")
     existing = ckpts.files()
@@ -414,6 +434,13 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) 
         "--overwrite",
         action="store_true",
         help="start afresh in an output folder that holds a run (removes its checkpoints, frames and series)",
+    )
+    p.add_argument(
+        "--mpi",
+        action="store_true",
+        help="split the simulation across the MPI processes of this job (the default when"
+        " started by mpirun with several processes: mpirun.mpich -np N hopperflow run ...);"
+        " only process 0 writes outputs",
     )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress, messages or summary")
     p.add_argument(

@@ -14,6 +14,7 @@ mod errors;
 mod settings;
 mod simulation;
 mod snapshot;
+mod split;
 mod walls;
 
 /// The contact law in LAMMPS' parameterisation (K_n, K_t, G_n, G_t, mu) from Silbert's
@@ -34,6 +35,13 @@ fn law_from_silbert<'py>(
     settings::law_dict(py, &l)
 }
 
+/// Finalise MPI at the end of a program that split a simulation (registered with
+/// `atexit` by `hopperflow.parallel`); nothing if MPI was not initialised.
+#[pyfunction]
+fn mpi_finalize() {
+    split::finalize();
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
@@ -41,5 +49,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     errors::register(m)?;
     m.add_class::<simulation::PySimulation>()?;
     m.add_function(wrap_pyfunction!(law_from_silbert, m)?)?;
+    m.add_function(wrap_pyfunction!(mpi_finalize, m)?)?;
+    m.add("MPI_BUILT", split::BUILT)?;
     Ok(())
 }

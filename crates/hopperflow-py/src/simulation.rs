@@ -50,6 +50,8 @@ fn gather<T: Copy>(v: &[T], order: &[usize]) -> Vec<T> {
 #[pyclass(module = "hopperflow._core", name = "Simulation")]
 pub struct PySimulation {
     inner: dem::Simulation,
+    /// Split across MPI processes (see `split`): this process's rank and their number.
+    split: Option<(usize, usize)>,
 }
 
 impl PySimulation {
@@ -183,7 +185,7 @@ impl PySimulation {
             threads,
         };
         let inner = dem::Simulation::new(particles, sbox, law, settings).py_err()?;
-        Ok(Self { inner })
+        Ok(Self { inner, split: None })
     }
 
     fn __repr__(&self) -> String {
@@ -381,21 +383,52 @@ impl PySimulation {
 
     /// Advance `nsteps` timesteps, with the GIL released; Ctrl-C is honoured every 1000
     /// steps (the state is then consistent, at a step boundary).
+    ///
+    /// Split across processes, every process holds the whole state again at the end
+    /// (`unsplit`), so that every other method sees what one process would.
     fn run(&mut self, py: Python<'_>, nsteps: u64) -> PyResult<()> {
+        let split = self.split.is_some();
         let sim = &mut self.inner;
-        if nsteps == 0 {
-            return py.detach(|| sim.run(0)).py_err();
-        }
         let mut left = nsteps;
-        while left > 0 {
+        loop {
             let k = left.min(CHUNK);
             py.detach(|| sim.run(k)).py_err()?;
             left -= k;
-            if left > 0 {
-                py.check_signals()?;
+            if left == 0 {
+                break;
             }
+            py.check_signals()?;
+        }
+        if split {
+            py.detach(|| sim.unsplit()).py_err()?;
         }
         Ok(())
+    }
+
+    /// Split the box into slabs along z across the MPI processes of this job (`mpirun`):
+    /// every process must have built the same simulation and call this (MPI is initialised
+    /// at the first call). Results are bitwise those of one process; between runs every
+    /// process holds the whole state. Needs an extension built with the cargo feature
+    /// `mpi` (else `RuntimeError`: "this build has no MPI: ...").
+    fn split_across_processes(&mut self) -> PyResult<()> {
+        if self.split.is_none() {
+            let s = crate::split::split(&mut self.inner)
+                .map_err(pyo3::exceptions::PyRuntimeError::new_err)?;
+            self.split = Some(s);
+        }
+        Ok(())
+    }
+
+    /// This process's rank among those the simulation is split across (0 if not split).
+    #[getter]
+    fn rank(&self) -> usize {
+        self.split.map_or(0, |s| s.0)
+    }
+
+    /// The number of processes the simulation is split across (1 if not split).
+    #[getter]
+    fn size(&self) -> usize {
+        self.split.map_or(1, |s| s.1)
     }
 
     #[getter]
