@@ -11,10 +11,15 @@ pub use mpi::environment::Universe;
 use mpi::topology::{Color, SimpleCommunicator};
 use mpi::traits::*;
 use mpi::Threading;
+use std::mem::ManuallyDrop;
 
-/// MPI's world communicator, as the slabs' [`Comm`].
+/// MPI's world communicator (or one made from it), as the slabs' [`Comm`].
+///
+/// Never freed when dropped (`MPI_Comm_free`): `MPI_Finalize` frees a program's few
+/// communicators, and a simulation dropped after it (a Python object collected at exit)
+/// must not call MPI.
 pub struct MpiComm {
-    world: SimpleCommunicator,
+    world: ManuallyDrop<SimpleCommunicator>,
 }
 
 impl std::fmt::Debug for MpiComm {
@@ -37,10 +42,16 @@ pub fn init() -> Option<(Universe, MpiComm)> {
         return None;
     }
     let world = universe.world();
-    Some((universe, MpiComm { world }))
+    Some((universe, MpiComm::of(world)))
 }
 
 impl MpiComm {
+    fn of(world: SimpleCommunicator) -> Self {
+        MpiComm {
+            world: ManuallyDrop::new(world),
+        }
+    }
+
     pub fn world(&self) -> &SimpleCommunicator {
         &self.world
     }
@@ -48,9 +59,7 @@ impl MpiComm {
     /// The same processes in a communicator of their own (`MPI_Comm_dup`), e.g. one per
     /// split simulation of a program. Collective.
     pub fn duplicate(&self) -> MpiComm {
-        MpiComm {
-            world: self.world.duplicate(),
-        }
+        MpiComm::of(self.world.duplicate())
     }
 
     /// The first `n` processes as a communicator of their own, on them (`None` on the
@@ -61,9 +70,7 @@ impl MpiComm {
         } else {
             Color::undefined()
         };
-        self.world
-            .split_by_color(color)
-            .map(|world| MpiComm { world })
+        self.world.split_by_color(color).map(MpiComm::of)
     }
 }
 

@@ -633,7 +633,10 @@ mod tests {
             let mut q = grains(&z);
             fresh.exchange(&sbox, &mut q, &layers).unwrap();
             assert_eq!(by_ref.cuts(), fresh.cuts(), "process {rank}");
-            assert_eq!(p.id, q.id, "process {rank}: the grains of the fresh split at x_ref");
+            assert_eq!(
+                p.id, q.id,
+                "process {rank}: the grains of the fresh split at x_ref"
+            );
             assert_eq!(x_ref, q.x, "process {rank}: x_ref kept alongside");
             assert!(!by_ref.holds_all());
             let err = by_ref.split_at(&sbox, &mut p, &mut x_ref, &layers);

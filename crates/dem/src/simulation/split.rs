@@ -79,7 +79,11 @@ impl Simulation {
         self.pair_mem = PairMem::default();
         self.contact_f = Vec::new();
         self.owner = Vec::new();
+        // (A rebuild asked for since, e.g. by a new wall, is still to come, as after a
+        // restore.)
+        let rebuild = self.force_rebuild;
         self.build_from_ref(pairs, WallStore::new(walls));
+        self.force_rebuild = rebuild;
         Ok(())
     }
 
