@@ -7,14 +7,19 @@
 use super::slabs::Comm;
 use mpi::collective::SystemOperation;
 use mpi::datatype::{Partition, PartitionMut};
-use mpi::environment::Universe;
-use mpi::topology::SimpleCommunicator;
+pub use mpi::environment::Universe;
+use mpi::topology::{Color, SimpleCommunicator};
 use mpi::traits::*;
 use mpi::Threading;
+use std::mem::ManuallyDrop;
 
-/// MPI's world communicator, as the slabs' [`Comm`].
+/// MPI's world communicator (or one made from it), as the slabs' [`Comm`].
+///
+/// Never freed when dropped (`MPI_Comm_free`): `MPI_Finalize` frees a program's few
+/// communicators, and a simulation dropped after it (a Python object collected at exit)
+/// must not call MPI.
 pub struct MpiComm {
-    world: SimpleCommunicator,
+    world: ManuallyDrop<SimpleCommunicator>,
 }
 
 impl std::fmt::Debug for MpiComm {
@@ -37,12 +42,35 @@ pub fn init() -> Option<(Universe, MpiComm)> {
         return None;
     }
     let world = universe.world();
-    Some((universe, MpiComm { world }))
+    Some((universe, MpiComm::of(world)))
 }
 
 impl MpiComm {
+    fn of(world: SimpleCommunicator) -> Self {
+        MpiComm {
+            world: ManuallyDrop::new(world),
+        }
+    }
+
     pub fn world(&self) -> &SimpleCommunicator {
         &self.world
+    }
+
+    /// The same processes in a communicator of their own (`MPI_Comm_dup`), e.g. one per
+    /// split simulation of a program. Collective.
+    pub fn duplicate(&self) -> MpiComm {
+        MpiComm::of(self.world.duplicate())
+    }
+
+    /// The first `n` processes as a communicator of their own, on them (`None` on the
+    /// others): e.g. to resume on fewer processes. Collective: every process must call it.
+    pub fn first(&self, n: usize) -> Option<MpiComm> {
+        let color = if (self.world.rank() as usize) < n {
+            Color::with_value(0)
+        } else {
+            Color::undefined()
+        };
+        self.world.split_by_color(color).map(MpiComm::of)
     }
 }
 
