@@ -60,31 +60,6 @@ impl PySimulation {
         self.inner.add_wall(w).py_err()
     }
 
-    /// Permutation from id order to memory order, and the grain count.
-    /// The ids named by a `wall` argument: an id, a sequence of ids, or None (every wall);
-    /// ConfigError for an id that is not a wall.
-    fn wall_ids_of(&self, wall: Option<&Bound<'_, PyAny>>) -> PyResult<Vec<u64>> {
-        let present: Vec<u64> = self.inner.walls().iter().map(|w| w.0).collect();
-        let ids: Vec<u64> = match wall {
-            None => present.clone(),
-            Some(w) if w.is_none() => present.clone(),
-            Some(w) => match w.extract::<u64>() {
-                Ok(id) => vec![id],
-                Err(_) => w.extract::<Vec<u64>>().map_err(|_| {
-                    config_error(format!(
-                        "argument `wall` must be a wall id, a sequence of ids or None, got {w}"
-                    ))
-                })?,
-            },
-        };
-        if let Some(id) = ids.iter().find(|id| !present.contains(id)) {
-            return Err(config_error(format!(
-                "argument `wall`: {id} is not a wall id (present: {present:?})"
-            )));
-        }
-        Ok(ids)
-    }
-
     fn order(&self) -> Vec<usize> {
         self.inner.particles().order_by_id()
     }
@@ -322,7 +297,7 @@ impl PySimulation {
         let wf = walls::parse_waveform(waveform)?;
         let t0 = start.unwrap_or_else(|| self.inner.time());
         let m = dem::WallMotion::sinusoid(dir, amplitude, period, t0, wf).py_err()?;
-        for id in self.wall_ids_of(wall)? {
+        for id in walls::ids_of(&self.inner, wall)? {
             self.inner.set_wall_motion(id, Some(m)).py_err()?;
         }
         Ok(())
@@ -333,7 +308,7 @@ impl PySimulation {
     /// "one_minus_cos" one at rest there too.)
     #[pyo3(signature = (wall = None))]
     fn clear_wall_motion(&mut self, wall: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
-        for id in self.wall_ids_of(wall)? {
+        for id in walls::ids_of(&self.inner, wall)? {
             self.inner.set_wall_motion(id, None).py_err()?;
         }
         Ok(())

@@ -97,3 +97,27 @@ pub fn describe_motion<'py>(
     d.set_item("waveform", waveform_name(m.waveform))?;
     Ok(d)
 }
+
+/// The ids named by a `wall` argument: an id, a sequence of ids, or None (every wall);
+/// ConfigError for an id that is not a wall.
+pub fn ids_of(sim: &dem::Simulation, wall: Option<&Bound<'_, PyAny>>) -> PyResult<Vec<u64>> {
+    let present: Vec<u64> = sim.walls().iter().map(|w| w.0).collect();
+    let ids: Vec<u64> = match wall {
+        None => present.clone(),
+        Some(w) if w.is_none() => present.clone(),
+        Some(w) => match w.extract::<u64>() {
+            Ok(id) => vec![id],
+            Err(_) => w.extract::<Vec<u64>>().map_err(|_| {
+                config_error(format!(
+                    "argument `wall` must be a wall id, a sequence of ids or None, got {w}"
+                ))
+            })?,
+        },
+    };
+    if let Some(id) = ids.iter().find(|id| !present.contains(id)) {
+        return Err(config_error(format!(
+            "argument `wall`: {id} is not a wall id (present: {present:?})"
+        )));
+    }
+    Ok(ids)
+}
