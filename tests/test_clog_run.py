@@ -243,3 +243,25 @@ def test_vibrated_clogs_break_conserve_grains_and_record_durations(
     assert all(rec["avalanches"][k + 1]["s"] > 0 for k in idx if k + 1 < len(rec["avalanches"]))
     print("\nvibrated clogs: " + ", ".join(f"{a['clog_duration']:.2f} tau" + (" (censored)" if a["clog_censored"] else "") for a in clogged)
           + f"; member wall time {rec['wall_s']:.1f} s, {sum(a['restart_wall_s'] for a in clogged):.1f} s vibrating")
+
+
+def test_a_censored_vibrated_clog_is_timed_once_then_broken(
+    tiny: tuple[config.ClogScenario, Path],
+) -> None:
+    """Vibration too weak to break a clog (Gamma = 0.3) for at most 1 tau: every clog is
+    recorded censored once and broken by reinserting its arch, so the next avalanche flows
+    (it is not the same clog vibrated again and counted as another)."""
+    cs, packing = tiny
+    vib = cs.updated(
+        {"clog.restart": "vibrate", "clog.vibrate_gamma": 0.3, "clog.vibrate_max_time": 1.0, "clog.max_restarts": 3}
+    )
+    rec = run_member(vib, MemberSpec(1.0, 0, 3), packing)
+    assert rec["n_grains"] == cs.scenario.grains.n and not rec["stuck"]
+    clogged = [a for a in rec["avalanches"] if a["clogged"]]
+    assert len(clogged) >= 3
+    for a in clogged:
+        assert a["clog_censored"], a
+        assert 1.0 - 1e-9 <= a["clog_duration"] <= 1.0 + vib.clog.check_interval + 1e-9
+        assert "then broken by reinserting its" in a["restart_note"] and a["restart_grains"] > 0
+    # After each censored clog the reinsert broke it: the avalanches after restarts flow.
+    assert all(a["s"] > 0 for a in rec["avalanches"][1:])

@@ -168,7 +168,7 @@ class ClogConfig(_Section):
         100.0,
         "tau",
         '"vibrate": a clog that has not broken after this long vibrated is recorded as censored '
-        "(the vibration stops at the end of that period)",
+        '(the vibration stops at the end of that period) and broken as "reinsert" breaks one',
         lo=0,
         lo_open=True,
     )

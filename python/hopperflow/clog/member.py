@@ -23,7 +23,8 @@ detected; a clog's duration, the time from its last passage to the first passage
 restart, is set by the protocol (``clog.window`` and the rest test) for "reinsert", "kick"
 and "air"; under "vibrate" each clog also records ``clog_duration``, the time it survived
 the vibration until the flow resumed (Zuriguel et al. 2014), and ``clog_censored`` when it
-had not resumed after ``clog.vibrate_max_time``.
+had not resumed after ``clog.vibrate_max_time`` (it is then broken as "reinsert" breaks a
+clog, so that every clog is timed once).
 
 The first avalanche after the opening is J(D)'s datum: the packing *jams* when it clogs
 before ``clog.jam_grains`` grains (default N) have passed, as a hopper of N grains that jams
@@ -246,7 +247,7 @@ def run_member(
         wall_mark = now_w
         avalanches.append(rec)
         first = False
-        if restart.moves_grains or not clogged:
+        if restart.moves_grains or not clogged or (r_rec is not None and r_rec.moved_ids):
             u_ref = unwrapped()
         count = 0
         t_start = t_last = float(sim.time)

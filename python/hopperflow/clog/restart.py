@@ -333,13 +333,22 @@ class Vibrate(Restart):
             f"A = {c.vibration_amplitude:.4g} d, f = {c.vibrate_frequency:.4g}/tau, "
             f"Gamma = {c.vibration_gamma:.3g}"
         )
+        if resumed:
+            return RestartRecord(self.name, touching, steps=steps, note=note, duration=duration)
+        # Censored: the clog is recorded once, its duration a lower bound, and broken as
+        # "reinsert" breaks one, so that it is not vibrated again and counted as another clog.
+        moved = Reinsert().apply(ctx)
         return RestartRecord(
             self.name,
-            touching,
+            moved.grains,
             steps=steps,
-            note=note if resumed else note + "; censored: not broken after clog.vibrate_max_time",
+            note=note
+            + f"; censored: not broken after clog.vibrate_max_time, then broken by reinserting its {moved.grains} "
+            "arch grains"
+            + (f" ({moved.note})" if moved.note else ""),
+            moved_ids=moved.moved_ids,
             duration=duration,
-            censored=not resumed,
+            censored=True,
         )
 
 
