@@ -224,3 +224,17 @@ def test_power_tail_of_identical_durations_is_not_fitted() -> None:
     assert math.isnan(f.alpha) and f.n_tail == 2
     g = cs.power_tail(np.array([1.0, 1.0, 1.0, 2.0, 4.0, 9.0]), min_tail=2, n_boot=50)
     assert math.isfinite(g.alpha) and g.alpha > 1
+
+
+def test_power_tail_counts_censored_durations_as_lower_bounds() -> None:
+    """Pareto durations (alpha = 1.8) observed for at most 20: the censored-aware fit recovers
+    alpha; leaving the censored out (the naive fit) makes the tail look lighter."""
+    rng = np.random.default_rng(3)
+    t = (1.0 - rng.random(4000)) ** (-1.0 / 0.8)
+    cut = 20.0
+    seen, cens = t[t < cut], np.full(int((t >= cut).sum()), cut)
+    f = cs.power_tail(seen, t_min=1.0, censored=cens, n_boot=100)
+    assert abs(f.alpha - 1.8) < 0.08, f
+    assert f.lo < 1.8 < f.hi
+    naive = cs.power_tail(seen, t_min=1.0, n_boot=20)
+    assert naive.alpha > 1.95

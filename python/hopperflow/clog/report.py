@@ -102,7 +102,7 @@ def analyse(members: list[dict[str, Any]], *, seed: int = 0) -> list[Aperture]:
         ap.durations = np.array([a["clog_duration"] for a in timed if not a["clog_censored"]], dtype=np.float64)
         ap.durations_censored = np.array([a["clog_duration"] for a in timed if a["clog_censored"]], dtype=np.float64)
         if ap.durations.size >= 2:
-            ap.dtail = st.power_tail(ap.durations, seed=seed, n_boot=300)
+            ap.dtail = st.power_tail(ap.durations, censored=ap.durations_censored, seed=seed, n_boot=300)
         out.append(ap)
     return out
 

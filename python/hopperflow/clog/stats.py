@@ -356,6 +356,14 @@ def _alpha(t: FloatArray, t_min: float) -> float:
     return 1.0 + t.size / s if s > 0 else math.inf
 
 
+def _alpha_censored(t: FloatArray, c: FloatArray, t_min: float) -> float:
+    """The MLE of alpha with right-censored durations ``c`` (see :func:`power_tail`)."""
+    if c.size == 0:
+        return _alpha(t, t_min)
+    s = float(np.sum(np.log(t / t_min)) + np.sum(np.log(c / t_min)))
+    return 1.0 + t.size / s if s > 0 else math.inf
+
+
 def _ks_power(t: FloatArray, t_min: float, alpha: float) -> float:
     ts = np.sort(t)
     n = ts.size
@@ -369,6 +377,7 @@ def power_tail(
     t: ArrayLike,
     t_min: float | None = None,
     *,
+    censored: ArrayLike | None = None,
     min_tail: int = 50,
     level: float = 0.95,
     n_boot: int = 500,
@@ -376,9 +385,16 @@ def power_tail(
 ) -> PowerTail:
     """The tail exponent alpha of positive durations (module doc). ``t_min`` None: the value
     among the data (leaving at least ``min_tail`` in the tail) that minimises the KS distance.
-    The CI and P(alpha > 2) come from bootstrapping the tail at that t_min."""
+    The CI and P(alpha > 2) come from bootstrapping the tail at that t_min.
+
+    ``censored``: lower bounds (durations still running when the observation stopped). They
+    enter the likelihood by their survival, (c / t_min)^(1 - alpha): alpha - 1 = k / sum of
+    ln(t / t_min) over the tail, censored values included, k the uncensored in the tail
+    (leaving them out would make the tail look lighter); t_min is chosen on the uncensored."""
     a = np.asarray(t, dtype=np.float64)
     a = a[np.isfinite(a) & (a > 0)]
+    cens = np.zeros(0) if censored is None else np.asarray(censored, dtype=np.float64)
+    cens = cens[np.isfinite(cens) & (cens > 0)]
     if a.size < 2:
         return PowerTail(math.nan, math.nan, math.nan, math.nan, int(a.size), math.nan, math.nan)
     if t_min is None:
@@ -398,11 +414,19 @@ def power_tail(
                 best = (ks, float(tm))
         t_min = best[1]
     tail = a[a >= t_min]
-    al = _alpha(tail, t_min)
+    c_tail = cens[cens >= t_min]
+    al = _alpha_censored(tail, c_tail, t_min)
     if not math.isfinite(al):  # no spread above t_min: nothing to fit
         return PowerTail(math.nan, math.nan, math.nan, float(t_min), int(tail.size), math.nan, math.nan)
-    ks = _ks_power(tail, t_min, al)
+    ks = _ks_power(tail, t_min, _alpha(tail, t_min))
     rng = _rng(seed)
-    boots = np.array([_alpha(tail[rng.integers(0, tail.size, tail.size)], t_min) for _ in range(n_boot)])
+    both = np.concatenate([tail, c_tail])
+    is_c = np.concatenate([np.zeros(tail.size, bool), np.ones(c_tail.size, bool)])
+
+    def boot() -> float:
+        k = rng.integers(0, both.size, both.size)
+        return _alpha_censored(both[k][~is_c[k]], both[k][is_c[k]], t_min)
+
+    boots = np.array([boot() for _ in range(n_boot)])
     lo, hi = _percentile_ci(boots, level)
     return PowerTail(al, lo, hi, float(t_min), int(tail.size), ks, float(np.mean(boots > 2.0)))
