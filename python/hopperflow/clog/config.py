@@ -270,22 +270,15 @@ class ClogScenario:
         c, sc = self.clog, self.scenario
         c.check_fields()
         g = sc.geometry
-        for r in c.apertures:
-            if not (g.r_f_pour <= r < g.radius):
-                raise ScenarioError(
-                    "clog.apertures",
-                    r,
-                    f"each aperture must be in [geometry.r_f_pour = {g.r_f_pour:g}, geometry.radius = "
-                    f"{g.radius:g}) d",
-                )
-        for r in c.vibrated_apertures:
-            if not (g.r_f_pour <= r < g.radius):
-                raise ScenarioError(
-                    "clog.vibrated_apertures",
-                    r,
-                    f"each aperture must be in [geometry.r_f_pour = {g.r_f_pour:g}, geometry.radius = "
-                    f"{g.radius:g}) d",
-                )
+        for name in ("apertures", "vibrated_apertures"):
+            for r in getattr(c, name):
+                if not (g.r_f_pour <= r < g.radius):
+                    raise ScenarioError(
+                        f"clog.{name}",
+                        r,
+                        f"each aperture must be in [geometry.r_f_pour = {g.r_f_pour:g}, geometry.radius = "
+                        f"{g.radius:g}) d",
+                    )
         if c.check_interval > c.window:
             raise ScenarioError(
                 "clog.check_interval", c.check_interval, f"must be at most clog.window = {c.window:g} tau"
