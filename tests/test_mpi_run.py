@@ -88,6 +88,55 @@ def test_two_processes_give_the_one_process_run(tmp_path: Path) -> None:
     assert ca.keys() == cb.keys()
     for k in ca:
         assert np.array_equal(ca[k], cb[k], equal_nan=True), k
+    # The diagnostics between runs (the contacts' forces of each run's last step among them)
+    # are those of one process too.
+    ts = [h5py.File(tmp_path / d / "timeseries.h5", "r") for d in ("A", "B")]
+    with ts[0] as fa, ts[1] as fb:
+        assert fa.keys() == fb.keys()
+        for k in fa:
+            x, y = fa[k][()], fb[k][()]
+            assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), k
     # Only process 0 wrote: the same files in both folders.
     names = lambda d: sorted(str(p.relative_to(d)) for p in d.rglob("*"))  # noqa: E731
     assert names(tmp_path / "B") == names(tmp_path / "A")
+
+
+_CONTACTS_SCRIPT = """
+import sys
+import numpy as np
+from hopperflow import mpi
+from hopperflow.protocol import HopperRun
+
+one = HopperRun.resume(sys.argv[1])
+mpi.enable()
+two = HopperRun.resume(sys.argv[1])
+bad = []
+for steps in (300, 1, 250):
+    one.sim.run(steps)
+    two.sim.run(steps)
+    for what in ("contacts", "wall_contacts"):
+        a, b = getattr(one.sim, what)(), getattr(two.sim, what)()
+        bad += [f"{what}[{k!r}] after {steps}" for k in a if not np.array_equal(a[k], b[k])]
+    bad += [f"{k} after {steps}" for k in ("x", "v", "omega") if not np.array_equal(one.sim.get(k), two.sim.get(k))]
+    if one.sim.kinetic_energy() != two.sim.kinetic_energy():
+        bad.append(f"kinetic_energy after {steps}")
+n_pairs = len(one.sim.contacts()["fnorm"])
+n_walls = len(one.sim.wall_contacts()["fnorm"])
+print(f"pairs {n_pairs} walls {n_walls}", "; ".join(bad) or "equal")
+sys.exit(1 if bad or n_pairs == 0 or n_walls == 0 else 0)
+"""
+
+
+@needs_mpi
+def test_a_split_run_reads_the_contacts_of_one_process(tmp_path: Path) -> None:
+    # After each run of a split simulation every process reads the contacts' forces of the
+    # run's last step as one process does (not re-evaluated at the final velocities).
+    toml = write_tiny(tmp_path, **{"numerics.threads": 1})
+    one = _hf(toml, "--out", tmp_path / "A", "-q")
+    assert one.returncode == 0, one.stderr
+    script = tmp_path / "contacts.py"
+    script.write_text(_CONTACTS_SCRIPT)
+    assert MPIRUN is not None
+    got = subprocess.run([MPIRUN, "-np", "2", sys.executable, str(script), str(tmp_path / "A" / "checkpoints")],
+                         capture_output=True, text=True, env=_env(), timeout=600)
+    assert got.returncode == 0, got.stdout + got.stderr

@@ -43,7 +43,7 @@ pub struct WallContact {
 impl Simulation {
     /// The touching pairs of the last evaluation with their forces, in slot order:
     /// (i, j, force on i). Empty if the lists changed since (until the next `run`).
-    fn touching_pairs(&self) -> Vec<(usize, usize, V3)> {
+    pub(super) fn touching_pairs(&self) -> Vec<(usize, usize, V3)> {
         let mut out = Vec::with_capacity(self.contact_f.len());
         if self.pair_mem.len() != self.list.nbr.len() {
             return out;

@@ -3,6 +3,7 @@
 
 use super::*;
 use crate::domain::slabs::{pack_owned, unpack};
+use std::collections::HashMap;
 
 impl Simulation {
     /// Split the box across processes through `exchange` (e.g. `domain::slabs::Slabs`):
@@ -42,8 +43,94 @@ impl Simulation {
         if !self.exchange.is_split() || self.exchange.holds_all() {
             return Ok(());
         }
+        let (pw, ww) = self.kept_words();
+        let (pw, ww) = (self.exchange.all_gather(pw), self.exchange.all_gather(ww));
         let s = self.snapshot();
-        self.restore(s)
+        self.restore(s)?;
+        self.put_kept(&pw, &ww);
+        Ok(())
+    }
+
+    /// The outputs of the last force evaluation of the owned grains' contacts, as words:
+    /// per touching pair whose first grain is owned (each pair once over the processes),
+    /// its two ids and the force on the first; per touching wall contact of an owned grain,
+    /// its grain, wall and facet, then its output (see [`kept_of`]).
+    fn kept_words(&self) -> (Vec<u64>, Vec<u64>) {
+        let (owned, id) = (self.p.owned(), &self.p.id);
+        let mut pw = Vec::new();
+        for (i, j, f) in self.touching_pairs() {
+            if owned.contains(&i) {
+                pw.extend([id[i], id[j]]);
+                pw.extend(f.map(f64::to_bits));
+            }
+        }
+        let mut ww = Vec::new();
+        let cands = self
+            .wall_cand
+            .iter()
+            .zip(&self.wall_hist)
+            .zip(&self.wall_out);
+        for ((c, h), o) in cands {
+            let k = c.grain as usize;
+            if let (true, true, Some((wid, _))) = (
+                h.touching,
+                owned.contains(&k),
+                self.walls.get(c.slot as usize),
+            ) {
+                ww.extend([id[k], *wid, c.facet as u64]);
+                for v in [o.f, o.tq, o.troll] {
+                    ww.extend(v.map(f64::to_bits));
+                }
+                ww.push(o.fnorm.to_bits());
+            }
+        }
+        (pw, ww)
+    }
+
+    /// After an unsplit's restore, the last evaluation's outputs as the split run left
+    /// them (every process's [`Simulation::kept_words`]), in place of the restore's
+    /// re-evaluation at the final velocities: the diagnostics then read what one process
+    /// read after the same run. Left as restored if a contact is not found.
+    fn put_kept(&mut self, pw: &[u64], ww: &[u64]) {
+        let f = |c: &[u64]| -> V3 { [0, 1, 2].map(|k| f64::from_bits(c[k])) };
+        let pairs: HashMap<(u64, u64), V3> = pw
+            .chunks_exact(5)
+            .map(|c| ((c[0], c[1]), f(&c[2..])))
+            .collect();
+        let id = &self.p.id;
+        let kept: Option<Vec<V3>> = self
+            .touching_pairs()
+            .into_iter()
+            .map(|(i, j, _)| match pairs.get(&(id[i], id[j])) {
+                Some(&f) => Some(f),
+                None => pairs.get(&(id[j], id[i])).map(|&f| scale(f, -1.0)),
+            })
+            .collect();
+        if let Some(kept) = kept.filter(|k| k.len() == pairs.len()) {
+            self.contact_f = kept;
+        }
+        let walls: HashMap<(u64, u64, u64), ContactOut> = ww
+            .chunks_exact(13)
+            .map(|c| {
+                let out = ContactOut {
+                    f: f(&c[3..]),
+                    tq: f(&c[6..]),
+                    troll: f(&c[9..]),
+                    fnorm: f64::from_bits(c[12]),
+                };
+                ((c[0], c[1], c[2]), out)
+            })
+            .collect();
+        let cands = self.wall_cand.iter().zip(&self.wall_hist);
+        for (k, (c, h)) in cands.enumerate() {
+            let wid = self.walls.get(c.slot as usize).map(|w| w.0);
+            if let (true, Some(wid)) = (h.touching, wid) {
+                let key = (id[c.grain as usize], wid, c.facet as u64);
+                if let Some(&o) = walls.get(&key) {
+                    self.wall_out[k] = o;
+                }
+            }
+        }
     }
 
     /// Split a whole one-process state with valid lists, as its last neighbor build would
