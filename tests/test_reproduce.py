@@ -252,3 +252,32 @@ def test_beverloo_over_every_range_of_apertures() -> None:
     ]
     for *_, f in ranges:
         assert f.w == pytest.approx(1.2, abs=1e-3) and f.C == pytest.approx(6.0, rel=1e-3)
+
+
+def test_the_report_sets_the_discharge_beside_lammps(study: tuple[Path, Lines], tmp_path: Path) -> None:
+    import shutil
+
+    from hopperflow.report import write_report
+
+    out = tmp_path / "study"
+    shutil.copytree(study[0], out)
+    src = out / "discharge"
+    src.mkdir()
+    t = [0.25 * k for k in range(33)]
+    for code, rate in (("hopperflow", 100.0), ("lammps", 98.0)):
+        rows = "".join(f"{x:g},{rate * x:.0f}\n" for x in t)
+        (src / f"samples-rf5-mu0-{code}.csv").write_text("t_since_open,passages\n" + rows)
+    (src / "discharge.csv").write_text("r_f,mu_wall,hopperflow,hopperflow_err,lammps,lammps_err,z,t0,t1\n"
+                                       "5,0,100,2,98,2,0.707,4,8\n")
+    text = write_report(out, tiny_plan()).read_text()
+    assert "## Discharge rate beside LAMMPS" in text
+    assert "| 5 | 0 | 100.0 ± 2.0 | 98.0 ± 2.0 | 1.020 | +0.7 |" in text
+    assert "over 4-8 tau after the opening" in text
+    assert "(figures/discharge_lammps.png) ([data](data/discharge_lammps.csv))" in text
+    data = (out / "data" / "discharge_lammps.csv").read_text().splitlines()
+    assert data[0] == "r_f,mu_wall,code,t_since_open,passages" and len(data) == 1 + 2 * len(t)
+    dest = tmp_path / "pub"
+    rp.publish(out, dest, tiny_plan())
+    assert {p.name for p in (dest / "discharge").iterdir()} == {
+        "discharge.csv", "samples-rf5-mu0-hopperflow.csv", "samples-rf5-mu0-lammps.csv"}
+    assert (dest / "figures" / "discharge_lammps.png").exists()

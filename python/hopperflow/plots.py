@@ -23,6 +23,7 @@ from numpy.typing import NDArray  # noqa: E402
 __all__ = [
     "Curve",
     "plot_collision_intervals",
+    "plot_discharge",
     "plot_distributions",
     "plot_flow_curves",
     "plot_flow_rate",
@@ -381,4 +382,25 @@ def plot_collision_intervals(
     ax.set_ylabel("P(tau_c) [1/tau]")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def plot_discharge(
+    path: Path,
+    cases: Mapping[str, Mapping[str, tuple[FloatArray, FloatArray]]],
+    window: tuple[float, float],
+) -> Path:
+    """Grains through one diameter below the aperture against time since the opening, per
+    case (a panel each), hopperflow and LAMMPS from the same packing; the rate window shaded."""
+    n = max(len(cases), 1)
+    fig, ax = plt.subplots(1, n, figsize=(4.2 * n, 3.8), squeeze=False)
+    for a, (name, codes) in zip(ax[0], cases.items(), strict=False):
+        for k, (code, (t, c)) in enumerate(codes.items()):
+            a.plot(t, c, ls="-" if k == 0 else "--", color=f"C{k}", label=code)
+        a.axvspan(window[0], window[1], color="0.9", zorder=0)
+        a.set_title(name, fontsize=9)
+        a.set_xlabel("time since the opening [tau]")
+        a.grid(alpha=0.3)
+    ax[0][0].set_ylabel("grains through (z = -1 d)")
+    ax[0][0].legend(fontsize=8)
     return _save(fig, path)

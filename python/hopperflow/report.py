@@ -775,6 +775,9 @@ def write_report(out: str | Path, plan: Any, wall_s: float | None = None) -> Pat
     outp = Path(out)
     findings, summary = analyse(outp, plan)
     runs = _load_runs(outp, plan)
+    from hopperflow import report_checks as rc
+
+    discharge = rc.discharge_section(outp)  # (before the figures are listed: it writes one)
     lines = [
         "# Reproduction of Landry & Grest, \"Jamming in granular hopper flow\"",
         "",
@@ -804,6 +807,7 @@ def write_report(out: str | Path, plan: Any, wall_s: float | None = None) -> Pat
         lines.append(f"| {r.key} | {r.r_f:g} | {r.springs} | {fl.get('stop_reason', '?')} | {fl.get('duration', 0):.1f} | {fl.get('flow_rate', 0):.2f} | {w:.0f} s |")
     lines += ["", f"Wall time of the runs: {total / 60:.1f} min" + (f"; this invocation: {wall_s / 60:.1f} min." if wall_s is not None else ".")]
     lines += _check_lines(outp, runs, plan)
+    lines += discharge
     lines += [
         "",
         "## Method",

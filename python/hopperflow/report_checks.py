@@ -12,6 +12,8 @@ the runs took.
   (``hopperflow.protocol.CRITERIA``) was first met.
 - :func:`estimate_check`: per finished run, the first estimate (``estimate.json``, written
   before anything ran) beside its wall time, and the total over the finished runs.
+- :func:`discharge_section`: the discharge rate of hopperflow beside LAMMPS from the same
+  packing (``validation/discharge_lammps.py``'s table and samples), with its figure.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from numpy.typing import NDArray
 
 from hopperflow import analysis as an
 
-__all__ = ["CheckRow", "criteria_times", "criterion_check", "estimate_check"]
+__all__ = ["CheckRow", "criteria_times", "criterion_check", "discharge_section", "estimate_check"]
 
 FloatArray = NDArray[np.float64]
 
@@ -167,3 +169,61 @@ def estimate_check(
             per_thread = float(cpu) / int(threads) if cpu is not None and threads else math.nan
             rows.append((r.key, by[r.key], float(wall), per_thread))
     return rows, sum(r[1] for r in rows), sum(r[2] for r in rows)
+
+
+def discharge_section(out: Path) -> list[str]:
+    """The report's section on the discharge rate of hopperflow beside LAMMPS, from
+    ``out/discharge/`` as ``validation/discharge_lammps.py --out OUT/discharge`` leaves it
+    (``discharge.csv`` and the samples of each case and code); writes
+    ``figures/discharge_lammps.png`` with ``data/discharge_lammps.csv``. Empty without it."""
+    import csv
+
+    from hopperflow import plots
+
+    src = out / "discharge"
+    table = src / "discharge.csv"
+    if not table.exists():
+        return []
+    with open(table, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return []
+    cases: dict[str, dict[str, tuple[FloatArray, FloatArray]]] = {}
+    long: list[list[Any]] = []
+    for r in rows:
+        name = f"r_f = {float(r['r_f']):g} d, mu_wall = {float(r['mu_wall']):g}"
+        for code in ("hopperflow", "lammps"):
+            p = src / f"samples-rf{float(r['r_f']):g}-mu{float(r['mu_wall']):g}-{code}.csv"
+            if not p.exists():
+                continue
+            t, n = np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2).T
+            cases.setdefault(name, {})["LAMMPS" if code == "lammps" else code] = (t, n)
+            long += [[float(r["r_f"]), float(r["mu_wall"]), code, f"{a:.6g}", f"{b:.0f}"] for a, b in zip(t, n, strict=True)]
+    t0, t1 = float(rows[0]["t0"]), float(rows[0]["t1"])
+    if cases:
+        plots.plot_discharge(out / "figures" / "discharge_lammps.png", cases, (t0, t1))
+        data = out / "data"
+        data.mkdir(parents=True, exist_ok=True)
+        with open(data / "discharge_lammps.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["r_f", "mu_wall", "code", "t_since_open", "passages"])
+            w.writerows(long)
+    lines = ["", "## Discharge rate beside LAMMPS", "",
+             "Both codes from the shared settled packing (`hopper_settled_N40000.data`) with the physics of"
+             " `lammps_hopper_flow.in` (LAMMPS `gran/hertz/history` and `wall/gran/region`; hopperflow with"
+             " `wall_curvature = \"lammps\"`), side by side, the same passage count one diameter below the"
+             f" aperture every sample, the rate over {t0:g}-{t1:g} tau after the opening with its"
+             " block-averaging error (`validation/discharge_lammps.py`).", "",
+             "| r_f [d] | mu_wall | hopperflow [grains/tau] | LAMMPS [grains/tau] | hopperflow / LAMMPS |"
+             " difference [sigma] |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        h, he, lm, le, z = (float(r[k]) for k in ("hopperflow", "hopperflow_err", "lammps", "lammps_err", "z"))
+        lines.append(f"| {float(r['r_f']):g} | {float(r['mu_wall']):g} | {h:.1f} ± {he:.1f} | {lm:.1f} ± {le:.1f} |"
+                     f" {h / lm:.3f} | {z:+.1f} |")
+    lines += ["", "With frictionless walls the two codes' laws are the same: their rates must agree within"
+              " the errors. With frictional walls LAMMPS keeps a wall contact's shear history without the"
+              " Hertz factor after a Coulomb slip (`tests/test_lammps_harness.py`), which hopperflow does not"
+              " copy: the row shows what that does to the rate."]
+    if cases:
+        lines += ["", "![discharge beside LAMMPS](figures/discharge_lammps.png)"]
+    return lines

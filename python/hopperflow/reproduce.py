@@ -670,7 +670,7 @@ PUBLISH_MAX_BYTES = 2 * 2**20
 def publish(out: str | Path, dest: str | Path, plan: Plan) -> Path:
     """Copy what a study's report is made of, small, into ``dest`` (e.g. ``docs/paper-scale``):
     ``report.md``, ``figures/*.png``, ``data/*.csv`` and ``summary.json``, the plan and the
-    estimates, and per run its scenario as run, ``done.json`` and ``flow.csv`` (under
+    estimates, the discharge comparison with LAMMPS (``discharge/``), and per run its scenario as run, ``done.json`` and ``flow.csv`` (under
     ``runs/<key>/``). No checkpoints, frames or measurement arrays, and no file over
     ``PUBLISH_MAX_BYTES`` (e.g. a field map's full grid: those are named with their size in
     ``dest/not-published.txt``, and the report's links to them point there). Returns the copied
@@ -695,6 +695,12 @@ def publish(out: str | Path, dest: str | Path, plan: Plan) -> Path:
     for name in ("plan.json", "estimate.txt", "estimate.json"):
         if (src / name).exists():
             shutil.copy2(src / name, dst / name)
+    # The discharge rate beside LAMMPS (validation/discharge_lammps.py --out OUT/discharge).
+    if (src / "discharge" / "discharge.csv").exists():
+        (dst / "discharge").mkdir(exist_ok=True)
+        for f in [*sorted((src / "discharge").glob("*.csv")), src / "discharge" / "discharge.md"]:
+            if f.exists() and f.stat().st_size <= PUBLISH_MAX_BYTES:
+                shutil.copy2(f, dst / "discharge" / f.name)
     if (src / "report.md").exists():
         text = (src / "report.md").read_text()
         for rel, _ in left:
