@@ -54,7 +54,7 @@ impl Simulation {
     /// The outputs of the last force evaluation of the owned grains' contacts, as words:
     /// per touching pair whose first grain is owned (each pair once over the processes),
     /// its two ids and the force on the first; per touching wall contact of an owned grain,
-    /// its grain, wall and facet, then its output (see [`kept_of`]).
+    /// its grain, wall and facet, then its output (read back by [`Simulation::put_kept`]).
     fn kept_words(&self) -> (Vec<u64>, Vec<u64>) {
         let (owned, id) = (self.p.owned(), &self.p.id);
         let mut pw = Vec::new();
