@@ -31,10 +31,13 @@ SYS_DEPS ?= chromium fonts-dejavu-core libvulkan1 mesa-vulkan-drivers \
 # The MPI build (`cargo build --features mpi`: rsmpi over the system's MPICH) needs MPICH's
 # headers, compiler wrapper and launcher, and libclang for the bindings. Debian's, not the
 # venv's mpich wheel (LAMMPS'): the MPI programs are built with /usr/bin/mpicc and run with
-# MPIRUN, the launcher of the same MPICH.
+# MPIRUN, the launcher of the same MPICH. MPI_ENV is expanded where a recipe uses it (`=`, not
+# `:=`): on a fresh machine the $(MPI_OK) step installs MPICH after make has read this file, and
+# read before that the wrapper would be the venv's mpicc, whose libmpi.so.12 loads only with the
+# venv's lib/ on LD_LIBRARY_PATH.
 MPI_DEPS ?= libmpich-dev mpich libclang-dev
 MPIRUN   ?= $(shell command -v mpirun.mpich 2>/dev/null || echo mpirun)
-MPI_ENV  := MPICC=$(shell command -v mpicc.mpich 2>/dev/null || echo mpicc) HOPPERFLOW_MPIRUN=$(MPIRUN)
+MPI_ENV   = MPICC=$(shell command -v mpicc.mpich 2>/dev/null || echo mpicc) HOPPERFLOW_MPIRUN=$(MPIRUN)
 
 VENV_ABS  := $(abspath $(VENV))
 VPY       := $(VENV_ABS)/bin/python
