@@ -238,6 +238,27 @@ def test_command_line_parses() -> None:
     assert args.scale == "paper" and args.only == "sweep,jam" and args.estimate and args.func is rp.main
 
 
+def test_only_selects_groups_and_runs(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """``only`` takes groups and run folders, in the plan's order; an unknown name is refused
+    with the groups and runs it could be."""
+    import argparse
+
+    ran: list[str] = []
+    monkeypatch.setattr(rp, "packing_for", lambda *a, **k: tmp_path / "packing.h5")
+    monkeypatch.setattr(rp, "run_spec", lambda plan, spec, *a, **k: ran.append(spec.key))
+    plan = rp.make_plan("paper")
+    keys = [s.key for s in plan.runs()]
+    rp.reproduce("paper", tmp_path / "a", only=["soft/r_f-3", "jam"], timing=False, plan=plan)
+    jam = [s.key for s in plan.runs() if s.group == "jam"]
+    assert ran == [k for k in keys if k in jam or k == "soft/r_f-3"] and len(jam) >= 3
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers()
+    rp.add_parser(sub)
+    args = parser.parse_args(["reproduce", "--scale", "paper", "--only", "stiff/r_f-7", "--out", str(tmp_path / "b")])
+    with pytest.raises(ValueError, match=r"'stiff/r_f-7' is neither a group .*stiff/r_f-3"):
+        rp.main(args)
+
+
 def test_beverloo_over_every_range_of_apertures() -> None:
     from types import SimpleNamespace
 

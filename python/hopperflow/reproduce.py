@@ -62,6 +62,9 @@ __all__ = [
 #: Shared settled packing of the paper's hopper (a LAMMPS pour of 40000 grains).
 REFERENCE_PACKING = Path(__file__).resolve().parents[2].parent / "shared" / "reference" / "hopper_settled_N40000.data"
 
+#: Instability guard of the paper-scale soft runs (``numerics.max_overlap``).
+SOFT_MAX_OVERLAP = 0.5
+
 #: Contact time ratio soft / stiff: t_c ~ k_n^(-2/5), k_n 2e5 -> 2e3.
 SOFT_DT_FACTOR = 100.0 ** 0.4
 
@@ -293,7 +296,19 @@ def make_plan(scale: str = "reduced") -> Plan:
         if REFERENCE_PACKING.exists():
             base["protocol.packing"] = str(REFERENCE_PACKING)
             notes.append(f"the stiff packing is the shared LAMMPS pour {REFERENCE_PACKING.name}, settled again")
-        soft: dict[str, Any] = {"law.k_n": 2e3, "numerics.dt": 1e-4 * SOFT_DT_FACTOR}
+        # Soft springs under the 40000-grain column overlap by a sizeable fraction of d (the
+        # paper's "significant overlap"): for unit grains the Hertz overlap is (F / k_n)^(2/3),
+        # 0.14 d at F = 100 mg and k_n = 2e3 mg/d, and while the packing settles it exceeds the
+        # stiff springs' instability guard of 0.25 d.
+        soft: dict[str, Any] = {
+            "law.k_n": 2e3,
+            "numerics.dt": 1e-4 * SOFT_DT_FACTOR,
+            "numerics.max_overlap": SOFT_MAX_OVERLAP,
+        }
+        notes.append(
+            f"soft springs stop as unstable only at an overlap of {SOFT_MAX_OVERLAP:g} of the smaller"
+            " diameter (stiff: 0.25)"
+        )
         if REFERENCE_PACKING.exists():
             notes.append("the soft packing is the same pour settled again with soft springs")
         return Plan(
@@ -632,14 +647,14 @@ def reproduce(
     plan: Plan | None = None,
 ) -> Path:
     """Run (or resume) the study and write figures, data and the report; returns the report's
-    path. ``only``: groups to run ("sweep", "jam", "poured", "soft"; the report covers what
-    exists)."""
+    path. ``only``: groups ("sweep", "jam", "poured", "soft") or runs (their folders, e.g.
+    ``stiff/r_f-3``) to run, in the plan's order; the report covers what exists."""
     plan = plan or make_plan(scale)
     outp = Path(out)
     outp.mkdir(parents=True, exist_ok=True)
     pr = printer or _Printer()
     t_start = time.perf_counter()
-    specs = [s for s in plan.runs() if only is None or s.group in only]
+    specs = [s for s in plan.runs() if only is None or s.group in only or s.key in only]
     (outp / "plan.json").write_text(json.dumps(asdict(plan), indent=2, default=str) + "\n")
     if not report_only:
         if timing:
@@ -748,7 +763,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--only",
         default=None,
-        help="comma-separated groups to run: sweep, jam, poured, soft (default: all)",
+        help="comma-separated groups (sweep, jam, poured, soft) or runs (e.g. stiff/r_f-3) to run"
+        " (default: all)",
     )
     p.add_argument("--report-only", action="store_true", help="only analyse what the output folder holds")
     p.add_argument("--estimate", action="store_true", help="print the time estimate and stop")
@@ -765,11 +781,15 @@ def add_parser(sub: Any) -> None:
 def main(args: argparse.Namespace) -> int:
     out = args.out or ("runs/reproduce" if args.scale == "reduced" else "runs/reproduce-paper")
     only = None if not args.only else [s.strip() for s in args.only.split(",") if s.strip()]
-    groups = ("sweep", "jam", "poured", "soft")
-    for g in only or ():
-        if g not in groups:
-            raise ValueError(f"--only: {g!r} is not one of {', '.join(groups)}")
     plan = make_plan(args.scale)
+    groups = ("sweep", "jam", "poured", "soft")
+    keys = [s.key for s in plan.runs()]
+    for g in only or ():
+        if g not in groups and g not in keys:
+            raise ValueError(
+                f"--only: {g!r} is neither a group ({', '.join(groups)}) nor a run of the"
+                f" {args.scale} plan ({', '.join(keys)})"
+            )
     pr = _Printer()
     if args.estimate:
         rate, what = time_engine(plan, Path(out), args.threads)
