@@ -41,28 +41,34 @@ pub struct WallContact {
 }
 
 impl Simulation {
-    /// The touching pairs of the last evaluation with their forces, in slot order:
-    /// (i, j, force on i). Empty if the lists changed since (until the next `run`).
-    pub(super) fn touching_pairs(&self) -> Vec<(usize, usize, V3)> {
-        let mut out = Vec::with_capacity(self.contact_f.len());
+    /// The touching pairs of the contact memory, in slot order: (i, j). None if the
+    /// memory does not match the lists.
+    pub(super) fn touching_slots(&self) -> Option<Vec<(usize, usize)>> {
         if self.pair_mem.len() != self.list.nbr.len() {
-            return out;
+            return None;
         }
-        let mut forces = self.contact_f.iter();
+        let mut out = Vec::with_capacity(self.contact_f.len());
         for i in 0..self.p.len() {
             for slot in self.list.start[i] as usize..self.list.start[i + 1] as usize {
                 if self.pair_mem.touch[slot] {
-                    match forces.next() {
-                        Some(&f) => out.push((i, self.list.nbr[slot] as usize, f)),
-                        None => return Vec::new(),
-                    }
+                    out.push((i, self.list.nbr[slot] as usize));
                 }
             }
         }
-        if forces.next().is_some() {
-            return Vec::new();
+        Some(out)
+    }
+
+    /// The touching pairs of the last evaluation with their forces, in slot order:
+    /// (i, j, force on i). Empty if the lists changed since (until the next `run`).
+    pub(super) fn touching_pairs(&self) -> Vec<(usize, usize, V3)> {
+        match self.touching_slots() {
+            Some(ij) if ij.len() == self.contact_f.len() => ij
+                .into_iter()
+                .zip(&self.contact_f)
+                .map(|((i, j), &f)| (i, j, f))
+                .collect(),
+            _ => Vec::new(),
         }
-        out
     }
 
     /// Force and torque on each grain from grain-grain contacts alone, at the last force

@@ -70,11 +70,17 @@ impl Simulation {
     /// Of a split box (collective), every process takes the whole state, and the next
     /// `run` splits it as [`Simulation::set_exchange`] does.
     pub fn restore(&mut self, s: Snapshot) -> Result<()> {
+        self.restore_as(s, true)
+    }
+
+    /// [`Simulation::restore`]; with `refresh` false the outputs of the last evaluation
+    /// (the contacts' forces) are left for the caller to put back.
+    pub(super) fn restore_as(&mut self, s: Snapshot, refresh: bool) -> Result<()> {
         if !self.exchange.is_split() {
-            return self.restore_whole(s);
+            return self.restore_whole(s, refresh);
         }
         let exchange = std::mem::replace(&mut self.exchange, Box::new(SingleProcess));
-        let restored = self.restore_whole(s);
+        let restored = self.restore_whole(s, refresh);
         self.exchange = exchange;
         if restored.is_ok() {
             // (A state that needs its setup splits at it, as a fresh one.)
@@ -84,8 +90,8 @@ impl Simulation {
         restored
     }
 
-    /// [`Simulation::restore`] in one process.
-    fn restore_whole(&mut self, s: Snapshot) -> Result<()> {
+    /// [`Simulation::restore_as`] in one process.
+    fn restore_whole(&mut self, s: Snapshot, refresh: bool) -> Result<()> {
         s.law.validate()?;
         let settings = Settings {
             threads: self.set.threads,
@@ -175,13 +181,15 @@ impl Simulation {
         pool.install(|| self.build_from_ref(s.pairs, WallStore::new(s.walls)));
         self.force_rebuild = s.force_rebuild;
         // Outputs of the last evaluation, so that diagnostics read the same after a restore.
-        self.refresh_outputs();
+        if refresh {
+            self.refresh_outputs();
+        }
         Ok(())
     }
 
     /// Recompute the per-contact output buffers from the stored state without advancing
     /// history or touching the grains' forces.
-    fn refresh_outputs(&mut self) {
+    pub(super) fn refresh_outputs(&mut self) {
         let saved_f = self.p.force.clone();
         let saved_t = self.p.torque.clone();
         let saved_mem = self.pair_mem.clone();

@@ -46,8 +46,13 @@ impl Simulation {
         let (pw, ww) = self.kept_words();
         let (pw, ww) = (self.exchange.all_gather(pw), self.exchange.all_gather(ww));
         let s = self.snapshot();
-        self.restore(s)?;
-        self.put_kept(&pw, &ww);
+        self.restore_as(s, false)?;
+        if !self.put_kept(&pw, &ww) {
+            // A contact of the lists has no kept output: evaluate them all again, and keep
+            // what was kept.
+            self.refresh_outputs();
+            self.put_kept(&pw, &ww);
+        }
         Ok(())
     }
 
@@ -88,34 +93,36 @@ impl Simulation {
     }
 
     /// After an unsplit's restore, the last evaluation's outputs as the split run left
-    /// them (every process's [`Simulation::kept_words`]), in place of the restore's
-    /// re-evaluation at the final velocities: the diagnostics then read what one process
-    /// read after the same run. Left as restored if a contact is not found.
-    fn put_kept(&mut self, pw: &[u64], ww: &[u64]) {
-        let f = |c: &[u64]| -> V3 { [0, 1, 2].map(|k| f64::from_bits(c[k])) };
+    /// them (every process's [`Simulation::kept_words`]), in place of an evaluation at the
+    /// final velocities: the diagnostics then read what one process read after the same
+    /// run. False if a touching contact has no kept output (the pairs' forces are then
+    /// left as they were, and so is that wall contact's output).
+    fn put_kept(&mut self, pw: &[u64], ww: &[u64]) -> bool {
         let pairs: HashMap<(u64, u64), V3> = pw
             .chunks_exact(5)
-            .map(|c| ((c[0], c[1]), f(&c[2..])))
+            .map(|c| ((c[0], c[1]), v3_of(&c[2..])))
             .collect();
         let id = &self.p.id;
-        let kept: Option<Vec<V3>> = self
-            .touching_pairs()
-            .into_iter()
-            .map(|(i, j, _)| match pairs.get(&(id[i], id[j])) {
-                Some(&f) => Some(f),
-                None => pairs.get(&(id[j], id[i])).map(|&f| scale(f, -1.0)),
-            })
-            .collect();
+        let kept: Option<Vec<V3>> = self.touching_slots().and_then(|ij| {
+            ij.into_iter()
+                .map(|(i, j)| match pairs.get(&(id[i], id[j])) {
+                    Some(&f) => Some(f),
+                    None => pairs.get(&(id[j], id[i])).map(|&f| scale(f, -1.0)),
+                })
+                .collect()
+        });
+        let mut all = false;
         if let Some(kept) = kept.filter(|k| k.len() == pairs.len()) {
             self.contact_f = kept;
+            all = true;
         }
         let walls: HashMap<(u64, u64, u64), ContactOut> = ww
             .chunks_exact(13)
             .map(|c| {
                 let out = ContactOut {
-                    f: f(&c[3..]),
-                    tq: f(&c[6..]),
-                    troll: f(&c[9..]),
+                    f: v3_of(&c[3..]),
+                    tq: v3_of(&c[6..]),
+                    troll: v3_of(&c[9..]),
                     fnorm: f64::from_bits(c[12]),
                 };
                 ((c[0], c[1], c[2]), out)
@@ -126,11 +133,13 @@ impl Simulation {
             let wid = self.walls.get(c.slot as usize).map(|w| w.0);
             if let (true, Some(wid)) = (h.touching, wid) {
                 let key = (id[c.grain as usize], wid, c.facet as u64);
-                if let Some(&o) = walls.get(&key) {
-                    self.wall_out[k] = o;
+                match walls.get(&key) {
+                    Some(&o) => self.wall_out[k] = o,
+                    None => all = false,
                 }
             }
         }
+        all
     }
 
     /// Split a whole one-process state with valid lists, as its last neighbor build would
@@ -228,7 +237,7 @@ impl Simulation {
             impulse: f64::from_bits(c[3]),
             start_step: c[4],
             end_step: c[5],
-            position: [6, 7, 8].map(|k| f64::from_bits(c[k])),
+            position: v3_of(&c[6..]),
         }));
     }
 
@@ -240,11 +249,7 @@ impl Simulation {
         for x in self.x_ref.get(self.p.owned()).unwrap_or(&[]) {
             w.extend(x.map(f64::to_bits));
         }
-        let x_ref = ex
-            .all_gather(w)
-            .chunks_exact(3)
-            .map(|c| [0, 1, 2].map(|k| f64::from_bits(c[k])))
-            .collect();
+        let x_ref = ex.all_gather(w).chunks_exact(3).map(v3_of).collect();
         let (pairs, walls) = match &self.pending {
             Some(p) => p.clone(),
             None => {
@@ -337,6 +342,11 @@ pub(super) fn passes_sum(c: &[u32]) -> u64 {
     c.iter().fold(0u64, |a, &b| a.wrapping_add(b as u64))
 }
 
+/// The vector whose bits are the first three words.
+fn v3_of(w: &[u64]) -> V3 {
+    [0, 1, 2].map(|k| f64::from_bits(w[k]))
+}
+
 fn hist_words(h: &ContactHist, w: &mut Vec<u64>) {
     w.extend(h.s.map(f64::to_bits));
     w.extend([h.impulse.to_bits(), h.start_step, h.touching as u64]);
@@ -345,11 +355,11 @@ fn hist_words(h: &ContactHist, w: &mut Vec<u64>) {
 
 fn hist_of(w: &[u64]) -> ContactHist {
     ContactHist {
-        s: [0, 1, 2].map(|c| f64::from_bits(w[c])),
+        s: v3_of(w),
         impulse: f64::from_bits(w[3]),
         start_step: w[4],
         touching: w[5] != 0,
-        roll: [6, 7, 8].map(|c| f64::from_bits(w[c])),
+        roll: v3_of(&w[6..]),
     }
 }
 
