@@ -394,6 +394,36 @@ def test_wall_slip_history_rule_of_lammps(tmp_path: Path) -> None:
         assert rel_err(out["f"], spec.f) > 0.1
 
 
+def test_engine_wall_slip_lammps_is_lammps(tmp_path: Path) -> None:
+    """The engine's ``wall_slip = "lammps"`` follows LAMMPS' wall history after a slip: the
+    sliding grain of the test above, step for step to round-off; ``"spec"`` does not."""
+    from hopperflow import Simulation
+
+    x = np.array([[0.0, 0.0, 0.49]])
+    v = np.array([[20.0, 0.0, 0.0]])
+    w = np.zeros((1, 3))
+    one = np.ones(1)
+    for nsteps in (10, 20, 30):
+        out, _ = run_both(tmp_path, x, v, w, one, nsteps, zwall=True, gravity=True)
+        got = {}
+        for rule in ("lammps", "spec"):
+            sim = Simulation(
+                np.array([1], dtype=np.uint64), x, v, w, 0.5 * one, one,
+                (-3.0, -3.0, -1.0), (3.0, 3.0, 4.0), (False, False, False),
+                kn=KN, kt=KT, gamma_n=GN, gamma_t=0.0, mu=MU, wall_slip=rule, dt=DT,
+                gravity=(0.0, 0.0, -1.0), threads=1,
+            )
+            sim.add_plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), MU)
+            sim.run(nsteps)
+            assert sim.law["wall_slip"] == rule
+            got[rule] = (sim.get("force"), sim.get("omega"), sim.get("v"))
+        f, omega, vel = got["lammps"]
+        assert rel_err(f, out["f"]) < 1e-12, nsteps
+        assert rel_err(omega, out["omega"]) < 1e-12, nsteps
+        assert rel_err(vel, out["v"]) < 1e-12, nsteps
+        assert rel_err(got["spec"][0], out["f"]) > 0.1, nsteps
+
+
 def test_pair_slip_follows_spec(tmp_path: Path) -> None:
     """Two grains sliding past each other beyond the Coulomb limit: the pair obeys the spec."""
     x = np.array([[0.0, 0.0, 2.0], [0.97, 0.0, 2.0]])

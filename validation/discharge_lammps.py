@@ -15,10 +15,12 @@ forces it), so an interrupted study continues where it stopped.
 
 With frictionless walls (mu_wall = 0) the two codes' laws are the same, so their rates must
 agree within their errors. With frictional walls LAMMPS 22 Jul 2025's wall history after a
-Coulomb slip (stored without the Hertz factor, see tests/lammps_harness.py) makes its wall
-friction differ from hopperflow's; the table shows what that does to the rate.
+Coulomb slip (stored without the Hertz factor, see tests/test_lammps_harness.py) makes its
+wall friction differ from hopperflow's; the table shows what that does to the rate, and a
+third run, hopperflow with LAMMPS' rule (``wall_slip = "lammps"``, code
+``hopperflow-lammps-slip``), tests whether that rule is the whole difference.
 
-Writes ``OUT/discharge.csv`` (a row per code and case: rate, error, the window), ``OUT/
+Writes ``OUT/discharge.csv`` (a row per case: each code's rate and error, the window), ``OUT/
 samples-<case>-<code>.csv`` (time, passages) and ``OUT/discharge.md`` (the table), and prints
 the table. Usage::
 
@@ -54,11 +56,12 @@ from hopperflow import Simulation
 from hopperflow.lammps_data import read_lammps_data
 data_file, rf, mu_wall, t_end, sample, threads = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), \
     float(sys.argv[4]), float(sys.argv[5]), int(sys.argv[6])
+wall_slip = sys.argv[7] if len(sys.argv) > 7 else "spec"
 d = read_lammps_data(data_file)
 sim = Simulation(d.ids, d.x, d.v, d.omega, d.radius, d.mass, d.box_lo, d.box_hi,
                  (False, False, True), kn=4.0e5, kt=4.0e5 * 2 / 7, gamma_n=100.0,
-                 gamma_t=0.0, mu=0.5, dt=1e-4, skin=0.2, gravity=(0.0, 0.0, -1.0),
-                 threads=threads)
+                 gamma_t=0.0, mu=0.5, wall_slip=wall_slip, dt=1e-4, skin=0.2,
+                 gravity=(0.0, 0.0, -1.0), threads=threads)
 sim.add_hopper(10.0, rf, 0.0, 50.0, 160.0, mu_wall, curvature="lammps")
 from hopperflow.protocol import passages
 every = round(sample / 1e-4)
@@ -164,16 +167,27 @@ def read_samples(path: Path, t_end: float, sample: float) -> tuple[list[float], 
     return [t[k] for k in keep], [n[k] for k in keep]
 
 
+#: hopperflow with LAMMPS' wall history after a slip (run where the walls have friction).
+SLIP = "hopperflow-lammps-slip"
+
+
+def codes_of(mu_wall: float) -> tuple[str, ...]:
+    """The runs of a case: both codes, and with wall friction hopperflow with LAMMPS' slip rule."""
+    return ("hopperflow", "lammps", SLIP) if mu_wall > 0 else ("hopperflow", "lammps")
+
+
 def run_case(rf: float, mu_wall: float, t_end: float, sample: float, threads: int, work: Path,
              out: Path | None = None) -> dict[str, Any]:
-    """Both codes on one case, side by side (two processes); returns {code: (times, counts)}.
+    """The codes of a case (:func:`codes_of`), side by side (a process each); returns
+    {code: (times, counts)}.
 
     With ``out``, a code whose samples are already there (as long and as fine) is not run again,
     so that an interrupted study continues with the cases it has not finished.
     """
+    codes = codes_of(mu_wall)
     res: dict[str, Any] = {}
     if out is not None:
-        for code in ("hopperflow", "lammps"):
+        for code in codes:
             got = read_samples(samples_file(out, rf, mu_wall, code), t_end, sample)
             if got is not None:
                 res[code] = got
@@ -183,6 +197,8 @@ def run_case(rf: float, mu_wall: float, t_end: float, sample: float, threads: in
         procs["hopperflow"] = _start(HOPPERFLOW_CHILD, common)
     if "lammps" not in res:
         procs["lammps"] = _start(LAMMPS_CHILD, [*common, str(work / f"log-{rf:g}-{mu_wall:g}.lammps")])
+    if SLIP in codes and SLIP not in res:
+        procs[SLIP] = _start(HOPPERFLOW_CHILD, [*common, "lammps"])
     try:
         for code, proc in procs.items():
             res[code] = counts(_finish(proc))
@@ -190,7 +206,13 @@ def run_case(rf: float, mu_wall: float, t_end: float, sample: float, threads: in
         for proc in procs.values():
             if proc.poll() is None:
                 proc.kill()
-    return {code: res[code] for code in ("hopperflow", "lammps")}
+    return {code: res[code] for code in codes}
+
+
+def sigmas(a: Any, b: Any) -> float:
+    """(a - b) in units of their combined error (NaN without errors)."""
+    e = math.hypot(a.error, b.error)
+    return (a.rate - b.rate) / e if e > 0 else math.nan
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -228,17 +250,26 @@ def main(argv: list[str] | None = None) -> int:
                         w.writerows([[f"{x:.6g}", f"{y:.0f}"] for x, y in zip(t, n, strict=True)])
                     rates[code] = an.flow_rate(t, n, t0=a.transient, t1=a.time)
                 h, lm = rates["hopperflow"], rates["lammps"]
-                z = (h.rate - lm.rate) / math.hypot(h.error, lm.error) if h.error > 0 or lm.error > 0 else math.nan
-                table.append([rf, mu, h.rate, h.error, lm.rate, lm.error, z, a.transient, a.time])
+                s = rates.get(SLIP)
+                z, zs = sigmas(h, lm), sigmas(s, lm) if s else math.nan
+                table.append([rf, mu, h.rate, h.error, lm.rate, lm.error, z,
+                              s.rate if s else math.nan, s.error if s else math.nan, zs, a.transient, a.time])
                 print(f"r_f = {rf:g} d, mu_wall = {mu:g}: hopperflow {h.rate:.2f} ± {h.error:.2f}, "
-                      f"LAMMPS {lm.rate:.2f} ± {lm.error:.2f} grains/tau ({z:+.1f} sigma)", flush=True)
+                      f"LAMMPS {lm.rate:.2f} ± {lm.error:.2f} grains/tau ({z:+.1f} sigma)"
+                      + (f"; with LAMMPS' wall slip {s.rate:.2f} ± {s.error:.2f} ({zs:+.1f} sigma)" if s else ""),
+                      flush=True)
     with open(a.out / "discharge.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["r_f", "mu_wall", "hopperflow", "hopperflow_err", "lammps", "lammps_err", "z", "t0", "t1"])
-        w.writerows([[f"{v:.6g}" if isinstance(v, float) else v for v in row] for row in table])
-    md = ["| r_f [d] | mu_wall | hopperflow [grains/tau] | LAMMPS [grains/tau] | difference [sigma] |",
-          "|---|---|---|---|---|"]
-    md += [f"| {r:g} | {m:g} | {h:.2f} ± {he:.2f} | {lv:.2f} ± {le:.2f} | {z:+.1f} |" for r, m, h, he, lv, le, z, _, _ in table]
+        w.writerow(["r_f", "mu_wall", "hopperflow", "hopperflow_err", "lammps", "lammps_err", "z",
+                    "lammps_slip", "lammps_slip_err", "z_slip", "t0", "t1"])
+        w.writerows([["" if isinstance(v, float) and math.isnan(v) else f"{v:.6g}" if isinstance(v, float) else v
+                      for v in row] for row in table])
+    md = ["| r_f [d] | mu_wall | hopperflow [grains/tau] | LAMMPS [grains/tau] | difference [sigma] |"
+          " hopperflow, LAMMPS' wall slip [grains/tau] | its difference [sigma] |",
+          "|---|---|---|---|---|---|---|"]
+    md += [f"| {r:g} | {m:g} | {h:.2f} ± {he:.2f} | {lv:.2f} ± {le:.2f} | {z:+.1f} | "
+           + ("-" if math.isnan(sv) else f"{sv:.2f} ± {se:.2f}") + " | " + ("-" if math.isnan(zs) else f"{zs:+.1f}") + " |"
+           for r, m, h, he, lv, le, z, sv, se, zs, _, _ in table]
     md += ["", f"Rates over {a.transient:g}-{a.time:g} tau after the opening, counted every {a.sample:g} tau one"
            " diameter below the aperture, with block-averaging errors (validation/discharge_lammps.py)."]
     (a.out / "discharge.md").write_text("\n".join(md) + "\n")

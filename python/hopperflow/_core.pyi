@@ -32,6 +32,7 @@ class LawParams(TypedDict):
     rolling_k: float | None
     rolling_gamma: float | None
     mu_roll: float | None
+    wall_slip: str
 
 class HopperflowError(Exception):
     """Base class of every error raised by hopperflow."""
@@ -78,6 +79,9 @@ class Simulation:
             v_n)) or "hooke" (F = K_n delta - m_eff G_n v_n).
         rolling_k, rolling_gamma, mu_roll: rolling resistance as LAMMPS' ``rolling sds``
             (spring [mg/d], dashpot [m/tau], slider); ``rolling_k`` None: none.
+        wall_slip: a wall contact's history after a Coulomb slip, "spec" (it gives the
+            limited force) or "lammps" (times the Hertz factor, as LAMMPS' fix wall/gran
+            hertz/history).
         dt: timestep [tau].
         skin: Verlet skin [d].
         gravity: (3,) acceleration [g].
@@ -110,6 +114,7 @@ class Simulation:
         rolling_k: float | None = None,
         rolling_gamma: float | None = None,
         mu_roll: float | None = None,
+        wall_slip: str = "spec",
         dt: float = 1e-4,
         skin: float = 0.2,
         gravity: ArrayLike | None = None,

@@ -171,6 +171,15 @@ def estimate_check(
     return rows, sum(r[1] for r in rows), sum(r[2] for r in rows)
 
 
+#: The runs of ``validation/discharge_lammps.py`` (its sample files' code names) and their
+#: labels in the figure.
+DISCHARGE_CODES = {
+    "hopperflow": "hopperflow",
+    "lammps": "LAMMPS",
+    "hopperflow-lammps-slip": "hopperflow, LAMMPS' wall slip",
+}
+
+
 def discharge_section(out: Path) -> list[str]:
     """The report's section on the discharge rate of hopperflow beside LAMMPS, from
     ``out/discharge/`` as ``validation/discharge_lammps.py --out OUT/discharge`` leaves it
@@ -192,12 +201,12 @@ def discharge_section(out: Path) -> list[str]:
     long: list[list[Any]] = []
     for r in rows:
         name = f"r_f = {float(r['r_f']):g} d, mu_wall = {float(r['mu_wall']):g}"
-        for code in ("hopperflow", "lammps"):
+        for code, label in DISCHARGE_CODES.items():
             p = src / f"samples-rf{float(r['r_f']):g}-mu{float(r['mu_wall']):g}-{code}.csv"
             if not p.exists():
                 continue
             t, n = np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2).T
-            cases.setdefault(name, {})["LAMMPS" if code == "lammps" else code] = (t, n)
+            cases.setdefault(name, {})[label] = (t, n)
             long += [[float(r["r_f"]), float(r["mu_wall"]), code, f"{a:.6g}", f"{b:.0f}"] for a, b in zip(t, n, strict=True)]
     t0, t1 = float(rows[0]["t0"]), float(rows[0]["t1"])
     if cases:
@@ -215,15 +224,21 @@ def discharge_section(out: Path) -> list[str]:
              f" aperture every sample, the rate over {t0:g}-{t1:g} tau after the opening with its"
              " block-averaging error (`validation/discharge_lammps.py`).", "",
              "| r_f [d] | mu_wall | hopperflow [grains/tau] | LAMMPS [grains/tau] | hopperflow / LAMMPS |"
-             " difference [sigma] |", "|---|---|---|---|---|---|"]
+             " difference [sigma] | hopperflow with LAMMPS' wall slip [grains/tau] | its difference [sigma] |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         h, he, lm, le, z = (float(r[k]) for k in ("hopperflow", "hopperflow_err", "lammps", "lammps_err", "z"))
+        s, se, zs = (float(r.get(k) or "nan") for k in ("lammps_slip", "lammps_slip_err", "z_slip"))
+        slip = "- | -" if math.isnan(s) else f"{s:.1f} ± {se:.1f} | {zs:+.1f}"
         lines.append(f"| {float(r['r_f']):g} | {float(r['mu_wall']):g} | {h:.1f} ± {he:.1f} | {lm:.1f} ± {le:.1f} |"
-                     f" {h / lm:.3f} | {z:+.1f} |")
+                     f" {h / lm:.3f} | {z:+.1f} | {slip} |")
     lines += ["", "With frictionless walls the two codes' laws are the same: their rates must agree within"
               " the errors. With frictional walls LAMMPS keeps a wall contact's shear history without the"
-              " Hertz factor after a Coulomb slip (`tests/test_lammps_harness.py`), which hopperflow does not"
-              " copy: the row shows what that does to the rate."]
+              " Hertz factor after a Coulomb slip (`tests/test_lammps_harness.py`), which hopperflow's"
+              " default (`wall_slip = \"spec\"`) does not copy: the row shows what that does to the rate."
+              " The last columns are hopperflow with LAMMPS' rule (`wall_slip = \"lammps\"`, the same wall"
+              " forces as LAMMPS step for step in that test) against LAMMPS: where they agree, the rule"
+              " accounts for the difference."]
     if cases:
         lines += ["", "![discharge beside LAMMPS](figures/discharge_lammps.png)"]
     return lines

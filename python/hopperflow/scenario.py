@@ -78,6 +78,7 @@ KEY_LATER_FIELDS: dict[tuple[str, str], Any] = {
     ("law", "normal"): "hertz",
     ("law", "rolling_gamma"): 0.0,
     ("law", "mu_roll"): 0.0,
+    ("law", "wall_slip"): "spec",
 }
 
 
@@ -454,6 +455,14 @@ class Law(_Section):
         'how curved walls enter the Hertz factor: "hertz" (local curvature), "flat" (R_eff = R_i),'
         ' "lammps" (fix wall/gran/region)',
         choices=("hertz", "flat", "lammps"),
+    )
+    wall_slip: str = _f(
+        "spec",
+        "-",
+        'a wall contact\'s tangential history after a Coulomb slip: "spec" (the history gives the'
+        ' limited force, as for pairs) or "lammps" (that history times the Hertz factor, as'
+        " LAMMPS' fix wall/gran hertz/history: the next step's wall friction starts lower)",
+        choices=("spec", "lammps"),
     )
 
     @property
@@ -984,6 +993,7 @@ class Scenario:
             "rolling_k": self.law.rolling_k,
             "rolling_gamma": self.law.rolling_gamma,
             "mu_roll": self.law.mu_roll,
+            "wall_slip": self.law.wall_slip,
         }
 
     def resolve(self, path: str) -> Path:

@@ -38,7 +38,7 @@ pub mod vec3;
 pub mod walls;
 
 pub use contact::history::{PairRecord, WallRecord};
-pub use contact::{ContactHist, LawParams, Normal, Rolling};
+pub use contact::{ContactHist, LawParams, Normal, Rolling, WallSlip};
 pub use cpu::CpuPath;
 pub use domain::SimBox;
 pub use error::{DemError, Result};

@@ -24,6 +24,7 @@ fn hooke_head_on_collision_has_the_oscillator_restitution_and_duration() {
         mu: 0.5,
         normal: Normal::Hooke,
         rolling: Rolling::None,
+        ..LawParams::default()
     };
     let meff = 0.5;
     let w0 = (kn / meff).sqrt();

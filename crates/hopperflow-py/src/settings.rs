@@ -82,7 +82,19 @@ pub fn law_dict<'py>(py: Python<'py>, l: &LawParams) -> PyResult<Bound<'py, PyDi
     d.set_item("rolling_k", k)?;
     d.set_item("rolling_gamma", g)?;
     d.set_item("mu_roll", m)?;
+    d.set_item("wall_slip", l.wall_slip.name())?;
     Ok(d)
+}
+
+/// The wall-slip rule named `name`, or a configuration error naming the allowed values.
+pub fn wall_slip_of(name: &str) -> PyResult<dem::WallSlip> {
+    dem::WallSlip::from_name(name).ok_or_else(|| {
+        let allowed: Vec<&str> = dem::WallSlip::ALL.iter().map(|n| n.name()).collect();
+        config_error(format!(
+            "argument `wall_slip` = {name:?}: must be one of {}",
+            allowed.join(", ")
+        ))
+    })
 }
 
 /// The normal part named `name`, or a configuration error naming the allowed values.

@@ -6,7 +6,7 @@
 
 use crate::arrays::{self, out_1d, out_i32x3s, out_vec3s, Rows};
 use crate::errors::{config_error, IntoPy};
-use crate::settings::{law_dict, normal_of};
+use crate::settings::{law_dict, normal_of, wall_slip_of};
 use crate::{contacts, settings, snapshot, walls};
 use dem::vec3::V3;
 use dem::{LawParams, Particles, Settings, SimBox, Wall};
@@ -86,7 +86,7 @@ impl PySimulation {
     #[pyo3(signature = (
         ids, x, v, omega, radius, mass, box_lo, box_hi, periodic, *,
         kn, kt, gamma_n, gamma_t, mu, normal = "hertz",
-        rolling_k = None, rolling_gamma = None, mu_roll = None,
+        rolling_k = None, rolling_gamma = None, mu_roll = None, wall_slip = "spec",
         dt = 1e-4, skin = 0.2, gravity = None, max_overlap = 0.25, threads = 0
     ))]
     #[allow(clippy::too_many_arguments)]
@@ -109,6 +109,7 @@ impl PySimulation {
         rolling_k: Option<f64>,
         rolling_gamma: Option<f64>,
         mu_roll: Option<f64>,
+        wall_slip: &str,
         dt: f64,
         skin: f64,
         gravity: Option<&Bound<'_, PyAny>>,
@@ -151,6 +152,7 @@ impl PySimulation {
                     mu: mu_roll.unwrap_or(0.0),
                 },
             },
+            wall_slip: wall_slip_of(wall_slip)?,
         };
         let settings = Settings {
             dt,
@@ -497,8 +499,8 @@ impl PySimulation {
         law_dict(py, self.inner.law())
     }
 
-    /// Replace the law; `normal` None keeps the present normal part (rolling resistance is
-    /// kept as it is).
+    /// Replace the law; `normal` None keeps the present normal part (rolling resistance and
+    /// the wall-slip rule are kept as they are).
     #[pyo3(signature = (kn, kt, gamma_n, gamma_t, mu, normal = None))]
     fn set_law(
         &mut self,
@@ -522,6 +524,7 @@ impl PySimulation {
                 mu,
                 normal,
                 rolling: self.inner.law().rolling,
+                wall_slip: self.inner.law().wall_slip,
             })
             .py_err()
     }

@@ -23,7 +23,8 @@
 //!   move;
 //! - law: `law_kn`, `law_kt`, `law_gamma_n`, `law_gamma_t`, `law_mu`, `law_normal` (int,
 //!   0 hertz, 1 hooke; absent means hertz), `law_rolling_k`, `law_rolling_gamma`,
-//!   `law_mu_roll` (k = 0 or absent: no rolling resistance); settings: `dt`,
+//!   `law_mu_roll` (k = 0 or absent: no rolling resistance), `law_wall_slip` (int, 0 spec,
+//!   1 lammps; absent means spec); settings: `dt`,
 //!   `skin`, `gravity` (3,), `max_overlap` (the thread count is not stored);
 //! - measurement counters: `passes`, `collisions` (N,) uint32, `last_collision` (N,) uint64,
 //!   `flow_plane` (float, NaN for none), `n_passed`.
@@ -162,6 +163,11 @@ pub fn to_dict<'py>(py: Python<'py>, s: &Snapshot) -> PyResult<Bound<'py, PyDict
     d.set_item("law_rolling_k", rk)?;
     d.set_item("law_rolling_gamma", rg)?;
     d.set_item("law_mu_roll", rm)?;
+    let code = dem::WallSlip::ALL
+        .iter()
+        .position(|&n| n == s.law.wall_slip)
+        .unwrap_or(0) as u8;
+    d.set_item("law_wall_slip", code)?;
     d.set_item("dt", s.settings.dt)?;
     d.set_item("skin", s.settings.skin)?;
     d.set_item("gravity", out_1d(py, s.settings.gravity.to_vec()))?;
@@ -402,6 +408,16 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<Snapshot> {
                     mu: scalar(d, "law_mu_roll")?,
                 },
                 _ => dem::Rolling::None,
+            },
+            wall_slip: if d.contains("law_wall_slip")? {
+                let code: u64 = scalar(d, "law_wall_slip")?;
+                *dem::WallSlip::ALL.get(code as usize).ok_or_else(|| {
+                    e(format!(
+                        "snapshot entry `law_wall_slip` = {code}: must be 0 (spec) or 1 (lammps)"
+                    ))
+                })?
+            } else {
+                dem::WallSlip::Spec
             },
         },
         settings: dem::Settings {

@@ -10,7 +10,7 @@
 //! below check it on random contacts, sliding ones included.
 
 use crate::contact::parts::{self, Hertz, Hooke, NormalPart};
-use crate::contact::{LawParams, Normal, Rolling};
+use crate::contact::{LawParams, Normal, Rolling, WallSlip};
 use crate::cpu::Kernels;
 
 /// Contacts per batch: enough to amortise the set-up of a batch, few enough that a batch
@@ -157,16 +157,13 @@ impl Batch {
     /// `reff` and `meff` (a wall contact: R_eff from the wall's curvature, m_eff the grain's
     /// mass). `radsum` is then the grain's radius (delta = R_i - r), and the overlap flag is
     /// not computed.
+    /// After a Coulomb slip the history is set back by the law's `wall_slip`.
     pub fn evaluate_given(&mut self, p: &LawParams, mu: f64, dt: f64, update: bool, k: Kernels) {
-        self.run(&Consts::new(
-            p,
-            mu,
-            dt,
-            update,
-            Eff::Given,
-            f64::INFINITY,
-            k,
-        ));
+        let c = Consts {
+            wall_slip: p.wall_slip,
+            ..Consts::new(p, mu, dt, update, Eff::Given, f64::INFINITY, k)
+        };
+        self.run(&c);
     }
 
     fn run(&mut self, c: &Consts) {
@@ -230,6 +227,7 @@ impl Consts {
             eff,
             olim,
             kernels,
+            wall_slip: WallSlip::Spec,
         }
     }
 }
@@ -251,6 +249,8 @@ struct Consts {
     olim: f64,
     /// The CPU path: which compilation of the loops runs.
     kernels: Kernels,
+    /// How the history is set back after a slip (a pair's always as the spec says).
+    wall_slip: WallSlip,
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -493,6 +493,23 @@ fn slide_lanes_any<const NO_GT: bool>(b: &mut Batch, c: &Consts) {
                 let vtr = [b.wsum[0][k], b.wsum[1][k], b.wsum[2][k]];
                 let mut s = [b.s[0][k], b.s[1][k], b.s[2][k]];
                 parts::set_back(&mut s, ratio, g, vtr);
+                if c.wall_slip == WallSlip::Lammps {
+                    // The factor a, as the law's first loop computed it.
+                    let reff = match c.eff {
+                        Eff::Uniform((r, _), _) => r,
+                        _ => b.reff[k],
+                    };
+                    let radsum = match c.eff {
+                        Eff::Uniform(_, r) => r + r,
+                        _ => b.radsum[k],
+                    };
+                    let delta = radsum - b.r[k];
+                    let a = match c.normal {
+                        Normal::Hertz => Hertz::factor(delta, reff),
+                        Normal::Hooke => Hooke::factor(delta, reff),
+                    };
+                    parts::scale_history(&mut s, a);
+                }
                 for (a, &v) in s.iter().enumerate() {
                     b.s[a][k] = v;
                 }

@@ -16,7 +16,7 @@ pub mod parts;
 
 use crate::error::{out_of_range, Result};
 use crate::vec3::{dot, V3};
-pub use parts::Normal;
+pub use parts::{Normal, WallSlip};
 
 use parts::NormalPart;
 
@@ -42,6 +42,8 @@ pub struct LawParams {
     pub normal: Normal,
     /// Rolling resistance (none by default).
     pub rolling: Rolling,
+    /// The history of a wall contact after a Coulomb slip (the spec's by default).
+    pub wall_slip: WallSlip,
 }
 
 /// Rolling resistance, a torque against the grains' relative rolling.
@@ -84,6 +86,7 @@ impl LawParams {
             mu,
             normal: Normal::Hertz,
             rolling: Rolling::None,
+            wall_slip: WallSlip::Spec,
         }
     }
 
@@ -196,9 +199,36 @@ pub fn law(
     dt: f64,
     update: bool,
 ) -> ContactOut {
+    law_with(p, c, s, roll, dt, update, WallSlip::Spec)
+}
+
+/// [`law`] for a wall contact: after a Coulomb slip its history is set back by the law's
+/// [`LawParams::wall_slip`].
+#[inline(always)]
+pub fn wall_law(
+    p: &LawParams,
+    c: &ContactIn,
+    s: &mut V3,
+    roll: &mut V3,
+    dt: f64,
+    update: bool,
+) -> ContactOut {
+    law_with(p, c, s, roll, dt, update, p.wall_slip)
+}
+
+#[inline(always)]
+fn law_with(
+    p: &LawParams,
+    c: &ContactIn,
+    s: &mut V3,
+    roll: &mut V3,
+    dt: f64,
+    update: bool,
+    slip: WallSlip,
+) -> ContactOut {
     let mut o = match p.normal {
-        Normal::Hertz => law_of::<parts::Hertz>(p, c, s, dt, update),
-        Normal::Hooke => law_of::<parts::Hooke>(p, c, s, dt, update),
+        Normal::Hertz => law_of::<parts::Hertz>(p, c, s, dt, update, slip),
+        Normal::Hooke => law_of::<parts::Hooke>(p, c, s, dt, update, slip),
     };
     if let Rolling::Sds { k, gamma, mu } = p.rolling {
         let rinv = 1.0 / c.r;
@@ -217,6 +247,7 @@ fn law_of<N: NormalPart>(
     s: &mut V3,
     dt: f64,
     update: bool,
+    slip: WallSlip,
 ) -> ContactOut {
     let rinv = 1.0 / c.r;
     let rsqinv = rinv * rinv;
@@ -237,6 +268,9 @@ fn law_of<N: NormalPart>(
             let ratio = parts::coulomb_ratio(fnmax, fssq);
             if p.kt > 0.0 {
                 parts::set_back(s, ratio, mgt / p.kt, vtr);
+                if slip == WallSlip::Lammps {
+                    parts::scale_history(s, a);
+                }
             }
             fs = [fs[0] * ratio, fs[1] * ratio, fs[2] * ratio];
         } else {
@@ -316,6 +350,36 @@ mod tests {
         // The history now reproduces exactly the capped force.
         let h = (1e-3f64 * 0.25).sqrt();
         assert!((-h * p.kt * s[1] - ft).abs() < 1e-9 * ft.abs());
+    }
+
+    #[test]
+    fn lammps_wall_slip_scales_only_the_history_by_the_hertz_factor() {
+        let lammps = LawParams {
+            wall_slip: WallSlip::Lammps,
+            ..LawParams::default()
+        };
+        let mut c = head_on(1e-3);
+        let h = (1e-3f64 * 0.25).sqrt();
+        for (vy, sy, slides) in [(10.0, -0.1, true), (1e-3, -1e-4, false)] {
+            c.vr = [0.0, vy, 0.0];
+            let s0 = [0.0, sy, 0.0];
+            let (mut sa, mut sb, mut sc) = (s0, s0, s0);
+            let spec = wall_law(&LawParams::default(), &c, &mut sa, &mut [0.0; 3], 1e-4, true);
+            let quirk = wall_law(&lammps, &c, &mut sb, &mut [0.0; 3], 1e-4, true);
+            // A pair ignores the wall rule.
+            let pair = law(&lammps, &c, &mut sc, &mut [0.0; 3], 1e-4, true);
+            assert_eq!(quirk, spec);
+            assert_eq!((pair, sc), (spec, sa));
+            if slides {
+                assert!((quirk.f[1].abs() - 0.5 * quirk.fnorm).abs() < 1e-12 * quirk.fnorm);
+                assert_eq!(sb[1], sa[1] * h);
+                // With G_t = 0: s = -F_t / K_t, the rule LAMMPS' wall/gran follows.
+                assert!((-lammps.kt * sb[1] - quirk.f[1]).abs() < 1e-9 * quirk.f[1].abs());
+            } else {
+                assert!(quirk.f[1].abs() < 0.5 * quirk.fnorm);
+                assert_eq!(sb, sa);
+            }
+        }
     }
 
     #[test]

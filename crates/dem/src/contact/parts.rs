@@ -49,6 +49,37 @@ impl Normal {
     }
 }
 
+/// How a wall contact's history is set back after a Coulomb slip.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum WallSlip {
+    /// As for a pair ([`set_back`]): the history produces the limited force
+    /// (`shared/docs/contact-model.md`).
+    #[default]
+    Spec,
+    /// As LAMMPS 22 Jul 2025 `fix wall/gran hertz/history` does: the set-back history
+    /// times the factor a (with G_t = 0, s = -F_t / K_t), so that the next step's wall
+    /// friction starts from a mu |F_n| (`tests/test_lammps_harness.py`). The same as
+    /// `Spec` for Hooke (a = 1).
+    Lammps,
+}
+
+impl WallSlip {
+    pub const ALL: [WallSlip; 2] = [WallSlip::Spec, WallSlip::Lammps];
+
+    /// The name used by the binding and the scenario files.
+    pub fn name(self) -> &'static str {
+        match self {
+            WallSlip::Spec => "spec",
+            WallSlip::Lammps => "lammps",
+        }
+    }
+
+    /// The rule named `name` ("spec" or "lammps").
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|n| n.name() == name)
+    }
+}
+
 /// A normal part, as a type: the scalar law and the batch are generic over it, so that the
 /// batch's loops compile without a branch on the law.
 pub trait NormalPart {
@@ -160,6 +191,14 @@ pub fn coulomb_ratio(fnmax: f64, fssq: f64) -> f64 {
 pub fn set_back(s: &mut V3, ratio: f64, g: f64, vtr: V3) {
     for a in 0..3 {
         s[a] = ratio * (s[a] + g * vtr[a]) - g * vtr[a];
+    }
+}
+
+/// [`WallSlip::Lammps`]: the set-back history `s` times the contact's factor `a`.
+#[inline(always)]
+pub fn scale_history(s: &mut V3, a: f64) {
+    for v in s.iter_mut() {
+        *v *= a;
     }
 }
 

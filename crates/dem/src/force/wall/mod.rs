@@ -29,7 +29,7 @@ mod lanes;
 pub(crate) use lanes::{geometry, FacetTable, WallLanes};
 
 use crate::contact::batch::{Batch, BATCH};
-use crate::contact::{law, ContactHist, ContactIn, ContactOut};
+use crate::contact::{wall_law, ContactHist, ContactIn, ContactOut};
 use crate::force::pair::{Ctx, Scratch};
 use crate::force::{EndedContact, PhaseReport, WallCand};
 use crate::vec3::{dot, scale, sub, V3};
@@ -471,7 +471,7 @@ pub(crate) fn wall_contacts_scalar(
                     meff: c.mass[k],
                     mu: wall.mu,
                 };
-                *o = law(lawp, &cin, &mut h.s, &mut h.roll, dt, update);
+                *o = wall_law(lawp, &cin, &mut h.s, &mut h.roll, dt, update);
                 if update {
                     h.impulse += o.fnorm * dt;
                 }
@@ -595,7 +595,12 @@ mod tests {
         };
         // Every path the CPU has, for each of the two.
         let paths = || CpuPath::ALL.into_iter().filter(|p| p.supported());
-        let cases = [LawParams::default(), hooke].into_iter().flat_map(|l| {
+        // And the paper's law with LAMMPS' wall history after a slip.
+        let lammps = LawParams {
+            wall_slip: crate::contact::WallSlip::Lammps,
+            ..LawParams::default()
+        };
+        let cases = [LawParams::default(), hooke, lammps].into_iter().flat_map(|l| {
             [true, false]
                 .into_iter()
                 .flat_map(move |u| paths().map(move |p| (l, u, p)))
