@@ -279,7 +279,8 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
             jam_any = any(r.flow.get("jammed") for r in jams)
             if flows15 and j14 is not None and j14.flow.get("jammed"):
                 verdict = "reproduced"
-            elif flows15 and jam_any:
+            elif (flows15 or r15 is None) and jam_any:
+                # (Without the r_f = 1.5 d run only the jamming half is tested.)
                 verdict = "partly"
             else:
                 verdict = "not reproduced"
