@@ -529,7 +529,9 @@ def packing_for(
             raise
         except Exception as e:  # a stale or broken pour is made again
             printer.say(f"{springs} packing: cannot resume ({e}); pouring again")
-    printer.say(f"{springs} packing{' ' + packing if packing else ''}: pouring {sc.grains.n} grains")
+    start = (f"settling {Path(sc.protocol.packing).name} again" if sc.protocol.packing
+             else f"pouring {sc.grains.n} grains")
+    printer.say(f"{springs} packing{' ' + packing if packing else ''}: {start}")
     return prepare_packing(sc, folder, progress=printer, threads=threads, run_folder=run_folder)
 
 
