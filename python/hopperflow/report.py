@@ -240,7 +240,13 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
                               f"{lo:g}-{hi:g}: {_fmt(f.w, f.w_err)}" for lo, hi, _, f in ranges) + ")")
             findings.append(Finding("Beverloo law M = C (r_f - w d)^(5/2)", "w = 1.2 (experiments: w ~ 1.5)", found, verdict))
         else:
-            findings.append(Finding("Beverloo law M = C (r_f - w d)^(5/2)", "w = 1.2", "fewer than 3 flowing apertures", "not measured"))
+            found = f"fewer than 3 flowing apertures ({len(flowing)} with stiff springs)"
+            if soft_fit is not None:
+                _write_csv(data / "beverloo_fit.csv", ["springs", "C", "C_err", "w", "w_err", "chi2", "dof"],
+                           [["soft", soft_fit.C, soft_fit.C_err, soft_fit.w, soft_fit.w_err, soft_fit.chi2, soft_fit.dof]])
+                found += (f"; soft springs: w = {_fmt(soft_fit.w, soft_fit.w_err)} d, C = {_fmt(soft_fit.C, soft_fit.C_err)}"
+                          f" (chi2 = {soft_fit.chi2:.1f} for {soft_fit.dof} dof; r_f = {', '.join(f'{r:g}' for r, _ in sflow)} d)")
+            findings.append(Finding("Beverloo law M = C (r_f - w d)^(5/2)", "w = 1.2", found, "not measured"))
 
     _sec_flow()
 
