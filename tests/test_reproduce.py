@@ -285,20 +285,27 @@ def test_the_report_sets_the_discharge_beside_lammps(study: tuple[Path, Lines], 
     src = out / "discharge"
     src.mkdir()
     t = [0.25 * k for k in range(33)]
-    for code, rate in (("hopperflow", 100.0), ("lammps", 98.0)):
+    samples = [("mu0", "hopperflow", 100.0), ("mu0", "lammps", 98.0),
+               ("mu0.5", "hopperflow", 60.0), ("mu0.5", "lammps", 70.0), ("mu0.5", "hopperflow-lammps-slip", 69.0)]
+    for case, code, rate in samples:
         rows = "".join(f"{x:g},{rate * x:.0f}\n" for x in t)
-        (src / f"samples-rf5-mu0-{code}.csv").write_text("t_since_open,passages\n" + rows)
-    (src / "discharge.csv").write_text("r_f,mu_wall,hopperflow,hopperflow_err,lammps,lammps_err,z,t0,t1\n"
-                                       "5,0,100,2,98,2,0.707,4,8\n")
+        (src / f"samples-rf5-{case}-{code}.csv").write_text("t_since_open,passages\n" + rows)
+    # (the columns of validation/discharge_lammps.py: the slip run's empty without wall friction)
+    (src / "discharge.csv").write_text(
+        "r_f,mu_wall,hopperflow,hopperflow_err,lammps,lammps_err,z,lammps_slip,lammps_slip_err,z_slip,t0,t1\n"
+        "5,0,100,2,98,2,0.707,,,,4,8\n"
+        "5,0.5,60,2,70,2,-3.54,69,2,-0.354,4,8\n")
     text = write_report(out, tiny_plan()).read_text()
     assert "## Discharge rate beside LAMMPS" in text
-    assert "| 5 | 0 | 100.0 ± 2.0 | 98.0 ± 2.0 | 1.020 | +0.7 |" in text
+    assert "| 5 | 0 | 100.0 ± 2.0 | 98.0 ± 2.0 | 1.020 | +0.7 | - | - |" in text
+    assert "| 5 | 0.5 | 60.0 ± 2.0 | 70.0 ± 2.0 | 0.857 | -3.5 | 69.0 ± 2.0 | -0.4 |" in text
     assert "over 4-8 tau after the opening" in text
     assert "(figures/discharge_lammps.png) ([data](data/discharge_lammps.csv))" in text
     data = (out / "data" / "discharge_lammps.csv").read_text().splitlines()
-    assert data[0] == "r_f,mu_wall,code,t_since_open,passages" and len(data) == 1 + 2 * len(t)
+    assert data[0] == "r_f,mu_wall,code,t_since_open,passages" and len(data) == 1 + len(samples) * len(t)
+    assert sum(",hopperflow-lammps-slip," in row for row in data) == len(t)
     dest = tmp_path / "pub"
     rp.publish(out, dest, tiny_plan())
     assert {p.name for p in (dest / "discharge").iterdir()} == {
-        "discharge.csv", "samples-rf5-mu0-hopperflow.csv", "samples-rf5-mu0-lammps.csv"}
+        "discharge.csv", *(f"samples-rf5-{case}-{code}.csv" for case, code, _ in samples)}
     assert (dest / "figures" / "discharge_lammps.png").exists()
