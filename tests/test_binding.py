@@ -207,6 +207,7 @@ def test_properties_and_setters() -> None:
     assert sim.law == {
         "kn": 1e5, "kt": 2e4, "gamma_n": 10.0, "gamma_t": 1.0, "mu": 0.3,
         "normal": "hertz", "rolling_k": None, "rolling_gamma": None, "mu_roll": None,
+        "wall_slip": "spec",
     }
     with pytest.raises(ConfigError, match="gamma_n"):
         sim.set_law(1e5, 2e4, -1.0, 0.0, 0.3)
@@ -220,9 +221,8 @@ def test_properties_and_setters() -> None:
 
 def test_law_from_silbert_is_the_paper_law() -> None:
     law = dict(hf.PAPER_LAW)
-    assert (law.pop("normal"), law.pop("rolling_k"), law.pop("rolling_gamma"), law.pop("mu_roll")) == (
-        "hertz", None, None, None
-    )
+    assert (law.pop("normal"), law.pop("rolling_k"), law.pop("rolling_gamma"), law.pop("mu_roll"),
+            law.pop("wall_slip")) == ("hertz", None, None, None, "spec")
     assert law == pytest.approx(
         {"kn": 4e5, "kt": 4e5 * 2 / 7, "gamma_n": 100.0, "gamma_t": 0.0, "mu": 0.5}
     )
