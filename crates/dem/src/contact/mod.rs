@@ -364,7 +364,14 @@ mod tests {
             c.vr = [0.0, vy, 0.0];
             let s0 = [0.0, sy, 0.0];
             let (mut sa, mut sb, mut sc) = (s0, s0, s0);
-            let spec = wall_law(&LawParams::default(), &c, &mut sa, &mut [0.0; 3], 1e-4, true);
+            let spec = wall_law(
+                &LawParams::default(),
+                &c,
+                &mut sa,
+                &mut [0.0; 3],
+                1e-4,
+                true,
+            );
             let quirk = wall_law(&lammps, &c, &mut sb, &mut [0.0; 3], 1e-4, true);
             // A pair ignores the wall rule.
             let pair = law(&lammps, &c, &mut sc, &mut [0.0; 3], 1e-4, true);

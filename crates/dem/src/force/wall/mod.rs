@@ -600,11 +600,13 @@ mod tests {
             wall_slip: crate::contact::WallSlip::Lammps,
             ..LawParams::default()
         };
-        let cases = [LawParams::default(), hooke, lammps].into_iter().flat_map(|l| {
-            [true, false]
-                .into_iter()
-                .flat_map(move |u| paths().map(move |p| (l, u, p)))
-        });
+        let cases = [LawParams::default(), hooke, lammps]
+            .into_iter()
+            .flat_map(|l| {
+                [true, false]
+                    .into_iter()
+                    .flat_map(move |u| paths().map(move |p| (l, u, p)))
+            });
         // Walls at rest, and walls moving (each slot its own velocity: see `motion`).
         let moving: Vec<V3> = (0..walls.len())
             .map(|k| [0.3 - 0.1 * k as f64, -0.2, 0.15 * k as f64 - 0.1])
