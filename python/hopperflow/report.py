@@ -214,11 +214,12 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
                 jammed=jam_r,
                 title="mass flow rate through the aperture (block-averaging errors)",
             )
+        fit_cols = ["springs", "C", "C_err", "w", "w_err", "chi2", "dof"]
+        soft_rows = [["soft", soft_fit.C, soft_fit.C_err, soft_fit.w, soft_fit.w_err, soft_fit.chi2, soft_fit.dof]] if soft_fit else []
         if fit is not None:
             summary["beverloo"] = {"C": fit.C, "C_err": fit.C_err, "w": fit.w, "w_err": fit.w_err, "chi2": fit.chi2, "dof": fit.dof}
-            _write_csv(data / "beverloo_fit.csv", ["springs", "C", "C_err", "w", "w_err", "chi2", "dof"],
-                       [["stiff", fit.C, fit.C_err, fit.w, fit.w_err, fit.chi2, fit.dof]]
-                       + ([["soft", soft_fit.C, soft_fit.C_err, soft_fit.w, soft_fit.w_err, soft_fit.chi2, soft_fit.dof]] if soft_fit else []))
+            _write_csv(data / "beverloo_fit.csv", fit_cols,
+                       [["stiff", fit.C, fit.C_err, fit.w, fit.w_err, fit.chi2, fit.dof]] + soft_rows)
             dev = (fit.w - 1.2) / fit.w_err if fit.w_err > 0 else math.inf
             verdict = "reproduced" if abs(dev) <= 2 else ("partly" if abs(fit.w - 1.2) < 0.3 else "not reproduced")
             found = (
@@ -242,8 +243,7 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
         else:
             found = f"fewer than 3 flowing apertures ({len(flowing)} with stiff springs)"
             if soft_fit is not None:
-                _write_csv(data / "beverloo_fit.csv", ["springs", "C", "C_err", "w", "w_err", "chi2", "dof"],
-                           [["soft", soft_fit.C, soft_fit.C_err, soft_fit.w, soft_fit.w_err, soft_fit.chi2, soft_fit.dof]])
+                _write_csv(data / "beverloo_fit.csv", fit_cols, soft_rows)
                 found += (f"; soft springs: w = {_fmt(soft_fit.w, soft_fit.w_err)} d, C = {_fmt(soft_fit.C, soft_fit.C_err)}"
                           f" (chi2 = {soft_fit.chi2:.1f} for {soft_fit.dof} dof; r_f = {', '.join(f'{r:g}' for r, _ in sflow)} d)")
             findings.append(Finding("Beverloo law M = C (r_f - w d)^(5/2)", "w = 1.2", found, "not measured"))

@@ -495,13 +495,9 @@ fn slide_lanes_any<const NO_GT: bool>(b: &mut Batch, c: &Consts) {
                 parts::set_back(&mut s, ratio, g, vtr);
                 if c.wall_slip == WallSlip::Lammps {
                     // The factor a, as the law's first loop computed it.
-                    let reff = match c.eff {
-                        Eff::Uniform((r, _), _) => r,
-                        _ => b.reff[k],
-                    };
-                    let radsum = match c.eff {
-                        Eff::Uniform(_, r) => r + r,
-                        _ => b.radsum[k],
+                    let (reff, radsum) = match c.eff {
+                        Eff::Uniform((r, _), rad) => (r, rad + rad),
+                        _ => (b.reff[k], b.radsum[k]),
                     };
                     let delta = radsum - b.r[k];
                     let a = match c.normal {
