@@ -549,3 +549,33 @@ def test_results_do_not_depend_on_threads_and_sorting_is_deterministic() -> None
         runs.append(all_state(sim))
     assert_bitwise(runs[0], runs[1])
     assert_bitwise(runs[2], runs[3])
+
+
+def test_reflect_top_is_a_setting_snapshots_keep() -> None:
+    """``reflect_top``: off unless asked; a grain thrown up through the top comes back down
+    at the top with it and wraps to the bottom without; snapshots carry it (absent: off)."""
+
+    def thrown(**kw: Any) -> Simulation:
+        x = np.array([[0.0, 0.0, 9.0], [3.0, 0.0, 2.0]])
+        v = np.array([[0.0, 0.0, 2.0], [0.0, 0.0, 0.0]])
+        return Simulation(np.array([1, 2], dtype=np.uint64), x, v, np.zeros((2, 3)), np.full(2, 0.5),
+                          np.ones(2), [-5.0, -5.0, 0.0], [5.0, 5.0, 10.0], [False, False, True],
+                          kn=4e5, kt=4e5 * 2 / 7, gamma_n=100.0, gamma_t=0.0, mu=0.5,
+                          dt=1e-3, gravity=[0.0, 0.0, -1.0], threads=1, **kw)
+
+    off, on = thrown(), thrown(reflect_top=True)
+    assert not off.reflect_top and on.reflect_top
+    off.run(1000)
+    on.run(1000)
+    z_off, z_on = off.get("x_unwrapped")[0, 2], on.get("x_unwrapped")[0, 2]
+    assert z_off == pytest.approx(10.5, abs=1e-2), "unwrapped: it rose through the top"
+    assert z_on < 10.0 and on.get("v")[0, 2] < 0.0, (z_on, on.get("v")[0])
+    s = on.snapshot()
+    assert s["reflect_top"] is True
+    off.restore(s)
+    assert off.reflect_top
+    s.pop("reflect_top")
+    on.restore(s)
+    assert not on.reflect_top
+    on.set_reflect_top(True)
+    assert on.reflect_top

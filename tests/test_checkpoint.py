@@ -158,3 +158,22 @@ def test_resume_pour_midway(tmp_path: Path) -> None:
     resumed.pour()
     assert resumed.sim.step == run.sim.step
     assert np.array_equal(np.asarray(run.sim.get("x")), np.asarray(resumed.sim.get("x")))
+
+
+@pytest.mark.parametrize("top", ["reflect", "periodic"])
+def test_resume_sets_the_top_of_checkpoints_without_it(tmp_path: Path, top: str) -> None:
+    """The scenario's ``geometry.top`` reaches the engine, and a checkpoint written before
+    snapshots held ``reflect_top`` resumes with the scenario's (one written after keeps its
+    own)."""
+    sc = tiny(**{"geometry.top": top, "protocol.run_time": 0.5})
+    run = HopperRun(sc, folder=tmp_path / "a")
+    run.run()
+    assert run.sim.reflect_top is (top == "reflect")
+    ck = load(CheckpointSeries(tmp_path / "a" / "checkpoints").files()[-1])
+    assert ck.snapshot["reflect_top"] is (top == "reflect")
+    old = {k: v for k, v in ck.snapshot.items() if k != "reflect_top"}
+    p = save(tmp_path / "old.h5", old, ck.scenario_toml, ck.protocol, ck.arrays)
+    assert HopperRun.resume(p, folder=tmp_path / "b").sim.reflect_top is (top == "reflect")
+    flipped = {**ck.snapshot, "reflect_top": top != "reflect"}
+    p = save(tmp_path / "new.h5", flipped, ck.scenario_toml, ck.protocol, ck.arrays)
+    assert HopperRun.resume(p, folder=tmp_path / "c").sim.reflect_top is (top != "reflect")

@@ -288,6 +288,10 @@ def test_the_report_sets_the_discharge_beside_lammps(study: tuple[Path, Lines], 
     samples = [("mu0", "hopperflow", 100.0), ("mu0", "lammps", 98.0),
                ("mu0.5", "hopperflow", 60.0), ("mu0.5", "lammps", 70.0), ("mu0.5", "hopperflow-lammps-slip", 69.0)]
     for case, code, rate in samples:
+        if code == "lammps":  # LAMMPS' samples also count the grains outside its walls
+            rows = "".join(f"{x:g},{rate * x:.0f},{int(x > 7) * 2}\n" for x in t)
+            (src / f"samples-rf5-{case}-{code}.csv").write_text("t_since_open,passages,outside\n" + rows)
+            continue
         rows = "".join(f"{x:g},{rate * x:.0f}\n" for x in t)
         (src / f"samples-rf5-{case}-{code}.csv").write_text("t_since_open,passages\n" + rows)
     # (the columns of validation/discharge_lammps.py: the slip run's empty without wall friction)
@@ -300,6 +304,7 @@ def test_the_report_sets_the_discharge_beside_lammps(study: tuple[Path, Lines], 
     assert "| 5 | 0 | 100.0 ± 2.0 | 98.0 ± 2.0 | 1.020 | +0.7 | - | - |" in text
     assert "| 5 | 0.5 | 60.0 ± 2.0 | 70.0 ± 2.0 | 0.857 | -3.5 | 69.0 ± 2.0 | -0.4 |" in text
     assert "over 4-8 tau after the opening" in text
+    assert "outside LAMMPS' walls at one sample: r_f = 5 d, mu_wall = 0: 2; r_f = 5 d, mu_wall = 0.5: 2)" in text
     assert "(figures/discharge_lammps.png) ([data](data/discharge_lammps.csv))" in text
     data = (out / "data" / "discharge_lammps.csv").read_text().splitlines()
     assert data[0] == "r_f,mu_wall,code,t_since_open,passages" and len(data) == 1 + len(samples) * len(t)

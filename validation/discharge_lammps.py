@@ -20,8 +20,15 @@ wall friction differ from hopperflow's; the table shows what that does to the ra
 third run, hopperflow with LAMMPS' rule (``wall_slip = "lammps"``, code
 ``hopperflow-lammps-slip``), tests whether that rule is the whole difference.
 
-Writes ``OUT/discharge.csv`` (a row per case: each code's rate and error, the window), ``OUT/
-samples-<case>-<code>.csv`` (time, passages) and ``OUT/discharge.md`` (the table), and prints
+The rain onto the pile throws a few grains up through the top of the box now and then. In
+LAMMPS they reappear at the bottom, beneath the cone, where the region wall does not act on
+them; the LAMMPS samples count them (``outside``). hopperflow's top reflects them
+(``reflect_top``, the protocol's ``geometry.top = "reflect"``): without it the first wall they
+reached from behind would stop the run.
+
+Writes ``OUT/discharge.csv`` (a row per case: each code's rate and error, the window),
+``OUT/samples-<case>-<code>.csv`` (time, passages; of LAMMPS also the grains outside its
+walls) and ``OUT/discharge.md`` (the table), and prints
 the table. Usage::
 
     python validation/discharge_lammps.py --rf 3 5 --mu-wall 0 0.5 --time 12 --transient 4 \
@@ -61,7 +68,7 @@ d = read_lammps_data(data_file)
 sim = Simulation(d.ids, d.x, d.v, d.omega, d.radius, d.mass, d.box_lo, d.box_hi,
                  (False, False, True), kn=4.0e5, kt=4.0e5 * 2 / 7, gamma_n=100.0,
                  gamma_t=0.0, mu=0.5, wall_slip=wall_slip, dt=1e-4, skin=0.2,
-                 gravity=(0.0, 0.0, -1.0), threads=threads)
+                 gravity=(0.0, 0.0, -1.0), threads=threads, reflect_top=True)
 sim.add_hopper(10.0, rf, 0.0, 50.0, 160.0, mu_wall, curvature="lammps")
 from hopperflow.protocol import passages
 every = round(sample / 1e-4)
@@ -110,6 +117,15 @@ thermo 0
 from hopperflow.protocol import passages
 every = round(sample / 1e-4)
 
+def outside():
+    # Grains whose centre is outside the hopper (beneath the cone or beyond the cylinder):
+    # thrown up through the top, back at the bottom; the region wall does not act on them.
+    n = int(lmp.extract_global("nlocal"))
+    x = np.asarray(lmp.numpy.extract_atom("x"))[:n]
+    r, z = np.hypot(x[:, 0], x[:, 1]), x[:, 2]
+    wall = np.where(z < 50.0, rf + (10.0 - rf) * np.clip(z, 0.0, 50.0) / 50.0, 10.0)
+    return int(np.count_nonzero((z >= 0.0) & (r > wall)))
+
 def heights():
     # extract_compute evaluates the per-atom compute at the current step when it is stale
     n = int(lmp.extract_global("nlocal"))
@@ -122,7 +138,7 @@ u0 = heights()
 rows = [(0.0, 0.0)]
 for k in range(1, round(t_end / sample) + 1):
     lmp.command(f"run {every} pre no post no")
-    rows.append((k * every * 1e-4, float(passages(u0, heights(), -1.0, 160.0).sum())))
+    rows.append((k * every * 1e-4, float(passages(u0, heights(), -1.0, 160.0).sum()), outside()))
 lmp.close()
 print(json.dumps({"rows": rows}))
 """
@@ -141,18 +157,23 @@ def _finish(proc: subprocess.Popen[str]) -> dict[str, Any]:
     return out
 
 
-def counts(result: dict[str, Any]) -> tuple[list[float], list[float]]:
-    """(times, cumulative passages one diameter below the aperture) of a child's samples."""
+def counts(result: dict[str, Any]) -> tuple[list[float], list[float], list[float] | None]:
+    """(times, cumulative passages one diameter below the aperture, and of LAMMPS the grains
+    outside its walls) of a child's samples."""
     rows = result["rows"]
-    return [float(r[0]) for r in rows], [float(r[1]) for r in rows]
+    out = [float(r[2]) for r in rows[1:]] if rows[1:] and len(rows[1]) > 2 else None
+    return [float(r[0]) for r in rows], [float(r[1]) for r in rows], None if out is None else [0.0, *out]
 
 
 def samples_file(out: Path, rf: float, mu_wall: float, code: str) -> Path:
     return out / f"samples-rf{rf:g}-mu{mu_wall:g}-{code}.csv"
 
 
-def read_samples(path: Path, t_end: float, sample: float) -> tuple[list[float], list[float]] | None:
-    """A finished case's samples, if ``path`` holds them up to ``t_end`` every ``sample`` tau."""
+def read_samples(
+    path: Path, t_end: float, sample: float
+) -> tuple[list[float], list[float], list[float] | None] | None:
+    """A finished case's samples, if ``path`` holds them up to ``t_end`` every ``sample`` tau
+    (with the grains outside the walls where the file has them)."""
     if not path.is_file():
         return None
     with open(path, newline="") as f:
@@ -164,7 +185,8 @@ def read_samples(path: Path, t_end: float, sample: float) -> tuple[list[float], 
     if abs((t[1] - t[0]) - sample) > 1e-9 * max(sample, 1.0) or t[-1] < t_end - 1e-9:
         return None
     keep = [k for k, x in enumerate(t) if x <= t_end + 1e-9]
-    return [t[k] for k in keep], [n[k] for k in keep]
+    out = [float(rows[k][2]) for k in keep] if all(len(r) > 2 for r in rows) else None
+    return [t[k] for k in keep], [n[k] for k in keep], out
 
 
 #: hopperflow with LAMMPS' wall history after a slip (run where the walls have friction).
@@ -179,7 +201,7 @@ def codes_of(mu_wall: float) -> tuple[str, ...]:
 def run_case(rf: float, mu_wall: float, t_end: float, sample: float, threads: int, work: Path,
              out: Path | None = None) -> dict[str, Any]:
     """The codes of a case (:func:`codes_of`), side by side (a process each); returns
-    {code: (times, counts)}.
+    {code: (times, counts, grains outside the walls or None)}.
 
     With ``out``, a code whose samples are already there (as long and as fine) is not run again,
     so that an interrupted study continues with the cases it has not finished.
@@ -237,17 +259,24 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     a.out.mkdir(parents=True, exist_ok=True)
     table: list[list[Any]] = []
+    outside: list[str] = []
     with tempfile.TemporaryDirectory() as tmp:
         for rf in a.rf:
             for mu in a.mu_wall:
                 res = run_case(rf, mu, a.time, a.sample, a.threads, Path(tmp),
                                None if a.rerun else a.out)
                 rates = {}
-                for code, (t, n) in res.items():
+                for code, (t, n, out) in res.items():
                     with open(samples_file(a.out, rf, mu, code), "w", newline="") as f:
                         w = csv.writer(f)
-                        w.writerow(["t_since_open", "passages"])
-                        w.writerows([[f"{x:.6g}", f"{y:.0f}"] for x, y in zip(t, n, strict=True)])
+                        if out is None:
+                            w.writerow(["t_since_open", "passages"])
+                            w.writerows([[f"{x:.6g}", f"{y:.0f}"] for x, y in zip(t, n, strict=True)])
+                        else:
+                            w.writerow(["t_since_open", "passages", "outside"])
+                            w.writerows([[f"{x:.6g}", f"{y:.0f}", f"{o:.0f}"] for x, y, o in zip(t, n, out, strict=True)])
+                            if max(out) > 0:
+                                outside.append(f"r_f = {rf:g} d, mu_wall = {mu:g}: {max(out):.0f}")
                     rates[code] = an.flow_rate(t, n, t0=a.transient, t1=a.time)
                 h, lm = rates["hopperflow"], rates["lammps"]
                 s = rates.get(SLIP)
@@ -272,6 +301,10 @@ def main(argv: list[str] | None = None) -> int:
            for r, m, h, he, lv, le, z, sv, se, zs, _, _ in table]
     md += ["", f"Rates over {a.transient:g}-{a.time:g} tau after the opening, counted every {a.sample:g} tau one"
            " diameter below the aperture, with block-averaging errors (validation/discharge_lammps.py)."]
+    if outside:
+        md += ["", "Grains thrown up through the top of the box reappear at the bottom in LAMMPS, beneath the"
+               " cone, where its region wall does not act on them; hopperflow's top reflects them"
+               " (`reflect_top`). Most grains outside LAMMPS' walls at one sample: " + "; ".join(outside) + "."]
     (a.out / "discharge.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
     return 0

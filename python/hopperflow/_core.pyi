@@ -87,6 +87,10 @@ class Simulation:
         gravity: (3,) acceleration [g].
         max_overlap: largest overlap allowed, as a fraction of the smaller diameter.
         threads: worker threads (0: all cores). Results do not depend on it.
+        reflect_top: the box's top reflects the grains that reach it moving up (their
+            height mirrored in the top, their vertical velocity reversed, after each step's
+            drift) instead of letting them wrap to the bottom; grains falling out of the
+            bottom of a box periodic in z still come back at the top. Kept in snapshots.
 
     Raises:
         ConfigError: an argument is out of range or has the wrong shape (the message names
@@ -120,6 +124,7 @@ class Simulation:
         gravity: ArrayLike | None = None,
         max_overlap: float = 0.25,
         threads: int = 0,
+        reflect_top: bool = False,
     ) -> None: ...
 
     # walls
@@ -227,6 +232,9 @@ class Simulation:
     def skin(self) -> float: ...
     @property
     def max_overlap(self) -> float: ...
+    @property
+    def reflect_top(self) -> bool: ...
+    def set_reflect_top(self, on: bool) -> None: ...
     @property
     def gravity(self) -> tuple[float, float, float]: ...
     def set_gravity(self, g: ArrayLike) -> None: ...

@@ -328,7 +328,8 @@ def build_simulation(
 ) -> Any:
     """A ``hopperflow._core.Simulation`` of these grains in the scenario's box and law, no walls.
 
-    The box is periodic in z over [0, height] (the aperture at z = 0), closed in x and y.
+    The box is periodic in z over [0, height] (the aperture at z = 0), closed in x and y; its
+    top reflects the grains thrown up through it unless ``geometry.top = "periodic"``.
     Under ``mpirun`` with :func:`hopperflow.mpi.enable`, split across the processes."""
     lo, hi = _box(sc)
     n = sc.numerics
@@ -348,6 +349,7 @@ def build_simulation(
         gravity=[0.0, 0.0, -1.0],
         max_overlap=n.max_overlap,
         threads=n.threads if threads is None else threads,
+        reflect_top=sc.geometry.top == "reflect",
     )
     # Under mpirun (hopperflow.mpi.enable): split across the processes.
     from . import mpi
@@ -860,6 +862,8 @@ class HopperRun:
         st = _State(**saved)
         for op in st.wall_log:
             _apply_wall(run.sim, op)
+        if "reflect_top" not in s:  # checkpoints written before the top could reflect
+            s = {**s, "reflect_top": scenario.geometry.top == "reflect"}
         run.sim.restore(s)
         run.state = st
         if st.rng is not None:

@@ -199,14 +199,18 @@ def discharge_section(out: Path) -> list[str]:
         return []
     cases: dict[str, dict[str, tuple[FloatArray, FloatArray]]] = {}
     long: list[list[Any]] = []
+    outside: list[str] = []
     for r in rows:
         name = f"r_f = {float(r['r_f']):g} d, mu_wall = {float(r['mu_wall']):g}"
         for code, label in DISCHARGE_CODES.items():
             p = src / f"samples-rf{float(r['r_f']):g}-mu{float(r['mu_wall']):g}-{code}.csv"
             if not p.exists():
                 continue
-            t, n = np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2).T
+            a = np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2)
+            t, n = a[:, 0], a[:, 1]
             cases.setdefault(name, {})[label] = (t, n)
+            if a.shape[1] > 2 and a[:, 2].max() > 0:  # LAMMPS' grains outside its walls
+                outside.append(f"{name}: {a[:, 2].max():.0f}")
             long += [[float(r["r_f"]), float(r["mu_wall"]), code, f"{a:.6g}", f"{b:.0f}"] for a, b in zip(t, n, strict=True)]
     t0, t1 = float(rows[0]["t0"]), float(rows[0]["t1"])
     if cases:
@@ -239,6 +243,12 @@ def discharge_section(out: Path) -> list[str]:
               " The last columns are hopperflow with LAMMPS' rule (`wall_slip = \"lammps\"`, the same wall"
               " forces as LAMMPS step for step in that test) against LAMMPS: where they agree, the rule"
               " accounts for the difference."]
+    lines += ["", "The rain onto the pile throws a grain up through the top of the box now and then."
+              " hopperflow's top sends it back down (`reflect_top`, the protocol's `geometry.top ="
+              " \"reflect\"`); in LAMMPS it reappears at the bottom, beneath the cone, where the region"
+              " wall does not act on it"
+              + (" (most grains outside LAMMPS' walls at one sample: " + "; ".join(outside) + ")." if outside
+                 else ".")]
     if cases:
         lines += ["", "![discharge beside LAMMPS](figures/discharge_lammps.png)"]
     return lines

@@ -79,6 +79,7 @@ KEY_LATER_FIELDS: dict[tuple[str, str], Any] = {
     ("law", "rolling_gamma"): 0.0,
     ("law", "mu_roll"): 0.0,
     ("law", "wall_slip"): "spec",
+    ("geometry", "top"): "reflect",
 }
 
 
@@ -305,7 +306,7 @@ HERTZ_TC = 2.9432
 class Geometry(_Section):
     """The hopper: a cone from the aperture r_f at z = 0 up to R at z = z_f, under a cylinder of
     radius R up to the top of the periodic box at z = height. Grains that leave the aperture
-    (z < 0) reappear at the top."""
+    (z < 0) reappear at the top; grains thrown up through the top are reflected (see `top`)."""
 
     TABLE: ClassVar[str] = "geometry"
 
@@ -339,6 +340,16 @@ class Geometry(_Section):
         "total height of the box, periodic in z; the cylinder ends at the top",
         lo=0.0,
         lo_open=True,
+    )
+    top: str = _f(
+        "reflect",
+        "-",
+        "what the box's top does to grains thrown up through it (splashed off the pile by the"
+        " grains raining onto it): \"reflect\", their height is mirrored in the top and their"
+        " vertical velocity reversed; \"periodic\", they reappear at the bottom, outside the"
+        " cone, where the first wall they touch from behind stops the run. Grains that leave"
+        " the aperture reappear at the top either way",
+        choices=("reflect", "periodic"),
     )
 
     @property

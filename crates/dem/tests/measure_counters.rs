@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use dem::{Simulation, Wall};
+use dem::{SimBox, Simulation, Wall};
 
 /// Grains dropped through z = 0 in free fall: every grain crosses once, at the step its
 /// trajectory z(t) = z0 - t^2/2 predicts.
@@ -133,4 +133,69 @@ fn snapshot_carries_walls_law_and_counters() {
     assert_eq!(state_by_id(a.particles()), state_by_id(b.particles()));
     assert_eq!(a.particles().passes, b.particles().passes);
     assert_eq!(a.particles().collisions, b.particles().collisions);
+}
+
+/// The reflecting top: grains thrown up through the top of a box periodic in z come back
+/// down at the top (their height mirrored, the vertical velocity reversed) where without it
+/// they wrap to the bottom; grains falling out of the bottom still come back at the top; a
+/// snapshot carries the setting, and a run continued from one is the same as the whole run.
+#[test]
+fn reflecting_top_keeps_grains_thrown_up_in_the_box() {
+    let sbox = || SimBox::new([-5.0, -5.0, 0.0], [5.0, 5.0, 20.0], [false, false, true]).unwrap();
+    let grains = [
+        Grain::unit(1, [-2.0, 0.0, 19.0]).with_v([0.0, 0.0, 3.0]),
+        Grain::unit(2, [2.0, 0.0, 1.0]).with_v([0.0, 0.0, -3.0]),
+    ];
+    let make = |on: bool| {
+        let mut s = sim(
+            &grains,
+            sbox(),
+            law(50.0, 0.5),
+            settings(1e-3, 0.2, [0.0, 0.0, -1.0]),
+        );
+        s.set_reflect_top(on);
+        s
+    };
+    let (mut off, mut on) = (make(false), make(true));
+    assert!(on.reflect_top() && !off.reflect_top());
+    off.run(1000).unwrap();
+    on.run(500).unwrap();
+    let snap = on.snapshot();
+    assert!(snap.reflect_top);
+    on.run(500).unwrap();
+    let z_of = |s: &Simulation, id: u64| {
+        let p = s.particles();
+        let k = index_of(p, id);
+        (p.x[k][2] + f64::from(p.image[k][2]) * 20.0, p.v[k][2])
+    };
+    // Grain 1 at z = 19 with v = 3 under g = 1 reaches the top at t0 = 3 - sqrt 7 rising at
+    // sqrt 7; reflected, it falls from there for 1 - t0 = sqrt 7 - 2: at 1 tau it is at
+    // 20 - sqrt 7 (sqrt 7 - 2) - (sqrt 7 - 2)^2 / 2 = 18.083, falling at 2 sqrt 7 - 2 (without
+    // the reflection, unwrapped at 19 + 3 - 1/2 = 21.5, rising at 2).
+    let s7 = 7f64.sqrt();
+    let (z_ref, v_ref) = (
+        20.0 - s7 * (s7 - 2.0) - 0.5 * (s7 - 2.0).powi(2),
+        2.0 - 2.0 * s7,
+    );
+    let (z_on, v_on) = z_of(&on, 1);
+    let (z_off, v_off) = z_of(&off, 1);
+    eprintln!("reflected: z {z_on} v {v_on}; periodic: z {z_off} v {v_off}");
+    assert!(
+        (z_on - z_ref).abs() < 0.01 && (v_on - v_ref).abs() < 0.01,
+        "{z_on} {v_on}"
+    );
+    assert!(
+        (z_off - 21.5).abs() < 0.01 && (v_off - 2.0).abs() < 0.01,
+        "{z_off} {v_off}"
+    );
+    // Grain 2 falls out of the bottom and comes back at the top either way.
+    assert_eq!(z_of(&on, 2), z_of(&off, 2));
+    assert!(z_of(&on, 2).0 < 0.0 && on.particles().x[index_of(on.particles(), 2)][2] > 15.0);
+    // Continued from the snapshot: the same state, bitwise.
+    let mut again = make(false);
+    again.restore(snap).unwrap();
+    assert!(again.reflect_top());
+    again.run(500).unwrap();
+    assert_eq!(again.particles().x, on.particles().x);
+    assert_eq!(again.particles().v, on.particles().v);
 }

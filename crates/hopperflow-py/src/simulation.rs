@@ -87,7 +87,8 @@ impl PySimulation {
         ids, x, v, omega, radius, mass, box_lo, box_hi, periodic, *,
         kn, kt, gamma_n, gamma_t, mu, normal = "hertz",
         rolling_k = None, rolling_gamma = None, mu_roll = None, wall_slip = "spec",
-        dt = 1e-4, skin = 0.2, gravity = None, max_overlap = 0.25, threads = 0
+        dt = 1e-4, skin = 0.2, gravity = None, max_overlap = 0.25, threads = 0,
+        reflect_top = false
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
@@ -115,6 +116,7 @@ impl PySimulation {
         gravity: Option<&Bound<'_, PyAny>>,
         max_overlap: f64,
         threads: usize,
+        reflect_top: bool,
     ) -> PyResult<Self> {
         let ids = cfg(arrays::u64s(ids, &arg("ids"), Rows::Any))?;
         let n = ids.len();
@@ -161,7 +163,8 @@ impl PySimulation {
             max_overlap,
             threads,
         };
-        let inner = dem::Simulation::new(particles, sbox, law, settings).py_err()?;
+        let mut inner = dem::Simulation::new(particles, sbox, law, settings).py_err()?;
+        inner.set_reflect_top(reflect_top);
         Ok(Self { inner, split: None })
     }
 
@@ -451,6 +454,15 @@ impl PySimulation {
     #[getter]
     fn max_overlap(&self) -> f64 {
         self.inner.settings().max_overlap
+    }
+
+    #[getter]
+    fn reflect_top(&self) -> bool {
+        self.inner.reflect_top()
+    }
+
+    fn set_reflect_top(&mut self, on: bool) {
+        self.inner.set_reflect_top(on);
     }
 
     #[getter]

@@ -27,7 +27,8 @@
 //!   1 lammps; absent means spec); settings: `dt`,
 //!   `skin`, `gravity` (3,), `max_overlap` (the thread count is not stored);
 //! - measurement counters: `passes`, `collisions` (N,) uint32, `last_collision` (N,) uint64,
-//!   `flow_plane` (float, NaN for none), `n_passed`.
+//!   `flow_plane` (float, NaN for none), `n_passed`;
+//! - `reflect_top` (bool: the box's top reflects the grains moving up; absent means false).
 
 use crate::arrays::{
     bools, f64s, i32x3s, item, out_1d, out_bools, out_i32x3s, out_vec3s, u64s, vec3s, Rows,
@@ -174,6 +175,7 @@ pub fn to_dict<'py>(py: Python<'py>, s: &Snapshot) -> PyResult<Bound<'py, PyDict
     d.set_item("max_overlap", s.settings.max_overlap)?;
     d.set_item("flow_plane", s.flow_plane.unwrap_or(f64::NAN))?;
     d.set_item("n_passed", s.n_passed)?;
+    d.set_item("reflect_top", s.reflect_top)?;
     Ok(d)
 }
 
@@ -433,6 +435,7 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<Snapshot> {
             Some(flow_plane)
         },
         n_passed: scalar(d, "n_passed")?,
+        reflect_top: d.contains("reflect_top")? && scalar(d, "reflect_top")?,
         step: scalar(d, "step")?,
         time: scalar(d, "time")?,
         particles,

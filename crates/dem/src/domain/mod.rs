@@ -126,6 +126,22 @@ impl SimBox {
         Some(most)
     }
 
+    /// The reflecting top (`Simulation::set_reflect_top`): a grain at or above the box's top
+    /// moving up has its height mirrored in the top and its vertical velocity reversed, so
+    /// that it stays in the box instead of wrapping to the bottom. Whether it was reflected.
+    #[inline]
+    pub fn reflect_top(&self, x: &mut V3, v: &mut V3) -> bool {
+        let top = self.hi[2];
+        if !(x[2] >= top && v[2] > 0.0) {
+            return false;
+        }
+        let z = 2.0 * top - x[2];
+        // (A grain exactly at the top stays a hair below it: at the top it would wrap.)
+        x[2] = if z < top { z } else { top.next_down() };
+        v[2] = -v[2];
+        true
+    }
+
     /// Unwrapped position from a wrapped one and its image counter.
     pub fn unwrap(&self, x: V3, image: [i32; 3]) -> V3 {
         let mut u = x;
@@ -319,6 +335,27 @@ mod tests {
         assert_eq!(im, [0, 0, -1]);
         assert!((x[2] - 9.75).abs() < 1e-15);
         assert_eq!(b.unwrap(x, im)[2], -0.25);
+    }
+
+    #[test]
+    fn reflect_top_mirrors_only_grains_above_the_top_moving_up() {
+        let b = SimBox::new([0.0; 3], [1.0, 1.0, 10.0], [false, false, true]).unwrap();
+        let (mut x, mut v) = ([0.5, 0.5, 10.25], [0.1, 0.0, 3.0]);
+        assert!(b.reflect_top(&mut x, &mut v));
+        assert_eq!((x, v), ([0.5, 0.5, 9.75], [0.1, 0.0, -3.0]));
+        // Below the top, or above it not moving up (it comes back into the box by itself):
+        // untouched.
+        for (z, vz) in [(9.99, 3.0), (10.25, -3.0), (10.25, 0.0)] {
+            let (mut x, mut v) = ([0.5, 0.5, z], [0.0, 0.0, vz]);
+            assert!(!b.reflect_top(&mut x, &mut v));
+            assert_eq!((x[2], v[2]), (z, vz));
+        }
+        // Exactly at the top: just below it, so that the wrap keeps it at the top.
+        let (mut x, mut v) = ([0.5, 0.5, 10.0], [0.0, 0.0, 1.0]);
+        assert!(b.reflect_top(&mut x, &mut v));
+        assert!(x[2] < 10.0 && x[2] > 9.999_999 && v[2] == -1.0);
+        let mut im = [0; 3];
+        assert_eq!(b.wrap(&mut x, &mut im), Some(0));
     }
 
     #[test]

@@ -189,6 +189,9 @@ pub struct Simulation {
     flow_plane: Option<f64>,
     /// Downward crossings of the flow plane since the start.
     n_passed: u64,
+    /// Whether the box's top reflects the grains that reach it moving up
+    /// (`set_reflect_top`).
+    reflect_top: bool,
     /// Of a split box: the crossings, and the sum of the grains' counters, when it was
     /// split (the total is the first plus what the owned grains' counters gained since);
     /// the owned grains' ids, sorted (the diagnostics keep the owned grains'); and whether
@@ -264,6 +267,7 @@ impl Simulation {
             pending: None,
             flow_plane: None,
             n_passed: 0,
+            reflect_top: false,
             passed_base: (0, 0),
             owned_ids: Vec::new(),
             resplit: false,
@@ -338,6 +342,20 @@ impl Simulation {
             }
         }
         Ok(())
+    }
+
+    /// Whether the box's top reflects the grains that reach it moving up.
+    pub fn reflect_top(&self) -> bool {
+        self.reflect_top
+    }
+
+    /// Make the box's top reflect (or not) the grains that reach it moving up: their height
+    /// is mirrored in the top and their vertical velocity reversed (`SimBox::reflect_top`),
+    /// after each step's drift. Grains that fall out of the bottom of a box periodic in z
+    /// still come back at the top; those thrown up through the top no longer come back at
+    /// the bottom (in a hopper, outside the cone). Off by default.
+    pub fn set_reflect_top(&mut self, on: bool) {
+        self.reflect_top = on;
     }
 
     pub fn set_dt(&mut self, dt: f64) -> Result<()> {

@@ -25,6 +25,8 @@ pub struct Snapshot {
     pub settings: Settings,
     pub flow_plane: Option<f64>,
     pub n_passed: u64,
+    /// Whether the box's top reflects (`Simulation::set_reflect_top`).
+    pub reflect_top: bool,
     pub needs_setup: bool,
     pub force_rebuild: bool,
 }
@@ -59,6 +61,7 @@ impl Simulation {
             settings: self.set,
             flow_plane: self.flow_plane,
             n_passed: self.n_passed,
+            reflect_top: self.reflect_top,
             needs_setup: self.needs_setup,
             force_rebuild: self.force_rebuild,
         }
@@ -154,6 +157,7 @@ impl Simulation {
         self.set = settings;
         self.flow_plane = s.flow_plane;
         self.n_passed = s.n_passed;
+        self.reflect_top = s.reflect_top;
         self.needs_setup = s.needs_setup;
         self.pending = None;
         if s.needs_setup {

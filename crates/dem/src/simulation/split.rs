@@ -277,6 +277,7 @@ impl Simulation {
             settings: self.set,
             flow_plane: self.flow_plane,
             n_passed: self.passed_total(),
+            reflect_top: self.reflect_top,
             needs_setup: any(2),
             force_rebuild: any(1),
         }

@@ -109,6 +109,10 @@ impl Simulation {
         let t0 = Instant::now();
         // 1. Half kick and drift, unless the last force phase ran them block by block.
         let moved = self.drift(owed, drifted);
+        if self.reflect_top && self.reflect_at_top() {
+            // (A grain moved other than by its drift: new lists.)
+            self.force_rebuild = true;
+        }
         let t1 = Instant::now();
         // 2. The lists, where a grain may have moved too far for them.
         let built = self.refresh_lists(moved)?;
@@ -160,6 +164,16 @@ impl Simulation {
             exempt.1
         };
         Moved { far, fast }
+    }
+
+    /// The reflecting top (`set_reflect_top`) on the owned grains; whether one was reflected.
+    fn reflect_at_top(&mut self) -> bool {
+        let (sbox, p) = (&self.sbox, &mut self.p);
+        let mut any = false;
+        for g in p.owned() {
+            any |= sbox.reflect_top(&mut p.x[g], &mut p.v[g]);
+        }
+        any
     }
 
     /// Step 2: a neighbor build where a grain or a moving wall moved half the skin (or the
