@@ -314,3 +314,20 @@ def test_the_report_sets_the_discharge_beside_lammps(study: tuple[Path, Lines], 
     assert {p.name for p in (dest / "discharge").iterdir()} == {
         "discharge.csv", *(f"samples-rf5-{case}-{code}.csv" for case, code, _ in samples)}
     assert (dest / "figures" / "discharge_lammps.png").exists()
+
+
+def test_trends_over_apertures_need_two(study: tuple[Path, Lines], tmp_path: Path) -> None:
+    """With one aperture of each springs the findings that are slopes against r_f read "not
+    measured", not "not reproduced"."""
+    import shutil
+
+    from hopperflow.report import write_report
+
+    out = tmp_path / "study"
+    shutil.copytree(study[0], out)
+    for key in ("stiff/r_f-1.5", "stiff/r_f-2", "soft/r_f-2"):
+        shutil.rmtree(out / key)
+    text = write_report(out, tiny_plan()).read_text()
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in text.splitlines() if line.startswith("| ")}
+    for finding in ("Soft springs show a weaker trend (Fig. 5)", "P(i) rises at small i towards jamming (Fig. 6)"):
+        assert rows[finding].rstrip(" |*").endswith("not measured"), rows[finding]

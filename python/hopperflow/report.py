@@ -503,7 +503,10 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
             derr = math.hypot(st_c[1], so_c[1])
             same_sign = st_c[0] < 0 and so_c[0] < 0
             note = ""
-            if st_c[0] >= -2 * st_c[1]:
+            if not (math.isfinite(st_c[1]) and math.isfinite(so_c[1])):
+                verdict = "not measured"
+                note = "; a slope needs two or more apertures run with both springs"
+            elif st_c[0] >= -2 * st_c[1]:
                 verdict = "not reproduced"
                 note = "; the stiff springs show no rise at small f towards jamming, so there is no trend to weaken"
                 if so_c[0] < -2 * so_c[1]:
@@ -549,6 +552,8 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
             summary["pi_small"] = {"values": pi_small, "slope": sl}
             z = sl[0] / sl[1] if sl[1] > 0 else math.nan
             verdict = "reproduced" if z < -2 else ("not reproduced" if z > 2 else "not reproduced (no significant trend)")
+            if not math.isfinite(z):
+                verdict = "not measured"  # a slope needs two or more apertures
             findings.append(Finding("P(i) rises at small i towards jamming (Fig. 6)", "a strong increase at small i as r_f decreases (stronger than for P(f))",
                                     "fraction with i < 0.5: " + ", ".join(f"{v:.3f}±{e:.3f} (r_f = {r:g})" for r, v, e in pi_small)
                                     + f"; slope against r_f {_fmt(*sl)} per d (P(f): {_fmt(*slope_st)})", verdict))
