@@ -4,6 +4,7 @@ runs; resuming an interrupted one; the command line."""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -145,10 +146,14 @@ def test_an_interrupted_run_resumes(study: tuple[Path, Lines], tmp_path: Path) -
     from hopperflow.checkpoint import load_any
 
     step0 = int(load_any(packing).snapshot["step"])
+    first, later = rp.estimate(plan, 1e6, "first"), rp.estimate(plan, 2e6, "later")
     with pytest.raises(RunInterrupted):
-        rp.run_spec(plan, spec, tmp_path, packing, pr, stop_at_step=step0 + 3000)  # type: ignore[arg-type]
+        rp.run_spec(plan, spec, tmp_path, packing, pr, stop_at_step=step0 + 3000, estimate=first)  # type: ignore[arg-type]
     assert not (tmp_path / spec.key / "done.json").exists()
-    rec = rp.run_spec(plan, spec, tmp_path, packing, pr)  # type: ignore[arg-type]
+    rec = rp.run_spec(plan, spec, tmp_path, packing, pr, estimate=later)  # type: ignore[arg-type]
+    # the run keeps the estimate of the invocation that started it
+    own = json.loads((tmp_path / spec.key / "estimate.json").read_text())
+    assert own["timing"] == "first" and own["estimated_s"] == next(r[2] for r in first.rows if r[0] == spec.key)
     assert any("resuming" in ln for ln in pr.lines)
     ref = json.loads((out / spec.key / "done.json").read_text())
     assert rec["flow"]["n_through"] == ref["flow"]["n_through"]
@@ -331,3 +336,42 @@ def test_trends_over_apertures_need_two(study: tuple[Path, Lines], tmp_path: Pat
     rows = {line.split(" | ")[0].lstrip("| "): line for line in text.splitlines() if line.startswith("| ")}
     for finding in ("Soft springs show a weaker trend (Fig. 5)", "P(i) rises at small i towards jamming (Fig. 6)"):
         assert rows[finding].rstrip(" |*").endswith("not measured"), rows[finding]
+
+
+def test_the_estimate_counts_the_flows_neighbor_builds() -> None:
+    """A flow's estimate adds a neighbor build whenever the rain has moved half the skin; the
+    soft springs take their own timing."""
+    plan = rp.make_plan("paper")
+    base = {k: s for k, _, s in rp.estimate(plan, 1e7).rows}
+    built = {k: s for k, _, s in rp.estimate(plan, 1e7, build_s=0.05).rows}
+    sc = plan.scenario("stiff", {"geometry.r_f": 3.0})
+    v = rp.rain_speed(sc, 3.0)
+    assert v == pytest.approx(math.sqrt(2 * (160.0 - sc.derived().pile_height) + 12.0))
+    builds = 105.0 * v / (0.5 * sc.numerics.skin)
+    assert built["stiff/r_f-3"] - base["stiff/r_f-3"] == pytest.approx(builds * 0.05)
+    assert built["stiff/poured-r_f-1"] == base["stiff/poured-r_f-1"]  # no flow there
+    soft = rp.Timing(5e6, "soft packing", 0.0, None)
+    mixed = {k: s for k, _, s in rp.estimate(plan, 1e7, soft=soft).rows}
+    assert mixed["soft/r_f-3"] == pytest.approx(2 * base["soft/r_f-3"])
+    assert mixed["stiff/r_f-3"] == base["stiff/r_f-3"]
+    assert "soft springs: soft packing: 5.00 M grain-steps/s" in rp.estimate(plan, 1e7, soft=soft).text()
+
+
+def test_a_runs_own_estimate_comes_first(tmp_path: Path) -> None:
+    """The estimate check takes a run's own estimate (written when it started) over the
+    study's first."""
+    from types import SimpleNamespace
+
+    from hopperflow import report_checks as rc
+
+    (tmp_path / "estimate.json").write_text(json.dumps({"rows": [["a", 10.0, 600.0], ["b", 10.0, 600.0]]}))
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "estimate.json").write_text(json.dumps({"estimated_s": 1200.0}))
+    runs = [SimpleNamespace(key=k, record={}, flow={"wall_s": 900.0, "cpu_s": 900.0, "threads": 1}) for k in "ab"]
+    got = rc.estimate_check(tmp_path, runs)
+    assert got is not None
+    rows, est, wall = got
+    assert [(k, e) for k, e, _, _ in rows] == [("a", 600.0), ("b", 1200.0)] and est == 1800.0 and wall == 1800.0
+    (tmp_path / "estimate.json").unlink()
+    got = rc.estimate_check(tmp_path, runs)
+    assert got is not None and [r[0] for r in got[0]] == ["b"]

@@ -778,7 +778,11 @@ def _check_lines(outp: Path, runs: list[RunData], plan: Any) -> list[str]:
                   " The processor time over the threads is what a run had of the machine: it is below"
                   " the wall time where other work shared the machine, or where the engine used fewer"
                   " threads than it was given (it runs systems under 4000 grains per thread on one);"
-                  " '-' where a run resumed from a checkpoint older than that record."]
+                  " '-' where a run resumed from a checkpoint older than that record. A run's estimate"
+                  " is the one printed by the invocation that started it, with that invocation's threads"
+                  " and timing (the run's `estimate.json`), else the study's first; it counts the"
+                  " neighbor builds of the flow, one whenever the rain onto the pile has moved half the"
+                  " skin."]
     return lines
 
 

@@ -10,8 +10,9 @@ the runs took.
   windows with its error, and their difference in standard errors.
 - :func:`criteria_times`: per run, the time from the opening at which each flow criterion
   (``hopperflow.protocol.CRITERIA``) was first met.
-- :func:`estimate_check`: per finished run, the first estimate (``estimate.json``, written
-  before anything ran) beside its wall time, and the total over the finished runs.
+- :func:`estimate_check`: per finished run, its first estimate (``<run>/estimate.json``, else
+  the study's, ``estimate.json``, written before anything ran) beside its wall time, and the
+  total over the finished runs.
 - :func:`discharge_section`: the discharge rate of hopperflow beside LAMMPS from the same
   packing (``validation/discharge_lammps.py``'s table and samples), with its figure.
 """
@@ -151,15 +152,21 @@ def estimate_check(
     out: Path, runs: list[Any]
 ) -> tuple[list[tuple[str, float, float, float]], float, float] | None:
     """(rows of (run, estimated s, wall s, processor s per thread), estimated total, wall total)
-    over the finished runs, from ``estimate.json``; None without it. The processor seconds per
+    over the finished runs; None without estimates. A run's estimate is the one printed by the
+    invocation that started it (``<run>/estimate.json``: its timing, threads and the load of
+    the machine then), else the study's first (``estimate.json``). The processor seconds per
     thread (every thread's processor time over the run's threads; NaN where unknown) are what
     the run would have taken on a machine it had to itself, which the wall time is not on a
     shared one."""
     path = out / "estimate.json"
-    if not path.exists():
-        return None
-    est = json.loads(path.read_text())
+    est = json.loads(path.read_text()) if path.exists() else {}
     by = {str(k): float(s) for k, _t, s in est.get("rows", [])}
+    for r in runs:
+        own = out / r.key / "estimate.json"
+        if own.exists():
+            by[r.key] = float(json.loads(own.read_text())["estimated_s"])
+    if not by:
+        return None
     rows = []
     for r in runs:
         if r.key in by and not r.record.get("skipped"):

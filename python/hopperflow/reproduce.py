@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import math
 import shutil
 import signal
 import sys
@@ -44,19 +43,24 @@ from types import FrameType
 from typing import Any
 
 from hopperflow import measure as ms
+from hopperflow.estimate import Estimate, Timing, estimate, fmt_duration, rain_speed, time_engine
 from hopperflow.protocol import HopperRun, Progress, RunInterrupted, packing_key, prepare_packing
 from hopperflow.scenario import Scenario
 
 __all__ = [
     "SCALES",
+    "Estimate",
     "Plan",
     "RunSpec",
+    "Timing",
     "add_parser",
     "estimate",
     "main",
     "make_plan",
+    "rain_speed",
     "reproduce",
     "run_spec",
+    "time_engine",
 ]
 
 #: Shared settled packing of the paper's hopper (a LAMMPS pour of 40000 grains).
@@ -337,119 +341,6 @@ def make_plan(scale: str = "reduced") -> Plan:
     raise ValueError(f"--scale {scale!r} is not one of {', '.join(SCALES)}")
 
 
-# ---- estimates ---------------------------------------------------------------------------------
-
-
-@dataclass
-class Estimate:
-    rate: float
-    """grain-steps per second measured by the timing run"""
-    timing: str
-    rows: list[tuple[str, float, float]]
-    """(run, simulated tau, wall seconds)"""
-
-    @property
-    def total_s(self) -> float:
-        return sum(r[2] for r in self.rows)
-
-    def text(self) -> str:
-        lines = [f"timing: {self.timing}: {self.rate / 1e6:.2f} M grain-steps/s"]
-        lines += [f"  {k:24s} {t:9.1f} tau  {_fmt_s(s):>9s}" for k, t, s in self.rows]
-        lines.append(f"  {'total':24s} {'':13s} {_fmt_s(self.total_s):>9s}")
-        return "\n".join(lines)
-
-
-def _fmt_s(s: float) -> str:
-    if not math.isfinite(s):
-        return "?"
-    if s < 90:
-        return f"{s:.0f} s"
-    if s < 5400:
-        return f"{s / 60:.1f} min"
-    if s < 2 * 86400:
-        return f"{s / 3600:.1f} h"
-    return f"{s / 86400:.1f} days"
-
-
-def time_engine(
-    plan: Plan, out: Path | None = None, threads: int | None = None, steps: int | None = None
-) -> tuple[float, str]:
-    """Grain-steps per second of this machine, from a short run with the aperture open: on the
-    plan's cached stiff packing when ``out`` holds it, else on the shared 40000-grain reference
-    packing, else on a loose stack of the plan's grains in its cylinder. ``steps``: default
-    about 3e6 grain-steps (300 to 3000 steps)."""
-    import numpy as np
-
-    from hopperflow.protocol import build_simulation
-
-    sc = plan.scenario("stiff", {"output.checkpoint_interval": 0.0})
-    cached = None if out is None else out / "stiff" / f"packing-{packing_key(sc)}.h5"
-    sim: Any
-    if cached is not None and cached.exists():
-        run = HopperRun.from_packing(sc, cached, write=False, threads=threads)
-        run.open(3.0 if sc.geometry.radius > 3.0 else None)
-        sim, what = run.sim, f"300 steps of this plan's {run.n}-grain packing, open"
-    elif REFERENCE_PACKING.exists():
-        ref = Scenario().updated({"protocol.packing": "", "output.checkpoint_interval": 0.0})
-        run = HopperRun.from_lammps_data(ref, REFERENCE_PACKING, write=False, threads=threads)
-        run.state.phase = "open"
-        run.open(3.0)
-        sim, what = run.sim, f"300 steps of the {run.n}-grain reference packing, open"
-    else:
-        from hopperflow.pour import Band, insert_band
-
-        g = sc.geometry
-        n = sc.grains.n
-        band = Band(g.radius, g.z_f + 0.6, g.height - 1.0)
-        b = insert_band(np.random.default_rng(0), band, np.ones(n), attempts_per_grain=100)
-        sim = build_simulation(
-            sc, np.arange(1, len(b) + 1), b.x, np.zeros_like(b.x), np.zeros_like(b.x), 0.5 * b.diameter,
-            np.ones(len(b)), threads=threads,
-        )
-        sim.add_hopper(g.radius, g.r_f_pour, 0.0, g.z_f, g.height, 0.5, "hertz")
-        what = f"300 steps of {len(b)} loose grains in the plan's hopper (a rough figure)"
-    sim.run(20)
-    n_steps = steps if steps is not None else max(300, min(3000, int(3e6 / max(int(sim.n), 1))))
-    what = what.replace("300 steps", f"{n_steps} steps")
-    t0 = time.perf_counter()
-    sim.run(n_steps)
-    wall = time.perf_counter() - t0
-    return n_steps * int(sim.n) / wall, what
-
-
-def estimate(plan: Plan, rate: float, timing: str = "", fits: tuple[float, float] | None = None) -> Estimate:
-    """Wall time of every run of the plan at ``rate`` grain-steps/s: pour and settle (the pour's
-    simulated time is about the fall of the grains plus settling), then each flow until its
-    criterion (cycling N grains at the Beverloo rate C (r_f - w)^(5/2) when the criterion needs
-    it, at least the steady windows), plus the measurement, capped at the run time."""
-    C, w = fits or plan.beverloo_guess
-    rows: list[tuple[str, float, float]] = []
-    for springs, packing in (("stiff", ""), ("soft", ""), *(("stiff", k) for k in plan.packings)):
-        sc = plan.scenario(springs, packing=packing)
-        n, dt = sc.grains.n, sc.numerics.dt
-        name = f"{springs} packing{' ' + packing if packing else ''}"
-        if sc.protocol.packing:
-            t_pack = 20.0
-            label = f"{name} (settle)"
-        else:
-            t_pack = n / sc.protocol.pour_rate + math.sqrt(2 * sc.geometry.height) + 15.0
-            label = f"{name} (pour)"
-        rows.append((label, t_pack, 0.6 * t_pack / dt * n / rate))  # ~0.6: the hopper fills up
-    for spec in plan.runs():
-        sc = plan.scenario(spec.springs, spec.changes, spec.packing)
-        p, n, dt = sc.protocol, sc.grains.n, sc.numerics.dt
-        m = C * max(spec.r_f - w, 0.0) ** 2.5
-        if spec.group in ("jam", "poured"):
-            t = p.run_time if spec.group == "poured" else min(p.run_time, 10.0 + p.jam_window)
-        else:
-            need = (p.steady_windows + 1) * p.steady_window
-            if p.flow_criterion in ("cycled", "both"):
-                need = max(need, n / m if m > 0 else math.inf)
-            t = min(p.run_time, need + p.measure_time)
-        rows.append((spec.key, t, t / dt * n / rate))
-    return Estimate(rate, timing, rows)
-
-
 # ---- running -----------------------------------------------------------------------------------
 
 
@@ -498,6 +389,12 @@ def _stop_on_sigint(run: HopperRun) -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGINT, old)
+
+
+def _packing_cached(plan: Plan, springs: str, out: Path) -> bool:
+    """Whether ``out`` holds the settled packing of the springs' scenario."""
+    sc = plan.scenario(springs, {"output.checkpoint_interval": 0.0})
+    return (out / springs / f"packing-{packing_key(sc)}.h5").exists()
 
 
 def packing_for(
@@ -566,10 +463,12 @@ def run_spec(
     printer: _Printer,
     threads: int | None = None,
     stop_at_step: int | None = None,
+    estimate: Estimate | None = None,
 ) -> dict[str, Any]:
     """Run one simulation of the plan into ``out/<spec.key>`` (skipped when done, resumed
     when a checkpoint is there); returns its ``done.json`` record. ``stop_at_step``: stop
-    there after a checkpoint (:class:`RunInterrupted`), as Ctrl-C does."""
+    there after a checkpoint (:class:`RunInterrupted`), as Ctrl-C does. ``estimate``: the
+    invocation's, of which a run that starts keeps its row (``estimate.json`` in its folder)."""
     folder = out / spec.key
     changes = dict(spec.changes)
     if spec.tracer_times:
@@ -606,6 +505,11 @@ def run_spec(
             shutil.rmtree(folder)
         folder.mkdir(parents=True)
         spec_file.write_text(json.dumps({"digest": digest, "spec": asdict(spec)}, indent=2, default=str) + "\n")
+        row = next((r for r in estimate.rows if r[0] == spec.key), None) if estimate is not None else None
+        if row is not None and estimate is not None:
+            (folder / "estimate.json").write_text(json.dumps(
+                {"estimated_s": row[2], "tau": row[1], "rate": estimate.rate, "build_s": estimate.build_s,
+                 "timing": estimate.timing, "threads": threads}, indent=2) + "\n")
         run = HopperRun.from_packing(
             sc, packing, progress=printer, folder=folder, threads=threads, observers=_observers(spec, sc)
         )
@@ -632,7 +536,7 @@ def run_spec(
     done.write_text(json.dumps(rec, indent=2) + "\n")
     why = "jammed" if fl.jammed else fl.stop_reason
     printer.say(
-        f"{spec.key}: {why} after {fl.duration:.1f} tau, {fl.flow_rate:.2f} grains/tau, wall {_fmt_s(wall)}"
+        f"{spec.key}: {why} after {fl.duration:.1f} tau, {fl.flow_rate:.2f} grains/tau, wall {fmt_duration(wall)}"
     )
     return rec
 
@@ -659,9 +563,11 @@ def reproduce(
     specs = [s for s in plan.runs() if only is None or s.group in only or s.key in only]
     (outp / "plan.json").write_text(json.dumps(asdict(plan), indent=2, default=str) + "\n")
     if not report_only:
+        est = None
         if timing:
-            rate, what = time_engine(plan, outp, threads)
-            est = estimate(plan, rate, what)
+            tm = time_engine(plan, outp, threads, reference=REFERENCE_PACKING)
+            soft = time_engine(plan, outp, threads, springs="soft", reference=REFERENCE_PACKING) if _packing_cached(plan, "soft", outp) else None
+            est = estimate(plan, tm.rate, tm.what, build_s=tm.build_s, top=tm.top, soft=soft)
             pr.say(f"hopperflow reproduce --scale {plan.scale}: estimated wall time on this machine\n{est.text()}")
             (outp / "estimate.txt").write_text(est.text() + "\n")
             if not (outp / "estimate.json").exists():  # the first estimate, before anything ran
@@ -671,7 +577,7 @@ def reproduce(
             which = (spec.springs, spec.packing)
             if which not in packings:
                 packings[which] = packing_for(plan, spec.springs, outp, pr, threads, spec.packing)
-            run_spec(plan, spec, outp, packings[which], pr, threads)
+            run_spec(plan, spec, outp, packings[which], pr, threads, estimate=est)
     elapsed = time.perf_counter() - t_start
     from hopperflow.report import write_report
 
@@ -730,7 +636,7 @@ def publish(out: str | Path, dest: str | Path, plan: Plan) -> Path:
             continue
         target = dst / "runs" / spec.key
         target.mkdir(parents=True, exist_ok=True)
-        for name in ("scenario.toml", "done.json", "flow.csv", "result.json"):
+        for name in ("scenario.toml", "done.json", "flow.csv", "result.json", "estimate.json"):
             if (folder / name).exists():
                 shutil.copy2(folder / name, target / name)
     return dst / "report.md"
@@ -794,8 +700,9 @@ def main(args: argparse.Namespace) -> int:
             )
     pr = _Printer()
     if args.estimate:
-        rate, what = time_engine(plan, Path(out), args.threads)
-        pr.say(estimate(plan, rate, what).text())
+        tm = time_engine(plan, Path(out), args.threads, reference=REFERENCE_PACKING)
+        soft = time_engine(plan, Path(out), args.threads, springs="soft", reference=REFERENCE_PACKING) if _packing_cached(plan, "soft", Path(out)) else None
+        pr.say(estimate(plan, tm.rate, tm.what, build_s=tm.build_s, top=tm.top, soft=soft).text())
         return 0
     try:
         reproduce(args.scale, out, threads=args.threads, only=only, report_only=args.report_only, printer=pr)

@@ -1,0 +1,196 @@
+"""How long a study will take on this machine: :func:`time_engine` times the engine on a
+packing, :func:`estimate` turns that into the wall time of every run of a plan
+(:class:`hopperflow.reproduce.Plan`), the flow's neighbor builds included."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from hopperflow.protocol import HopperRun, packing_key
+from hopperflow.scenario import Scenario
+
+if TYPE_CHECKING:
+    from hopperflow.reproduce import Plan
+
+__all__ = ["Estimate", "Timing", "estimate", "fmt_duration", "rain_speed", "time_engine"]
+
+
+@dataclass
+class Timing:
+    """What :func:`time_engine` measured on a packing of one springs' kind."""
+
+    rate: float
+    """grain-steps per second of the packing at rest, the aperture open"""
+    what: str
+    """what was timed"""
+    build_s: float = 0.0
+    """seconds of one neighbor build beyond a step (0: not measured)"""
+    top: float | None = None
+    """the packing's top (99th percentile of the grains' heights) [d]; None: the plan's
+    expected pile height"""
+
+
+@dataclass
+class Estimate:
+    rate: float
+    """grain-steps per second measured by the timing run"""
+    timing: str
+    rows: list[tuple[str, float, float]]
+    """(run, simulated tau, wall seconds)"""
+    build_s: float = 0.0
+    """seconds per neighbor build (the flow's builds, see :func:`estimate`)"""
+    soft_timing: str = ""
+    """the soft springs' timing, where it was measured on their packing"""
+
+    @property
+    def total_s(self) -> float:
+        return sum(r[2] for r in self.rows)
+
+    def text(self) -> str:
+        lines = [f"timing: {self.timing}: {self.rate / 1e6:.2f} M grain-steps/s"
+                 + (f", {self.build_s * 1e3:.0f} ms per neighbor build" if self.build_s > 0 else "")]
+        if self.soft_timing:
+            lines.append(f"soft springs: {self.soft_timing}")
+        lines += [f"  {k:24s} {t:9.1f} tau  {fmt_duration(s):>9s}" for k, t, s in self.rows]
+        lines.append(f"  {'total':24s} {'':13s} {fmt_duration(self.total_s):>9s}")
+        return "\n".join(lines)
+
+
+def fmt_duration(s: float) -> str:
+    if not math.isfinite(s):
+        return "?"
+    if s < 90:
+        return f"{s:.0f} s"
+    if s < 5400:
+        return f"{s / 60:.1f} min"
+    if s < 2 * 86400:
+        return f"{s / 3600:.1f} h"
+    return f"{s / 86400:.1f} days"
+
+
+def time_engine(
+    plan: Plan,
+    out: Path | None = None,
+    threads: int | None = None,
+    steps: int | None = None,
+    springs: str = "stiff",
+    reference: Path | None = None,
+) -> Timing:
+    """Grain-steps per second of this machine, from a short run with the aperture open: on the
+    plan's cached packing of these springs when ``out`` holds it, else on the 40000-grain
+    ``reference`` packing (a LAMMPS data file), else on a loose stack of the plan's grains in its cylinder. ``steps``:
+    default about 3e6 grain-steps (300 to 3000 steps). Then the cost of a neighbor build: a
+    step after the grains' arrays were set (which rebuilds the lists and evaluates the forces
+    once more) less two steps, the least of three tries; and the packing's top."""
+    import numpy as np
+
+    from hopperflow.protocol import build_simulation
+
+    sc = plan.scenario(springs, {"output.checkpoint_interval": 0.0})
+    cached = None if out is None else out / springs / f"packing-{packing_key(sc)}.h5"
+    sim: Any
+    if cached is not None and cached.exists():
+        run = HopperRun.from_packing(sc, cached, write=False, threads=threads)
+        run.open(3.0 if sc.geometry.radius > 3.0 else None)
+        sim, what = run.sim, f"300 steps of this plan's {run.n}-grain packing, open"
+    elif reference is not None and reference.exists():
+        ref = plan.scenario(springs, {"protocol.packing": "", "output.checkpoint_interval": 0.0})
+        run = HopperRun.from_lammps_data(ref, reference, write=False, threads=threads)
+        run.state.phase = "open"
+        run.open(3.0)
+        sim, what = run.sim, f"300 steps of the {run.n}-grain reference packing, open"
+    else:
+        from hopperflow.pour import Band, insert_band
+
+        g = sc.geometry
+        n = sc.grains.n
+        band = Band(g.radius, g.z_f + 0.6, g.height - 1.0)
+        b = insert_band(np.random.default_rng(0), band, np.ones(n), attempts_per_grain=100)
+        sim = build_simulation(
+            sc, np.arange(1, len(b) + 1), b.x, np.zeros_like(b.x), np.zeros_like(b.x), 0.5 * b.diameter,
+            np.ones(len(b)), threads=threads,
+        )
+        sim.add_hopper(g.radius, g.r_f_pour, 0.0, g.z_f, g.height, 0.5, "hertz")
+        what = f"300 steps of {len(b)} loose grains in the plan's hopper (a rough figure)"
+    sim.run(20)
+    n_steps = steps if steps is not None else max(300, min(3000, int(3e6 / max(int(sim.n), 1))))
+    what = what.replace("300 steps", f"{n_steps} steps")
+    t0 = time.perf_counter()
+    sim.run(n_steps)
+    wall = time.perf_counter() - t0
+    tries = []
+    for _ in range(3):
+        sim.set_state(v=sim.get("v"))
+        t0 = time.perf_counter()
+        sim.run(1)
+        tries.append(time.perf_counter() - t0)
+    build_s = max(min(tries) - 2.0 * wall / n_steps, 0.0)
+    top = float(np.percentile(np.asarray(sim.get("x"))[:, 2], 99.0)) if int(sim.n) else None
+    return Timing(n_steps * int(sim.n) / wall, what, build_s, top)
+
+
+def rain_speed(sc: Scenario, r_f: float, top: float | None = None) -> float:
+    """The speed of the fastest grains of the flow [sqrt(gd)], which sets how often the lists
+    are rebuilt: the rain onto the pile, grains that left the aperture at about the free fall
+    from an arch of the aperture's diameter (sqrt(4 g r_f)) and fell from the top of the box
+    onto the pile (``top``; default the plan's expected pile height)."""
+    top = sc.derived().pile_height if top is None else top
+    return math.sqrt(max(2.0 * (sc.geometry.height - top), 0.0) + 4.0 * r_f)
+
+
+def estimate(
+    plan: Plan,
+    rate: float,
+    timing: str = "",
+    fits: tuple[float, float] | None = None,
+    *,
+    build_s: float = 0.0,
+    top: float | None = None,
+    soft: Timing | None = None,
+) -> Estimate:
+    """Wall time of every run of the plan at ``rate`` grain-steps/s: pour and settle (the pour's
+    simulated time is about the fall of the grains plus settling), then each flow until its
+    criterion (cycling N grains at the Beverloo rate C (r_f - w)^(5/2) when the criterion needs
+    it, at least the steady windows), plus the measurement, capped at the run time.
+
+    A flow also rebuilds its lists whenever its fastest grain has moved half the skin: every
+    ``skin / (2 v dt)`` steps at the rain's speed v (:func:`rain_speed`, onto a pile whose top
+    is ``top``), each costing ``build_s`` (jam runs: over their first 10 tau). ``soft``: the
+    timing of the soft springs' packing (default: the stiff one's figures)."""
+    C, w = fits or plan.beverloo_guess
+    per = {"stiff": (rate, build_s, top)}
+    per["soft"] = (soft.rate, soft.build_s, soft.top) if soft is not None else per["stiff"]
+    rows: list[tuple[str, float, float]] = []
+    for springs, packing in (("stiff", ""), ("soft", ""), *(("stiff", k) for k in plan.packings)):
+        sc = plan.scenario(springs, packing=packing)
+        n, dt = sc.grains.n, sc.numerics.dt
+        name = f"{springs} packing{' ' + packing if packing else ''}"
+        if sc.protocol.packing:
+            t_pack = 20.0
+            label = f"{name} (settle)"
+        else:
+            t_pack = n / sc.protocol.pour_rate + math.sqrt(2 * sc.geometry.height) + 15.0
+            label = f"{name} (pour)"
+        rows.append((label, t_pack, 0.6 * t_pack / dt * n / per[springs][0]))  # ~0.6: the hopper fills up
+    for spec in plan.runs():
+        sc = plan.scenario(spec.springs, spec.changes, spec.packing)
+        p, n, dt = sc.protocol, sc.grains.n, sc.numerics.dt
+        r, b_s, b_top = per[spec.springs]
+        m = C * max(spec.r_f - w, 0.0) ** 2.5
+        if spec.group in ("jam", "poured"):
+            t = p.run_time if spec.group == "poured" else min(p.run_time, 10.0 + p.jam_window)
+            t_flow = 0.0 if spec.group == "poured" else min(t, 10.0)
+        else:
+            need = (p.steady_windows + 1) * p.steady_window
+            if p.flow_criterion in ("cycled", "both"):
+                need = max(need, n / m if m > 0 else math.inf)
+            t = t_flow = min(p.run_time, need + p.measure_time)
+        builds = t_flow * rain_speed(sc, spec.r_f, b_top) / (0.5 * sc.numerics.skin)
+        rows.append((spec.key, t, t / dt * n / r + builds * b_s))
+    soft_txt = "" if soft is None else (f"{soft.what}: {soft.rate / 1e6:.2f} M grain-steps/s, "
+                                        f"{soft.build_s * 1e3:.0f} ms per neighbor build")
+    return Estimate(rate, timing, rows, build_s, soft_txt)
