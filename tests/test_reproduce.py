@@ -96,6 +96,10 @@ def test_the_study_writes_figures_data_and_report(study: tuple[Path, Lines]) -> 
     assert "| Beverloo law" in report and "| Jamming below r_f = 1.5 d" in report
     assert "| P(f) rises at small f" in report and "| P(i) rises at small i" in report
     assert "a tiny test plan" in report
+    # the P(i) tail of collisions and of enduring contacts apart
+    life = (out / "data" / "pi_tail_life.csv").read_text().splitlines()
+    assert life[0].startswith("r_f,kind,split_tau") and {row.split(",")[1] for row in life[1:]} == {"collisions", "enduring"}
+    assert "by the contact's life, collisions" in report
     # the check of the "stationary" start against full cycling, from the run that measured twice
     assert '## Measurement start: "stationary" against full cycling' in report
     check = (out / "data" / "criterion_check.csv").read_text().splitlines()

@@ -134,6 +134,26 @@ def _impulses(rd: RunData) -> FloatArray | None:
     return out[out > 0]
 
 
+def _impulse_lives(rd: RunData) -> tuple[FloatArray, float] | None:
+    """The lives [tau] of the contacts of :func:`_impulses` (in its order), and the split
+    between collisions and enduring contacts: twice the Hertz head-on collision time of two
+    grains at unit speed, from the run's scenario."""
+    d = rd.data.get("impulses")
+    path = rd.folder / "scenario.toml"
+    if d is None or d["impulse"].size == 0 or not path.exists():
+        return None
+    from hopperflow.scenario import Scenario, hertz_contact_time
+
+    sc = Scenario.loads(path.read_text())
+    dv = sc.derived()
+    r, m = 0.5 * sc.grains.diameter, 1.0
+    split = 2.0 * hertz_contact_time(dv.K_n, r, r, m, m, 1.0)
+    sel = ~d["is_wall"].astype(bool)
+    sel &= d["impulse"] > 0
+    life: FloatArray = (d["end_step"][sel] - d["start_step"][sel]).astype(np.float64) * sc.numerics.dt
+    return life, split
+
+
 def _curve(dist: an.Distribution) -> plots.Curve:
     return dist.x, dist.p, dist.err
 
@@ -528,6 +548,7 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
     # ---- P(i) ------------------------------------------------------------------------------
     def _sec_pi() -> None:
         pi, pi_small, pi_tail = {}, [], {}
+        by_life: list[tuple[float, str, float, Any]] = []  # (r_f, part, split [tau], tail test)
         for r in sweep:
             imp = _impulses(r)
             if imp is None or imp.size < 100:
@@ -537,6 +558,12 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
             # contacts are correlated in time only weakly; the binomial error is the error
             pi_small.append((r.r_f, v, e))
             pi_tail[r.r_f] = an.tail_test(imp / imp.mean(), 1.0)
+            lives = _impulse_lives(r)
+            if lives is not None and lives[0].size == imp.size:
+                life, cut = lives
+                for part, sel in (("collisions", life < cut), ("enduring", life >= cut)):
+                    if sel.sum() >= 100:
+                        by_life.append((r.r_f, part, cut, an.tail_test(imp[sel] / imp[sel].mean(), 1.0)))
         if pi:
             plots.plot_distributions(figs / "pi.png", {f"r_f = {r:g}": _curve(d) for r, d in pi.items()},
                                      xlabel="i = I / <I>", ylabel="P(i)", title="P(i) of grain-grain contacts that ended in the funnel")
@@ -548,6 +575,10 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
                        ["r_f", "n", "c", "c_lo", "c_hi", "b", "exp_rate", "lr", "p_value", "verdict"],
                        [[r, t.n, t.c, t.c_lo, t.c_hi, t.b, t.exp_rate, t.lr, t.p_value, t.verdict()]
                         for r, t in pi_tail.items()])
+            _write_csv(data / "pi_tail_life.csv",
+                       ["r_f", "kind", "split_tau", "n", "c", "c_lo", "c_hi", "exp_rate", "p_value", "verdict"],
+                       [[r, part, cut, t.n, t.c, t.c_lo, t.c_hi, t.exp_rate, t.p_value, t.verdict()]
+                        for r, part, cut, t in by_life])
             sl = an.trend([x[0] for x in pi_small], [x[1] for x in pi_small], [x[2] for x in pi_small])
             summary["pi_small"] = {"values": pi_small, "slope": sl}
             z = sl[0] / sl[1] if sl[1] > 0 else math.nan
@@ -567,7 +598,12 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
                                     " against it by the likelihood ratio: "
                                     + ", ".join(f"c = {t.c:.2f} [{t.c_lo:.2f}, {t.c_hi:.2f}], p = {t.p_value:.2g}: {t.verdict()}"
                                                 f" (r_f = {r:g}, {t.n} contacts)" for r, t in tests.items())
-                                    + " (95 % intervals; verdict at the 5 % level)" + shape,
+                                    + " (95 % intervals; verdict at the 5 % level)" + shape
+                                    + ("; by the contact's life, collisions (shorter than twice a unit-speed"
+                                       f" collision, {by_life[0][2]:.3f} tau) against enduring contacts: "
+                                       + ", ".join(f"{part} c = {t.c:.2f} [{t.c_lo:.2f}, {t.c_hi:.2f}]"
+                                                   f" ({t.n} contacts, r_f = {r:g})" for r, part, _, t in by_life)
+                                       if by_life else ""),
                                     verdict))
 
     _sec_pi()
