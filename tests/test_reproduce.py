@@ -379,3 +379,12 @@ def test_a_runs_own_estimate_comes_first(tmp_path: Path) -> None:
     (tmp_path / "estimate.json").unlink()
     got = rc.estimate_check(tmp_path, runs)
     assert got is not None and [r[0] for r in got[0]] == ["b"]
+
+
+@pytest.mark.skipif(not rp.REFERENCE_PACKING.exists(), reason="the shared reference packing is not there")
+def test_timing_on_the_reference_packing_for_any_plan() -> None:
+    """Without a cached packing the timing runs the shared 40000-grain reference packing in
+    its own box, whatever the plan's (the reduced and tiny plans' boxes are smaller)."""
+    tm = rp.time_engine(tiny_plan(), None, threads=1, steps=20, reference=rp.REFERENCE_PACKING)
+    assert tm.rate > 0 and tm.build_s >= 0 and "reference packing" in tm.what
+    assert tm.top is not None and 140.0 < tm.top < 146.0

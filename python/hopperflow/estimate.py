@@ -98,7 +98,8 @@ def time_engine(
         run.open(3.0 if sc.geometry.radius > 3.0 else None)
         sim, what = run.sim, f"300 steps of this plan's {run.n}-grain packing, open"
     elif reference is not None and reference.exists():
-        ref = plan.scenario(springs, {"protocol.packing": "", "output.checkpoint_interval": 0.0})
+        # (the default scenario: its box is the reference's; the plan's may not be)
+        ref = Scenario().updated({"protocol.packing": "", "output.checkpoint_interval": 0.0})
         run = HopperRun.from_lammps_data(ref, reference, write=False, threads=threads)
         run.state.phase = "open"
         run.open(3.0)
