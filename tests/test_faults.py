@@ -84,7 +84,7 @@ Runner = Callable[..., subprocess.CompletedProcess[str]]
 #: one thread unless told otherwise, and the micro hopper has 100 grains).
 RUNNER = """
 import os, signal, sys
-import hopperflow.protocol as _protocol
+import hopperflow.protocol.run as _protocol
 _build = _protocol.build_simulation
 def _all_threads(*a, **k):
     sim = _build(*a, **k)

@@ -20,8 +20,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from hopperflow import report_html as rh  # noqa: E402
 from hopperflow.report import Finding  # noqa: E402
+from hopperflow.report import html as rh  # noqa: E402
 
 
 def _browser() -> str | None:

@@ -271,7 +271,7 @@ def test_only_selects_groups_and_runs(monkeypatch: pytest.MonkeyPatch, tmp_path:
 def test_beverloo_over_every_range_of_apertures() -> None:
     from types import SimpleNamespace
 
-    from hopperflow.report import _beverloo_ranges
+    from hopperflow.report.flow import _beverloo_ranges
 
     r_f = [1.5, 2.0, 2.5, 3.0, 4.0]
     rates = [SimpleNamespace(mass_rate=6.0 * (r - 1.2) ** 2.5, mass_error=0.01 * 6.0 * (r - 1.2) ** 2.5) for r in r_f]
@@ -366,7 +366,7 @@ def test_a_runs_own_estimate_comes_first(tmp_path: Path) -> None:
     study's first."""
     from types import SimpleNamespace
 
-    from hopperflow import report_checks as rc
+    from hopperflow.report import checks as rc
 
     (tmp_path / "estimate.json").write_text(json.dumps({"rows": [["a", 10.0, 600.0], ["b", 10.0, 600.0]]}))
     (tmp_path / "b").mkdir()

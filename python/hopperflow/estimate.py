@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from hopperflow.protocol import HopperRun, packing_key
+from hopperflow.protocol import HopperRun
 from hopperflow.scenario import Scenario
 
 if TYPE_CHECKING:
@@ -91,7 +91,7 @@ def time_engine(
     from hopperflow.protocol import build_simulation
 
     sc = plan.scenario(springs, {"output.checkpoint_interval": 0.0})
-    cached = None if out is None else out / springs / f"packing-{packing_key(sc)}.h5"
+    cached = None if out is None else plan.packing_path(springs, out)
     sim: Any
     if cached is not None and cached.exists():
         run = HopperRun.from_packing(sc, cached, write=False, threads=threads)

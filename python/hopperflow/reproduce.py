@@ -44,7 +44,7 @@ from typing import Any
 
 from hopperflow import measure as ms
 from hopperflow.estimate import Estimate, Timing, estimate, fmt_duration, rain_speed, time_engine
-from hopperflow.protocol import HopperRun, Progress, RunInterrupted, packing_key, prepare_packing
+from hopperflow.protocol import HopperRun, Progress, RunInterrupted, packing_path, prepare_packing
 from hopperflow.scenario import Scenario
 
 __all__ = [
@@ -162,6 +162,11 @@ class Plan:
             d.update(self.packings[packing])
         d.update(changes or {})
         return Scenario().updated(d)
+
+    def packing_path(self, springs: str, out: Path, packing: str = "") -> Path:
+        """Where the settled packing of the springs' scenario (``packing``: one of
+        ``self.packings``) is cached under the study's folder ``out``."""
+        return packing_path(out / springs, self.scenario(springs, packing=packing))
 
     def runs(self) -> list[RunSpec]:
         every = ("forces", "impulses", "collisions", "intervals", "profile")
@@ -391,10 +396,15 @@ def _stop_on_sigint(run: HopperRun) -> Iterator[None]:
         signal.signal(signal.SIGINT, old)
 
 
-def _packing_cached(plan: Plan, springs: str, out: Path) -> bool:
-    """Whether ``out`` holds the settled packing of the springs' scenario."""
-    sc = plan.scenario(springs, {"output.checkpoint_interval": 0.0})
-    return (out / springs / f"packing-{packing_key(sc)}.h5").exists()
+def measured_estimate(plan: Plan, out: Path, threads: int | None) -> Estimate:
+    """The plan's estimate from this machine's speed: the stiff springs timed on the study's
+    packing (or the reference packing before it exists), the soft springs on theirs once it
+    exists (:func:`hopperflow.estimate.time_engine`)."""
+    tm = time_engine(plan, out, threads, reference=REFERENCE_PACKING)
+    soft = None
+    if plan.packing_path("soft", out).exists():
+        soft = time_engine(plan, out, threads, springs="soft", reference=REFERENCE_PACKING)
+    return estimate(plan, tm.rate, tm.what, build_s=tm.build_s, top=tm.top, soft=soft)
 
 
 def packing_for(
@@ -404,7 +414,7 @@ def packing_for(
     cached in ``out/<springs>/`` (an unfinished pour resumes from its checkpoints)."""
     sc = plan.scenario(springs, packing=packing)
     folder = out / springs
-    path = folder / f"packing-{packing_key(sc)}.h5"
+    path = packing_path(folder, sc)
     if path.exists():
         return path
     run_folder = folder / (f"packing-{packing}-run" if packing else "packing-run")
@@ -565,9 +575,7 @@ def reproduce(
     if not report_only:
         est = None
         if timing:
-            tm = time_engine(plan, outp, threads, reference=REFERENCE_PACKING)
-            soft = time_engine(plan, outp, threads, springs="soft", reference=REFERENCE_PACKING) if _packing_cached(plan, "soft", outp) else None
-            est = estimate(plan, tm.rate, tm.what, build_s=tm.build_s, top=tm.top, soft=soft)
+            est = measured_estimate(plan, outp, threads)
             pr.say(f"hopperflow reproduce --scale {plan.scale}: estimated wall time on this machine\n{est.text()}")
             (outp / "estimate.txt").write_text(est.text() + "\n")
             if not (outp / "estimate.json").exists():  # the first estimate, before anything ran
@@ -700,9 +708,7 @@ def main(args: argparse.Namespace) -> int:
             )
     pr = _Printer()
     if args.estimate:
-        tm = time_engine(plan, Path(out), args.threads, reference=REFERENCE_PACKING)
-        soft = time_engine(plan, Path(out), args.threads, springs="soft", reference=REFERENCE_PACKING) if _packing_cached(plan, "soft", Path(out)) else None
-        pr.say(estimate(plan, tm.rate, tm.what, build_s=tm.build_s, top=tm.top, soft=soft).text())
+        pr.say(measured_estimate(plan, Path(out), args.threads).text())
         return 0
     try:
         reproduce(args.scale, out, threads=args.threads, only=only, report_only=args.report_only, printer=pr)

@@ -22,16 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, get_type_hints
 
-from hopperflow.scenario import (
-    Scenario,
-    ScenarioError,
-    _coerce,
-    _f,
-    _key_text,
-    _range_text,
-    _Section,
-    _unknown_key_text,
-)
+from hopperflow.scenario import Scenario, ScenarioError
+from hopperflow.scenario.base import _coerce, _f, _key_text, _range_text, _Section, _unknown_key_text
 
 __all__ = ["RESTARTS", "RESTARTS_PLANNED", "ClogConfig", "ClogScenario", "load", "loads", "schema_markdown"]
 
@@ -335,7 +327,7 @@ class ClogScenario:
         return d
 
     def to_toml(self) -> str:
-        from hopperflow.scenario import _toml_value
+        from hopperflow.scenario.base import _toml_value
 
         lines = [self.scenario.to_toml(derived=False).rstrip(), "", "[clog]"]
         for k, v in self.clog.to_dict().items():

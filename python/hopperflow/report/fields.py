@@ -176,8 +176,8 @@ def add_to(out: Path, plan: Any, findings: list[Any], summary: dict[str, Any]) -
     """Compute the fields' part of the report (see the module doc). The findings' texts hold no
     "|": they go into a Markdown table."""
     from hopperflow import measure as ms
-    from hopperflow.protocol import packing_key
-    from hopperflow.report import Finding
+    from hopperflow.protocol import packing_path
+    from hopperflow.report.study import Finding
 
     figs, data = out / "figures", out / "data"
     sc = plan.scenario("stiff")
@@ -196,7 +196,7 @@ def add_to(out: Path, plan: Any, findings: list[Any], summary: dict[str, Any]) -
         return _wall_radius(sc, zz, r_f), zz
 
     # ---- the settled packing ----
-    packing = out / "stiff" / f"packing-{packing_key(sc)}.h5"
+    packing = packing_path(out / "stiff", sc)
     if packing.exists():
         from hopperflow.checkpoint import load_any
 
@@ -325,7 +325,7 @@ def add_to(out: Path, plan: Any, findings: list[Any], summary: dict[str, Any]) -
     tr = flow / "measure" / "tracers.npz"
     if tr.exists():
         from hopperflow import render
-        from hopperflow.report_html import _id_rows
+        from hopperflow.report.html import _id_rows
 
         t = ms.load(flow, "tracers")
         why = render.available()

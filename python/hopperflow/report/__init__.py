@@ -1,0 +1,177 @@
+"""The reproduction's report: analyse every run of a ``hopperflow reproduce`` folder, write each
+figure (``figures/*.png``) with its data (``data/*.csv``), and ``report.md``, which sets each
+finding of Landry & Grest beside what the runs found, with the numbers and a verdict.
+
+Usable on its own from Python (``write_report(folder, make_plan("reduced"))``) or with
+``hopperflow reproduce --report-only``. Everything is recomputed from the run folders, so the
+report can be rewritten at any time, also from a partial study (missing runs are reported as
+not measured).
+
+Conventions: f = F / <F> over the grain-grain contacts in the funnel (0 <= z < z_f) with a
+repulsive normal force F > 0 (F includes the normal damping, as the engine's); i = I / <I>
+over the grain-grain contacts that ended in the funnel during the measurement window; "small"
+means below ``THRESHOLD`` = 0.5, and the weight at small f is the fraction of contacts below
+it (with a jackknife error over blocks of frames). A trend "towards jamming" is the slope of
+that fraction against r_f (negative: it rises as r_f decreases), with its error; a finding is
+"reproduced" when the sign agrees with the paper at more than 2 standard errors.
+
+The sections live in :mod:`.flow`, :mod:`.funnel` and :mod:`.contacts`, each a function of the
+:class:`~hopperflow.report.study.Study` that :mod:`.study` reads; this module runs them in order
+and writes ``report.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from hopperflow.report import contacts, flow, funnel
+from hopperflow.report.study import (
+    BINS,
+    THRESHOLD,
+    Finding,
+    RunData,
+    _fmt,
+    _jsonable,
+    _load_runs,
+    _write_csv,
+    load_study,
+)
+
+__all__ = ["THRESHOLD", "Finding", "analyse", "write_report"]
+
+
+def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
+    """Compute every figure, CSV and finding of the study in ``out``; returns the findings and a
+    dict of the numbers (also written to ``data/summary.json``)."""
+    s = load_study(out, plan)
+    flow.flow_rate(s)
+    flow.jamming(s)
+    funnel.profiles(s)
+    s.pf = funnel.force_distribution(s)
+    funnel.forces_over_time(s)
+    funnel.soft_against_stiff(s)
+    contacts.impulses(s)
+    contacts.rapid_colliders(s)
+    contacts.collision_intervals(s)
+    from hopperflow.report import fields as report_fields
+
+    report_fields.add_to(s.outp, plan, s.findings, s.summary)
+
+    _write_csv(s.data / "findings.csv", ["finding", "paper", "found", "verdict"], [[f.name, f.paper, f.found, f.verdict] for f in s.findings])
+    (s.data / "summary.json").write_text(json.dumps(s.summary, indent=2, default=_jsonable) + "\n")
+    return s.findings, s.summary
+
+
+def _check_lines(outp: Path, runs: list[RunData], plan: Any) -> list[str]:
+    """The report's sections on the reproduction itself (:mod:`.checks`)."""
+    from hopperflow.report import checks as rc
+
+    sc = plan.scenario("stiff")
+    lines: list[str] = []
+    rows, chis = rc.criterion_check(runs, THRESHOLD, BINS, sc.geometry.radius, sc.geometry.z_f)
+    if rows:
+        data = outp / "data"
+        _write_csv(data / "criterion_check.csv",
+                   ["run", "quantity", "stationary", "stationary_err", "cycled", "cycled_err", "z"],
+                   [[r.run, r.quantity, r.stationary, r.stationary_err, r.cycled, r.cycled_err, r.z] for r in rows])
+        n_ok = sum(r.agrees() for r in rows)
+        lines += ["", "## Measurement start: \"stationary\" against full cycling", "",
+                  "Where full cycling is affordable the runs measured twice: from the \"stationary\" criterion,"
+                  " and again after every grain had been through the aperture (and the flow was steady).",
+                  f" {n_ok} of {len(rows)} quantities agree within 2 standard errors.", "",
+                  "| run | quantity | from \"stationary\" | after cycling | difference [sigma] |", "|---|---|---|---|---|"]
+        lines += [f"| {r.run} | {r.quantity} | {_fmt(r.stationary, r.stationary_err)} | {_fmt(r.cycled, r.cycled_err)} |"
+                  f" {r.z:+.1f} |" for r in rows]
+        if chis:
+            lines += ["", "P(f) histograms of the two windows: " + "; ".join(
+                f"{k}: chi2 = {c:.1f} for {d} dof" for k, c, d in chis) + " (frames are correlated: a guide, not a test)."]
+    times = rc.criteria_times(runs)
+    if times:
+        names = ("steady", "stationary", "cycled", "both")
+        lines += ["", "## When each flow criterion was met [tau after the opening]", "",
+                  "| run | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+        lines += [f"| {k} | " + " | ".join(f"{ev[n]:.1f}" if n in ev else "-" for n in names) + " |" for k, ev in times]
+    est = rc.estimate_check(outp, runs)
+    if est is not None and est[0]:
+        erows, e_tot, w_tot = est
+        lines += ["", "## The first estimate against the wall time", "",
+                  "| run | estimated | took | took / estimated | processor time / threads | that / estimated |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {k} | {e / 60:.1f} min | {w / 60:.1f} min | {w / e:.2f} | "
+                  + ("-" if math.isnan(c) else f"{c / 60:.1f} min") + " | "
+                  + ("-" if math.isnan(c) else f"{c / e:.2f}") + " |" for k, e, w, c in erows if e > 0]
+        lines += ["", f"Finished runs: estimated {e_tot / 3600:.2f} h, took {w_tot / 3600:.2f} h"
+                  f" ({w_tot / e_tot:.2f} of the estimate; flow phases only, the packings are not counted)."
+                  " The processor time over the threads is what a run had of the machine: it is below"
+                  " the wall time where other work shared the machine, or where the engine used fewer"
+                  " threads than it was given (it runs systems under 4000 grains per thread on one);"
+                  " '-' where a run resumed from a checkpoint older than that record. A run's estimate"
+                  " is the one printed by the invocation that started it, with that invocation's threads"
+                  " and timing (the run's `estimate.json`), else the study's first; it counts the"
+                  " neighbor builds of the flow, one whenever the rain onto the pile has moved half the"
+                  " skin."]
+    return lines
+
+
+def write_report(out: str | Path, plan: Any, wall_s: float | None = None) -> Path:
+    """Analyse the study in ``out`` and write ``out/report.md``; returns its path."""
+    outp = Path(out)
+    findings, summary = analyse(outp, plan)
+    runs = _load_runs(outp, plan)
+    from hopperflow.report import checks as rc
+
+    discharge = rc.discharge_section(outp)  # (before the figures are listed: it writes one)
+    lines = [
+        "# Reproduction of Landry & Grest, \"Jamming in granular hopper flow\"",
+        "",
+        f"Scale: **{plan.scale}**. Generated by `hopperflow reproduce` from the run folders below.",
+        "",
+    ]
+    if plan.notes:
+        lines += ["Differences from the paper at this scale:", ""] + [f"- {n}" for n in plan.notes] + [""]
+    lines += ["## Findings", "", "| finding | paper | this run | verdict |", "|---|---|---|---|"]
+    for f in findings:
+        lines.append(f"| {f.name} | {f.paper} | {f.found} | **{f.verdict}** |")
+    missing = [s.key for s in plan.runs() if not (outp / s.key / "done.json").exists()]
+    if missing:
+        lines += ["", f"Not run (yet): {', '.join(missing)}."]
+    lines += ["", "## Figures (PNG) and their data (CSV)", ""]
+    figs = sorted((outp / "figures").glob("*.png"))
+    for p in figs:
+        lines.append(f"- [{p.stem}](figures/{p.name}) ([data](data/{p.stem}.csv))" if (outp / "data" / f"{p.stem}.csv").exists() else f"- [{p.stem}](figures/{p.name})")
+    if (outp / "figures" / "flow_rate.png").exists():
+        lines += ["", "![flow rate](figures/flow_rate.png)"]
+    lines += ["", "## Runs", "", "| run | r_f [d] | springs | stop | duration [tau] | grains/tau | wall |", "|---|---|---|---|---|---|---|"]
+    total = 0.0
+    for r in runs:
+        fl = r.flow
+        w = float(r.record.get("wall_s", 0.0))
+        total += w
+        lines.append(f"| {r.key} | {r.r_f:g} | {r.springs} | {fl.get('stop_reason', '?')} | {fl.get('duration', 0):.1f} | {fl.get('flow_rate', 0):.2f} | {w:.0f} s |")
+    lines += ["", f"Wall time of the runs: {total / 60:.1f} min" + (f"; this invocation: {wall_s / 60:.1f} min." if wall_s is not None else ".")]
+    lines += _check_lines(outp, runs, plan)
+    lines += discharge
+    lines += [
+        "",
+        "## Method",
+        "",
+        "- Flow rate: passages one diameter below the aperture (the protocol's count), over the measurement window,",
+        "  with the block-averaging error of the per-sample increments; Beverloo fit weighted by those errors.",
+        f"- P(f): grain-grain contacts with F > 0 in the funnel, every frame of the window, f = F/<F>; 'small' = f < {THRESHOLD:g},",
+        "  its weight with a jackknife error over blocks of frames; trend = weighted slope against r_f.",
+        "- P(i): contacts that ended in the funnel during the window (the impulse covers their whole life), pairs only.",
+        "- Rapid colliders: per window, the 5 % of funnel grains with most contacts begun, tested against random subsets",
+        "  of the funnel's grains (touching pairs) and by their pair correlation relative to all funnel grains.",
+        "- P(tau_c): steps between successive contacts begun by a grain, for grains in the funnel when recorded.",
+        "",
+    ]
+    lines += summary.get("fields_markdown", [])
+    path = outp / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    from hopperflow.report.html import write_html
+
+    write_html(outp, plan, findings, plan.notes)
+    return path
