@@ -206,7 +206,7 @@ impl PySimulation {
         axis: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<u64> {
         let c = walls::parse_curvature(curvature)?;
-        let a = axis_of(axis)?;
+        let a = walls::axis_of(axis)?;
         self.add(Wall::cylinder(a, radius, z_lo, z_hi, mu, c))
     }
 
@@ -224,7 +224,7 @@ impl PySimulation {
         axis: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<u64> {
         let c = walls::parse_curvature(curvature)?;
-        let a = axis_of(axis)?;
+        let a = walls::axis_of(axis)?;
         self.add(Wall::cone(a, r_lo, r_hi, z_lo, z_hi, mu, c))
     }
 
@@ -244,7 +244,7 @@ impl PySimulation {
         axis: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<u64> {
         let c = walls::parse_curvature(curvature)?;
-        let a = axis_of(axis)?;
+        let a = walls::axis_of(axis)?;
         self.add(Wall::hopper(a, radius, r_f, z0, z_f, z_top, mu, c))
     }
 
@@ -258,7 +258,7 @@ impl PySimulation {
         axis: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<u64> {
         let c = walls::parse_curvature(curvature)?;
-        let a = axis_of(axis)?;
+        let a = walls::axis_of(axis)?;
         let py = profile.py();
         let arr = py
             .import("numpy")?
@@ -791,12 +791,5 @@ impl PySimulation {
         let s = snapshot::from_dict(&d)?;
         let sim = &mut self.inner;
         py.detach(|| sim.restore(s)).py_err()
-    }
-}
-
-fn axis_of(axis: Option<&Bound<'_, PyAny>>) -> PyResult<[f64; 2]> {
-    match axis {
-        Some(a) => cfg(arrays::vec2(a, &arg("axis"))),
-        None => Ok([0.0, 0.0]),
     }
 }

@@ -121,3 +121,11 @@ pub fn ids_of(sim: &dem::Simulation, wall: Option<&Bound<'_, PyAny>>) -> PyResul
     }
     Ok(ids)
 }
+
+/// The (x, y) of a wall's axis from an optional pair (the z axis through the origin when absent).
+pub(crate) fn axis_of(axis: Option<&Bound<'_, PyAny>>) -> PyResult<[f64; 2]> {
+    match axis {
+        Some(a) => crate::arrays::vec2(a, "argument `axis`").map_err(config_error),
+        None => Ok([0.0, 0.0]),
+    }
+}
