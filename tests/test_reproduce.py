@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from hopperflow import reproduce as rp
@@ -55,7 +56,8 @@ def tiny_plan() -> rp.Plan:
         jam_run_time=3.0,
         poured_run_time=1.0,
         tracer_r_f=2.0,
-        tracer_times=[0.0, 1.0, 2.0],
+        tracer_times=[0.0, 1.0, 2.0, 4.0],
+        tracer_run_time=4.1,
         force_interval=0.25,
         notes=["a tiny test plan"],
         check_r_f=[2.5],
@@ -132,6 +134,28 @@ def test_the_report_has_the_fields_and_its_html(study: tuple[Path, Lines]) -> No
     assert "Continuum fields of the settled packing" in page
 
 
+def test_the_tracers_have_a_flow_of_their_own(study: tuple[Path, Lines]) -> None:
+    """The tracer times outlast the sweep's run at the tracer aperture: a flow of their own
+    goes on to the run time, records every tracer time, and the report shows it."""
+    out, _ = study
+    own = out / "stiff" / "tracers-r_f-2"
+    done = json.loads((own / "done.json").read_text())
+    assert done["group"] == "tracers" and done["flow"]["duration"] >= 4.1 - 1e-9
+    assert done["flow"]["stop_reason"] == "run_time", done["flow"]["stop_reason"]
+    with np.load(own / "measure" / "tracers.npz") as z:
+        assert np.allclose(z["time"], [0.0, 1.0, 2.0, 4.0], atol=1e-6)
+        assert z["x"].shape[0] == 4 and z["x"].shape[1] == z["ids"].size > 0
+        tagged_own = set(z["ids"].tolist())
+    with np.load(out / "stiff" / "r_f-2" / "measure" / "tracers.npz") as z:
+        assert set(z["ids"].tolist()) == tagged_own  # the same band, tagged at the opening
+        assert z["x"].shape[0] == 3  # the sweep's run ends (3.5 tau) before the last tracer time
+    times = {round(float(row.split(",")[0]), 6) for row in (out / "data" / "tracers.csv").read_text().splitlines()[1:]}
+    assert times == {0.0, 1.0, 2.0, 4.0}
+    report = (out / "report.md").read_text()
+    row = next(ln for ln in report.splitlines() if ln.startswith("| Tracers (Fig. 1)"))
+    assert "at 4 tau" in row and row.endswith("| **reproduced** |"), row
+
+
 def test_a_second_call_skips_finished_runs(study: tuple[Path, Lines]) -> None:
     out, _ = study
     pr = Lines()
@@ -199,6 +223,11 @@ def test_paper_plan_measures_at_stationarity_and_checks_it() -> None:
             assert not any(n.endswith("-cycled") for n in names)
     jams = [s for s in runs if s.group == "jam"]
     assert len(jams) >= 3 and all(s.r_f == 1.4 for s in jams)
+    # Fig. 1's tracers (to 680 tau) outlast the sweep's runs: a flow of their own records them
+    (tr,) = [s for s in runs if s.group == "tracers"]
+    sc = plan.scenario(tr.springs, tr.changes, tr.packing)
+    assert tr.r_f == plan.tracer_r_f == 3.0 and tr.measurements == ("tracers",)
+    assert sc.protocol.run_time >= max(tr.tracer_times) == 680.0 and sc.protocol.measure_time >= sc.protocol.run_time
     # each from a packing of its own: the cache key of the packing differs
     keys = {packing_key(plan.scenario(s.springs, s.changes, s.packing)) for s in jams}
     assert len(keys) == len(jams)

@@ -85,7 +85,7 @@ class RunSpec:
     key: str
     """Folder under the output folder, e.g. ``stiff/r_f-3``."""
     group: str
-    """"sweep", "jam", "poured" or "soft"."""
+    """"sweep", "jam", "poured", "soft" or "tracers"."""
     springs: str
     """"stiff" or "soft"."""
     r_f: float
@@ -153,6 +153,9 @@ class Plan:
     packings: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Further starting packings of the stiff springs (scenario changes: another pour seed), for
     the jam runs; each jam aperture runs from the plan's packing and from each of these."""
+    tracer_run_time: float | None = None
+    """When the tracer times outlast the sweep's runs: the length of a flow of its own at
+    ``tracer_r_f`` (``stiff/tracers-r_f-<r>``, group "tracers") that records only the tracers."""
 
     def scenario(self, springs: str, changes: dict[str, Any] | None = None, packing: str = "") -> Scenario:
         d = dict(self.base)
@@ -224,6 +227,18 @@ class Plan:
                 RunSpec(
                     f"soft/r_f-{r:g}", "soft", "soft", r, {**flow_changes, "geometry.r_f": r},
                     self.transient_max, True, self.measure_time, ("forces", "impulses"), self.force_interval,
+                )
+            )
+        if self.tracer_run_time is not None:
+            # the flow goes on to the run time: the criterion ("steady") comes long before the
+            # end of a measurement as long as the run
+            r, t = self.tracer_r_f, self.tracer_run_time
+            out.append(
+                RunSpec(
+                    f"stiff/tracers-r_f-{r:g}", "tracers", "stiff", r,
+                    {"geometry.r_f": r, "protocol.run_time": t, "protocol.flow_criterion": "steady",
+                     "protocol.measure_time": t},
+                    0.0, False, None, ("tracers",), self.force_interval, tuple(self.tracer_times),
                 )
             )
         return out
@@ -301,6 +316,8 @@ def make_plan(scale: str = "reduced") -> Plan:
             ' the check of "stationary" against full cycling',
             "jam runs at r_f = 1.4 d from three packings: the stiff packing and two hopperflow pours"
             " (seeds 1 and 2)",
+            "the tracers of Fig. 1 (at 0, 300, 580 and 680 tau) come from a flow of their own at r_f = 3 d,"
+            " to 681 tau, which records only them",
         ]
         if REFERENCE_PACKING.exists():
             base["protocol.packing"] = str(REFERENCE_PACKING)
@@ -339,6 +356,7 @@ def make_plan(scale: str = "reduced") -> Plan:
             poured_run_time=20.0,
             tracer_r_f=3.0,
             tracer_times=[0.0, 300.0, 580.0, 680.0],
+            tracer_run_time=681.0,
             force_interval=1.0,
             jam_force_interval=0.25,
             notes=notes,
@@ -563,7 +581,7 @@ def reproduce(
     plan: Plan | None = None,
 ) -> Path:
     """Run (or resume) the study and write figures, data and the report; returns the report's
-    path. ``only``: groups ("sweep", "jam", "poured", "soft") or runs (their folders, e.g.
+    path. ``only``: groups ("sweep", "jam", "poured", "soft", "tracers") or runs (their folders, e.g.
     ``stiff/r_f-3``) to run, in the plan's order; the report covers what exists."""
     plan = plan or make_plan(scale)
     outp = Path(out)
@@ -679,7 +697,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--only",
         default=None,
-        help="comma-separated groups (sweep, jam, poured, soft) or runs (e.g. stiff/r_f-3) to run"
+        help="comma-separated groups (sweep, jam, poured, soft, tracers) or runs (e.g. stiff/r_f-3) to run"
         " (default: all)",
     )
     p.add_argument("--report-only", action="store_true", help="only analyse what the output folder holds")
@@ -698,7 +716,7 @@ def main(args: argparse.Namespace) -> int:
     out = args.out or ("runs/reproduce" if args.scale == "reduced" else "runs/reproduce-paper")
     only = None if not args.only else [s.strip() for s in args.only.split(",") if s.strip()]
     plan = make_plan(args.scale)
-    groups = ("sweep", "jam", "poured", "soft")
+    groups = ("sweep", "jam", "poured", "soft", "tracers")
     keys = [s.key for s in plan.runs()]
     for g in only or ():
         if g not in groups and g not in keys:

@@ -177,7 +177,7 @@ def add_to(out: Path, plan: Any, findings: list[Any], summary: dict[str, Any]) -
     "|": they go into a Markdown table."""
     from hopperflow import measure as ms
     from hopperflow.protocol import packing_path
-    from hopperflow.report.study import Finding
+    from hopperflow.report.study import Finding, tracer_folder
 
     figs, data = out / "figures", out / "data"
     sc = plan.scenario("stiff")
@@ -321,17 +321,17 @@ def add_to(out: Path, plan: Any, findings: list[Any], summary: dict[str, Any]) -
                                 "; ".join(found), "beyond the paper"))
         md += ["### Steady flow", "", "- " + "\n- ".join(found), "", "![fields in steady flow](figures/fields_flow.png)", ""]
 
-    # ---- the tracer band rendered by OVITO (Fig. 1) ----
-    tr = flow / "measure" / "tracers.npz"
-    if tr.exists():
+    # ---- the tracer band rendered by OVITO (Fig. 1): from the tracers' own flow when it is done ----
+    src = tracer_folder(out, plan)
+    if (src / "measure" / "tracers.npz").exists():
         from hopperflow import render
         from hopperflow.report.html import _id_rows
 
-        t = ms.load(flow, "tracers")
+        t = ms.load(src, "tracers")
         why = render.available()
         if why is None and "x_all" in t and t["x"].shape[0] > 0:
             x_all = np.asarray(t["x_all"], dtype=np.float64)
-            rows = _id_rows(flow, np.asarray(t["ids"], dtype=np.int64), x_all.shape[0])
+            rows = _id_rows(src, np.asarray(t["ids"], dtype=np.int64), x_all.shape[0])
             frames = [(float(tt), np.asarray(t["x"][k], dtype=np.float64)) for k, tt in enumerate(t["time"])]
             render.render_tracers(figs / "tracers_ovito.png", x_all, rows, frames, radius=R, height=float(sc.geometry.height),
                                   title=f"tracer band (Fig. 1), r_f = {plan.tracer_r_f:g} d, rendered by OVITO (Tachyon);"

@@ -135,12 +135,15 @@ def _frame(x: FloatArray, radius: FloatArray, tag: NDArray[Any], label: str) -> 
 
 
 def scenes(out: Path, plan: Any) -> list[dict[str, Any]]:
-    """The 3-D scenes of the report: the tracer band (from the tracer run's ``tracers``
-    measurement) and the jammed state of the first jam run that jammed (its last checkpoint)."""
+    """The 3-D scenes of the report: the tracer band (the ``tracers`` measurement of
+    :func:`~hopperflow.report.study.tracer_folder`) and the jammed state of the first jam run
+    that jammed (its last checkpoint)."""
     res: list[dict[str, Any]] = []
     sc = plan.scenario("stiff")
     height = float(sc.geometry.height)
-    folder = out / "stiff" / f"r_f-{plan.tracer_r_f:g}"
+    from hopperflow.report.study import tracer_folder
+
+    folder = tracer_folder(out, plan)
     tr = folder / "measure" / "tracers.npz"
     if tr.exists():
         with np.load(tr, allow_pickle=False) as z:

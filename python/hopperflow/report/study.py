@@ -81,6 +81,15 @@ def _fmt(v: float, e: float | None = None, digits: int = 3) -> str:
     return f"{v:.{digits}g} ± {e:.2g}"
 
 
+def tracer_folder(out: Path, plan: Any) -> Path:
+    """The run whose tracers the report shows: the tracers' own flow (``stiff/tracers-r_f-<r>``)
+    once it is done, else the sweep's run at ``plan.tracer_r_f``."""
+    own = out / "stiff" / f"tracers-r_f-{plan.tracer_r_f:g}"
+    if (own / "done.json").exists() and (own / "measure" / "tracers.npz").exists():
+        return own
+    return out / "stiff" / f"r_f-{plan.tracer_r_f:g}"
+
+
 def _load_runs(out: Path, plan: Any) -> list[RunData]:
     runs = []
     for spec in plan.runs():
@@ -182,6 +191,9 @@ class Study:
     soft: list[RunData]
     jams: list[RunData]
     poured: RunData | None
+    tracers: list[RunData]
+    """The flows of their own that record only the tracers (when the sweep's runs are shorter
+    than the tracer times)."""
     summary: dict[str, Any]
     findings: list[Finding]
     sc: Any
@@ -207,6 +219,7 @@ def load_study(out: str | Path, plan: Any) -> Study:
         soft=sorted((r for r in runs if r.group == "soft"), key=lambda r: r.r_f),
         jams=[r for r in runs if r.group == "jam"],
         poured=next((r for r in runs if r.group == "poured"), None),
+        tracers=[r for r in runs if r.group == "tracers"],
         summary={"runs": {r.key: r.record.get("flow", {}) for r in runs}},
         findings=[],
         sc=sc,
