@@ -313,6 +313,23 @@ def test_beverloo_over_every_range_of_apertures() -> None:
         assert f.w == pytest.approx(1.2, abs=1e-3) and f.C == pytest.approx(6.0, rel=1e-3)
 
 
+def test_beverloo_w_in_the_form_of_the_orifice_diameter() -> None:
+    """(D - k d)^(5/2) with D = 2 r_f is 2^(5/2) (r_f - (k / 2) d)^(5/2): k = 2 w, and the
+    experiments' k ~ 1.5 is w ~ 0.75 in the paper's form."""
+    from types import SimpleNamespace
+
+    from hopperflow import analysis as an
+    from hopperflow.report.flow import _diameter_form
+
+    k = 1.3
+    d_orifice = [3.0, 4.0, 5.0, 6.0]
+    mass = [2.0 * (dd - k) ** 2.5 for dd in d_orifice]  # a diameter-form law
+    fit = an.fit_beverloo([dd / 2 for dd in d_orifice], mass, [0.01 * m for m in mass])
+    assert fit.w == pytest.approx(k / 2, abs=1e-4)
+    text = _diameter_form([("stiff", fit), ("soft", SimpleNamespace(w=0.6, w_err=0.02))])
+    assert "is w ~ 0.75 here" in text and "k = 1.3 ± " in text and "1.2 ± 0.04 (soft)" in text
+
+
 def test_the_report_sets_the_discharge_beside_lammps(study: tuple[Path, Lines], tmp_path: Path) -> None:
     import shutil
 

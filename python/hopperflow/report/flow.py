@@ -30,6 +30,26 @@ def _beverloo_ranges(flowing: list[tuple[float, Any]]) -> list[tuple[float, floa
 
 
 
+#: What the paper compares its w = 1.2 with: "the experimental measurement of w ~ 1.5"
+#: (Nedderman et al. 1982), which is Beverloo's k of the orifice diameter D in (D - k d)^(5/2).
+#: With D = 2 r_f that is 2^(5/2) (r_f - (k / 2) d)^(5/2): w = k / 2 in the paper's form.
+EXPERIMENT_K = 1.5
+
+
+def _ranges_text(ranges: list[tuple[float, float, int, Any]]) -> str:
+    ws = [f.w for *_, f in ranges]
+    return (f"w over the {len(ranges)} ranges of at least 3 consecutive apertures: {min(ws):.2f} to {max(ws):.2f} d ("
+            + ", ".join(f"{lo:g}-{hi:g}: {_fmt(f.w, f.w_err)}" for lo, hi, _, f in ranges) + ")")
+
+
+def _diameter_form(fits: list[tuple[str, Any]]) -> str:
+    """The fitted w in Beverloo's form for the orifice diameter, where the experiments' k ~ 1.5
+    belongs."""
+    return (f"in Beverloo's form for the orifice diameter, (D - k d)^(5/2) with D = 2 r_f, w = k / 2: the experiments'"
+            f" k ~ {EXPERIMENT_K:g} (the paper's 'w ~ 1.5') is w ~ {EXPERIMENT_K / 2:g} here, and the fits give k = "
+            + ", ".join(f"{_fmt(2 * f.w, 2 * f.w_err)} ({lab})" for lab, f in fits))
+
+
 def flow_rate(s: Study) -> None:
     """The flow rate of every flowing run, and Beverloo's law fitted over the apertures."""
     figs, data, sweep, soft, jams, summary, findings, radius = s.figs, s.data, s.sweep, s.soft, s.jams, s.summary, s.findings, s.radius
@@ -88,6 +108,12 @@ def flow_rate(s: Study) -> None:
             jammed=jam_r,
             title="mass flow rate through the aperture (block-averaging errors)",
         )
+    ranges_all = [("stiff", x) for x in _beverloo_ranges(flowing)] if fit is not None else []
+    soft_ranges = _beverloo_ranges(sflow) if soft_fit is not None else []
+    ranges_all += [("soft", x) for x in soft_ranges]
+    if ranges_all:
+        _write_csv(data / "beverloo_ranges.csv", ["springs", "r_f_min", "r_f_max", "n", "C", "C_err", "w", "w_err", "chi2", "dof"],
+                   [[lab, lo, hi, n, f.C, f.C_err, f.w, f.w_err, f.chi2, f.dof] for lab, (lo, hi, n, f) in ranges_all])
     fit_cols = ["springs", "C", "C_err", "w", "w_err", "chi2", "dof"]
     soft_rows = [["soft", soft_fit.C, soft_fit.C_err, soft_fit.w, soft_fit.w_err, soft_fit.chi2, soft_fit.dof]] if soft_fit else []
     if fit is not None:
@@ -107,12 +133,10 @@ def flow_rate(s: Study) -> None:
                       f" {BEVERLOO_MAX_RATIO:g} R, where the container's wall limits the flow)")
         ranges = _beverloo_ranges(flowing)
         if len(ranges) > 1:
-            _write_csv(data / "beverloo_ranges.csv", ["r_f_min", "r_f_max", "n", "C", "C_err", "w", "w_err", "chi2", "dof"],
-                       [[lo, hi, n, f.C, f.C_err, f.w, f.w_err, f.chi2, f.dof] for lo, hi, n, f in ranges])
-            ws = [f.w for *_, f in ranges]
-            found += (f"; w over the {len(ranges)} ranges of at least 3 consecutive apertures:"
-                      f" {min(ws):.2f} to {max(ws):.2f} d (" + ", ".join(
-                          f"{lo:g}-{hi:g}: {_fmt(f.w, f.w_err)}" for lo, hi, _, f in ranges) + ")")
+            found += "; " + _ranges_text(ranges)
+        if len(soft_ranges) > 1:
+            found += "; soft springs' " + _ranges_text(soft_ranges)
+        found += "; " + _diameter_form([("stiff", fit), *([("soft", soft_fit)] if soft_fit is not None else [])])
         findings.append(Finding("Beverloo law M = C (r_f - w d)^(5/2)", "w = 1.2 (experiments: w ~ 1.5)", found, verdict))
     else:
         found = f"fewer than 3 flowing apertures ({len(flowing)} with stiff springs)"
@@ -120,6 +144,9 @@ def flow_rate(s: Study) -> None:
             _write_csv(data / "beverloo_fit.csv", fit_cols, soft_rows)
             found += (f"; soft springs: w = {_fmt(soft_fit.w, soft_fit.w_err)} d, C = {_fmt(soft_fit.C, soft_fit.C_err)}"
                       f" (chi2 = {soft_fit.chi2:.1f} for {soft_fit.dof} dof; r_f = {', '.join(f'{r:g}' for r, _ in sflow)} d)")
+            if len(soft_ranges) > 1:
+                found += "; soft springs' " + _ranges_text(soft_ranges)
+            found += "; " + _diameter_form([("soft", soft_fit)])
         findings.append(Finding("Beverloo law M = C (r_f - w d)^(5/2)", "w = 1.2", found, "not measured"))
 
 
