@@ -247,9 +247,13 @@ def soft_against_stiff(s: Study) -> None:
         if not (math.isfinite(st_c[1]) and math.isfinite(so_c[1])):
             verdict = "not measured"
             note = "; a slope needs two or more apertures run with both springs"
-        elif st_c[0] >= -2 * st_c[1]:
+        elif st_c[0] > 2 * st_c[1]:
             verdict = "not reproduced"
-            note = "; the stiff springs show no rise at small f towards jamming, so there is no trend to weaken"
+            note = "; the stiff springs' small forces fall towards jamming, the opposite of the paper's trend"
+        elif st_c[0] >= -2 * st_c[1]:
+            verdict = "not significant"
+            note = ("; the stiff springs' rise at small f towards jamming is within two standard errors of none,"
+                    " so a weaker one cannot be told from it")
             if so_c[0] < -2 * so_c[1]:
                 note += " (the soft springs do show one)"
         elif diff > 2 * derr:
