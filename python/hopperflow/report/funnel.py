@@ -250,6 +250,8 @@ def soft_against_stiff(s: Study) -> None:
         elif st_c[0] > 2 * st_c[1]:
             verdict = "not reproduced"
             note = "; the stiff springs' small forces fall towards jamming, the opposite of the paper's trend"
+            if so_c[0] < -2 * so_c[1]:
+                note += " (the soft springs' rise)"
         elif st_c[0] >= -2 * st_c[1]:
             verdict = "not significant"
             note = ("; the stiff springs' rise at small f towards jamming is within two standard errors of none,"
