@@ -407,6 +407,25 @@ def test_the_estimate_counts_the_flows_neighbor_builds() -> None:
     assert "soft springs: soft packing: 5.00 M grain-steps/s" in rp.estimate(plan, 1e7, soft=soft).text()
 
 
+def test_the_pour_time_follows_the_insertion_band() -> None:
+    """The estimate's pour time (the band's room over what earlier batches still hold there)
+    against a pour: 1000 grains into a tall narrow hopper, 31 batches of 1 tau."""
+    from hopperflow.estimate import pour_time
+    from hopperflow.protocol import HopperRun
+
+    sc = tiny_plan().scenario("stiff", {"grains.n": 1000, "geometry.height": 60.0})
+    run = HopperRun.new(sc, write=False, outputs=False, threads=1)
+    try:
+        res = run.pour()
+    finally:
+        run.close()
+    model = pour_time(sc)
+    assert res.n_inserted == 1000
+    assert abs(model - res.duration) < 0.15 * res.duration, (model, res.duration)
+    # far from the pour rate alone, which would be 1 tau here
+    assert 1000 / sc.protocol.pour_rate < 0.1 * res.duration
+
+
 def test_a_runs_own_estimate_comes_first(tmp_path: Path) -> None:
     """The estimate check takes a run's own estimate (written when it started) over the
     study's first."""

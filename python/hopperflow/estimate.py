@@ -16,7 +16,10 @@ from hopperflow.scenario import Scenario
 if TYPE_CHECKING:
     from hopperflow.reproduce import Plan
 
-__all__ = ["Estimate", "Timing", "estimate", "fmt_duration", "rain_speed", "time_engine"]
+__all__ = ["Estimate", "Timing", "estimate", "fmt_duration", "pour_time", "rain_speed", "time_engine"]
+
+#: Simulated time from the last batch of a pour until the packing has settled [tau].
+SETTLE_TIME = 15.0
 
 
 @dataclass
@@ -143,6 +146,28 @@ def rain_speed(sc: Scenario, r_f: float, top: float | None = None) -> float:
     return math.sqrt(max(2.0 * (sc.geometry.height - top), 0.0) + 4.0 * r_f)
 
 
+def pour_time(sc: Scenario) -> float:
+    """Simulated time of the pour's insertion [tau]. Every ``pour_interval`` a batch fills the
+    insertion band (``pour_band`` deep, below the top) to ``pour_fill``, less what earlier
+    batches still hold there: they go in evenly over the band at ``pour_speed`` and fall under
+    gravity, so k intervals later a fraction ``(depth + d_max - fall(k dt)) / depth`` of one is
+    still counted. In the steady state a batch is the band's room over the sum of those
+    fractions, and at most ``pour_rate * pour_interval``."""
+    g, gr, p = sc.geometry, sc.grains, sc.protocol
+    d_max = gr.diameter * (1 + gr.polydispersity)
+    depth = (g.height - gr.diameter - 0.5 * d_max) - (g.height - p.pour_band)
+    room = p.pour_fill * math.pi * g.radius**2 * depth / gr.mean_volume
+    held, k = 1.0, 1
+    while True:
+        t = k * p.pour_interval
+        part = min(1.0, (depth + d_max - (p.pour_speed * t + 0.5 * t * t)) / depth)
+        if part <= 0.0:
+            break
+        held, k = held + part, k + 1
+    batch = max(1.0, min(p.pour_rate * p.pour_interval, room / held))
+    return gr.n / batch * p.pour_interval
+
+
 def estimate(
     plan: Plan,
     rate: float,
@@ -153,8 +178,9 @@ def estimate(
     top: float | None = None,
     soft: Timing | None = None,
 ) -> Estimate:
-    """Wall time of every run of the plan at ``rate`` grain-steps/s: pour and settle (the pour's
-    simulated time is about the fall of the grains plus settling), then each flow until its
+    """Wall time of every run of the plan at ``rate`` grain-steps/s: pour (:func:`pour_time`,
+    with the hopper filling up evenly) and ``SETTLE_TIME`` to settle, or 20 tau of settling for a
+    packing read from a file; then each flow until its
     criterion (cycling N grains at the Beverloo rate C (r_f - w)^(5/2) when the criterion needs
     it, at least the steady windows), plus the measurement, capped at the run time.
 
@@ -173,10 +199,13 @@ def estimate(
         if sc.protocol.packing:
             t_pack = 20.0
             label = f"{name} (settle)"
+            steps = t_pack / dt * n
         else:
-            t_pack = n / sc.protocol.pour_rate + math.sqrt(2 * sc.geometry.height) + 15.0
+            t_pour = pour_time(sc)
+            t_pack = t_pour + SETTLE_TIME
             label = f"{name} (pour)"
-        rows.append((label, t_pack, 0.6 * t_pack / dt * n / per[springs][0]))  # ~0.6: the hopper fills up
+            steps = (0.5 * t_pour + SETTLE_TIME) / dt * n  # the hopper fills up evenly, then settles
+        rows.append((label, t_pack, steps / per[springs][0]))
     for spec in plan.runs():
         sc = plan.scenario(spec.springs, spec.changes, spec.packing)
         p, n, dt = sc.protocol, sc.grains.n, sc.numerics.dt
