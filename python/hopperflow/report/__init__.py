@@ -33,9 +33,9 @@ from hopperflow.report.study import (
     THRESHOLD,
     Finding,
     RunData,
+    Study,
     _fmt,
     _jsonable,
-    _load_runs,
     _write_csv,
     load_study,
 )
@@ -46,7 +46,11 @@ __all__ = ["THRESHOLD", "Finding", "analyse", "write_report"]
 def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
     """Compute every figure, CSV and finding of the study in ``out``; returns the findings and a
     dict of the numbers (also written to ``data/summary.json``)."""
-    s = load_study(out, plan)
+    return _sections(load_study(out, plan))
+
+
+def _sections(s: Study) -> tuple[list[Finding], dict[str, Any]]:
+    """Every section of the report, in order, on the study ``s``."""
     flow.flow_rate(s)
     flow.jamming(s)
     funnel.profiles(s)
@@ -58,7 +62,7 @@ def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
     contacts.collision_intervals(s)
     from hopperflow.report import fields as report_fields
 
-    report_fields.add_to(s.outp, plan, s.findings, s.summary)
+    report_fields.add_to(s.outp, s.plan, s.findings, s.summary)
 
     _write_csv(s.data / "findings.csv", ["finding", "paper", "found", "verdict"], [[f.name, f.paper, f.found, f.verdict] for f in s.findings])
     (s.data / "summary.json").write_text(json.dumps(s.summary, indent=2, default=_jsonable) + "\n")
@@ -119,8 +123,9 @@ def _check_lines(outp: Path, runs: list[RunData], plan: Any) -> list[str]:
 def write_report(out: str | Path, plan: Any, wall_s: float | None = None) -> Path:
     """Analyse the study in ``out`` and write ``out/report.md``; returns its path."""
     outp = Path(out)
-    findings, summary = analyse(outp, plan)
-    runs = _load_runs(outp, plan)
+    s = load_study(outp, plan)
+    findings, summary = _sections(s)
+    runs = s.runs
     from hopperflow.report import checks as rc
 
     discharge = rc.discharge_section(outp)  # (before the figures are listed: it writes one)

@@ -108,9 +108,9 @@ def flow_rate(s: Study) -> None:
             jammed=jam_r,
             title="mass flow rate through the aperture (block-averaging errors)",
         )
-    ranges_all = [("stiff", x) for x in _beverloo_ranges(flowing)] if fit is not None else []
+    stiff_ranges = _beverloo_ranges(flowing) if fit is not None else []
     soft_ranges = _beverloo_ranges(sflow) if soft_fit is not None else []
-    ranges_all += [("soft", x) for x in soft_ranges]
+    ranges_all = [("stiff", x) for x in stiff_ranges] + [("soft", x) for x in soft_ranges]
     if ranges_all:
         _write_csv(data / "beverloo_ranges.csv", ["springs", "r_f_min", "r_f_max", "n", "C", "C_err", "w", "w_err", "chi2", "dof"],
                    [[lab, lo, hi, n, f.C, f.C_err, f.w, f.w_err, f.chi2, f.dof] for lab, (lo, hi, n, f) in ranges_all])
@@ -131,9 +131,8 @@ def flow_rate(s: Study) -> None:
         if wide:
             found += (f"; r_f = {', '.join(f'{r:g}' for r in wide)} d left out of the fit (wider than"
                       f" {BEVERLOO_MAX_RATIO:g} R, where the container's wall limits the flow)")
-        ranges = _beverloo_ranges(flowing)
-        if len(ranges) > 1:
-            found += "; " + _ranges_text(ranges)
+        if len(stiff_ranges) > 1:
+            found += "; " + _ranges_text(stiff_ranges)
         if len(soft_ranges) > 1:
             found += "; soft springs' " + _ranges_text(soft_ranges)
         found += "; " + _diameter_form([("stiff", fit), *([("soft", soft_fit)] if soft_fit is not None else [])])

@@ -21,6 +21,7 @@ from hopperflow.report.study import (
     _fmt,
     _forces,
     _write_csv,
+    tracer_folder,
 )
 
 
@@ -70,7 +71,8 @@ def profiles(s: Study) -> None:
         ok = np.any(cyl) and abs(vw) < abs(vi) and abs(c0) > abs(vi)
         findings.append(Finding("Velocity profiles (Fig. 2)", "plug flow in the cylinder with a slower wall layer; faster in the centre of the funnel, accelerating towards the aperture",
                                 "; ".join(found), "reproduced" if ok else "partly"))
-    trc = next((r for r in [*s.tracers, *sweep] if "tracers" in r.data), None)
+    folder = tracer_folder(s.outp, plan)
+    trc = next((r for r in s.runs if r.folder == folder and "tracers" in r.data), None)
     if trc is not None:
         t = trc.data["tracers"]
         frames = [(float(tt), t["x"][k]) for k, tt in enumerate(t["time"])]

@@ -191,9 +191,6 @@ class Study:
     soft: list[RunData]
     jams: list[RunData]
     poured: RunData | None
-    tracers: list[RunData]
-    """The flows of their own that record only the tracers (when the sweep's runs are shorter
-    than the tracer times)."""
     summary: dict[str, Any]
     findings: list[Finding]
     sc: Any
@@ -219,7 +216,6 @@ def load_study(out: str | Path, plan: Any) -> Study:
         soft=sorted((r for r in runs if r.group == "soft"), key=lambda r: r.r_f),
         jams=[r for r in runs if r.group == "jam"],
         poured=next((r for r in runs if r.group == "poured"), None),
-        tracers=[r for r in runs if r.group == "tracers"],
         summary={"runs": {r.key: r.record.get("flow", {}) for r in runs}},
         findings=[],
         sc=sc,
