@@ -53,7 +53,7 @@ def tiny_plan() -> rp.Plan:
         poured=1.0,
         measure_time=1.5,
         transient_max=2.0,
-        jam_run_time=3.0,
+        jam_run_time=8.0,
         poured_run_time=1.0,
         tracer_r_f=2.0,
         tracer_times=[0.0, 1.0, 2.0, 4.0],
@@ -154,6 +154,35 @@ def test_the_tracers_have_a_flow_of_their_own(study: tuple[Path, Lines]) -> None
     report = (out / "report.md").read_text()
     row = next(ln for ln in report.splitlines() if ln.startswith("| Tracers (Fig. 1)"))
     assert "at 4 tau" in row and row.endswith("| **reproduced** |"), row
+
+
+def test_the_jams_are_told_by_packing_and_pooled(study: tuple[Path, Lines]) -> None:
+    out, _ = study
+    plan = tiny_plan()
+    jams = [s for s in plan.runs() if s.group == "jam"]
+    assert {s.packing for s in jams} == {"", "pour-8"}
+    report = (out / "report.md").read_text()
+    row = next(ln for ln in report.splitlines() if ln.startswith("| Jamming below"))
+    n_jam = sum(json.loads((out / s.key / "done.json").read_text())["flow"]["jammed"] for s in jams)
+    assert f"jammed from {n_jam} of {len(jams)} packings" in row and "pour-8" in row
+    if n_jam == 0:
+        return
+    rows = (out / "data" / "pf_jam_runs.csv").read_text().splitlines()
+    assert rows[0] == "run,packing,r_f,jam_time,flowing,flowing_err,jammed,jammed_err" and len(rows) == 1 + n_jam
+    pf = json.loads((out / "data" / "summary.json").read_text())["pf_time"]
+    assert len(pf["runs"]) == n_jam
+    for r in rows[1:]:
+        key, *_, fb, fb_e, fa, fa_e = r.split(",")
+        full = pf["runs"][key]
+        assert np.allclose([float(fb), float(fb_e), float(fa), float(fa_e)], [*full["before"], *full["after"]], rtol=1e-5)
+    for name in ("before", "after"):
+        v, e = (np.array([pf["runs"][k][name][i] for k in pf["runs"]]) for i in (0, 1))
+        ok = np.isfinite(v) & np.isfinite(e) & (e > 0)
+        if ok.sum() > 1:  # the inverse-variance mean of the jams
+            w = 1.0 / e[ok] ** 2
+            assert math.isclose(pf[name][0], float((w * v[ok]).sum() / w.sum()), rel_tol=1e-12)
+            assert math.isclose(pf[name][1], float(w.sum() ** -0.5), rel_tol=1e-12)
+            assert min(v[ok]) <= pf[name][0] <= max(v[ok]) and pf[name][1] < min(e[ok])
 
 
 def test_a_second_call_skips_finished_runs(study: tuple[Path, Lines]) -> None:

@@ -168,25 +168,18 @@ def jamming(s: Study) -> None:
             rows += [[k, float(a), float(b)] for a, b in zip(t, n, strict=True)]
         _write_csv(data / "flow_curves.csv", ["run", "t_since_open", "n_through"], rows)
     r15 = next((r for r in sweep if abs(r.r_f - 1.5) < 1e-9), None)
-    jam_txt = []
-    for r in sorted(jams, key=lambda r: -r.r_f):
-        fl = r.flow
-        if fl.get("jammed"):
-            jam_txt.append(f"r_f = {r.r_f:g} d jammed at t = {fl['jam_time']:.2f} tau ({fl['n_through']} grains out)")
-        else:
-            jam_txt.append(f"r_f = {r.r_f:g} d still flowing after {fl.get('duration', 0):.1f} tau ({fl.get('flow_rate', 0):.2f} grains/tau)")
+    jam_txt = [_jams_at(r_f, [r for r in jams if r.r_f == r_f]) for r_f in sorted({r.r_f for r in jams}, reverse=True)]
     if poured is not None:
         fl = poured.flow
-        jam_txt.append(f"the poured packing at r_f = {poured.r_f:g} d let {fl.get('n_through', 0)} grains out"
-                       + (f" and stopped at t = {fl['jam_time']:.2f} tau" if fl.get("jammed") else ""))
+        jam_txt.append(f"the poured packing at r_f = {poured.r_f:g} d let {fl.get('n_through', 0)} grains out in"
+                       f" {fl.get('duration', 0):.1f} tau" + (" (jammed)" if fl.get("jammed") else ""))
     if r15 is not None or jams:
         flows15 = r15 is not None and not r15.flow.get("jammed")
-        j14 = next((r for r in jams if abs(r.r_f - 1.4) < 1e-9), None)
-        jam_any = any(r.flow.get("jammed") for r in jams)
-        if flows15 and j14 is not None and j14.flow.get("jammed"):
+        jammed = [bool(r.flow.get("jammed")) for r in jams]
+        if flows15 and jammed and all(jammed):
             verdict = "reproduced"
-        elif (flows15 or r15 is None) and jam_any:
-            # (Without the r_f = 1.5 d run only the jamming half is tested.)
+        elif (flows15 or r15 is None) and any(jammed):
+            # (Without the r_f = 1.5 d run only the jamming half is tested; or not every packing jammed.)
             verdict = "partly"
         else:
             verdict = "not reproduced"
@@ -196,3 +189,20 @@ def jamming(s: Study) -> None:
         findings.append(Finding("Jamming below r_f = 1.5 d", "jams for r_f < 1.5 d; r_f = 1.4 d flows, then jams at t ~ 3.6 tau",
                                 "; ".join([head, *jam_txt]), verdict))
     summary["jams"] = jam_txt
+
+
+def _jams_at(r_f: float, runs: list[RunData]) -> str:
+    """How many of the jam runs at one aperture jammed, and when, from which packing."""
+    each = []
+    for r in runs:
+        fl = r.flow
+        if fl.get("jammed"):
+            each.append(f"{r.packing_name} at t = {fl['jam_time']:.2f} tau ({fl['n_through']} grains out)")
+        else:
+            each.append(f"{r.packing_name} still flowing after {fl.get('duration', 0):.1f} tau"
+                        f" ({fl.get('n_through', 0)} grains out)")
+    if len(runs) == 1:
+        verb = "jammed from" if runs[0].flow.get("jammed") else "from"
+        return f"r_f = {r_f:g} d {verb} {each[0]}"
+    n_jam = sum(bool(r.flow.get("jammed")) for r in runs)
+    return f"r_f = {r_f:g} d jammed from {n_jam} of {len(runs)} packings: " + ", ".join(each)

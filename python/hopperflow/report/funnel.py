@@ -192,30 +192,37 @@ def forces_over_time(s: Study) -> None:
                            poured_small=poured_small, threshold=THRESHOLD,
                            title=f"P(f) over time, r_f = {show.r_f:g} d" + (f" (jams at {jt:.2f} tau)" if jt is not None else " (did not jam)"))
         if jt is not None:
-            # flowing: from 1 tau after the opening (the plate's removal) to the jam
-            before = (t >= min(1.0, 0.5 * jt)) & (t < jt)
-            after = t >= jt + min(1.0, 0.5 * (t_end - jt))
-            fb = an.fraction_below(F[before], THRESHOLD, frame[before]) if np.count_nonzero(before) > 30 else (math.nan, math.nan)
-            fa = an.fraction_below(F[after], THRESHOLD, frame[after]) if np.count_nonzero(after) > 30 else (math.nan, math.nan)
-            summary["pf_time"] = {"r_f": show.r_f, "jam_time": jt, "before": fb, "after": fa, "poured": poured_small}
-            d_ba = fa[0] - fb[0]
-            e_ba = math.hypot(fa[1], fb[1])
-            verdict = "reproduced" if d_ba > 2 * e_ba else ("not reproduced" if d_ba < -2 * e_ba else "not significant")
+            each = [(r, w) for r in jams if (w := _jam_fractions(r)) is not None]
+            _write_csv(data / "pf_jam_runs.csv",
+                       ["run", "packing", "r_f", "jam_time", "flowing", "flowing_err", "jammed", "jammed_err"],
+                       [[r.key, r.packing_name, r.r_f, w[0], *w[1], *w[2]] for r, w in each])
+            fb = _pooled([w[1] for _, w in each])
+            fa = _pooled([w[2] for _, w in each])
+            d_ba = _pooled([(w[2][0] - w[1][0], math.hypot(w[2][1], w[1][1])) for _, w in each])
+            summary["pf_time"] = {"r_f": show.r_f, "jam_time": jt, "before": fb, "after": fa, "poured": poured_small,
+                                  "runs": {r.key: {"jam_time": w[0], "before": w[1], "after": w[2]} for r, w in each}}
+            verdict = "reproduced" if d_ba[0] > 2 * d_ba[1] else ("not reproduced" if d_ba[0] < -2 * d_ba[1] else "not significant")
             steady = min(st_small) if st_small else None  # the narrowest steadily flowing aperture
             steady_txt = "" if steady is None else f"; steady flow at r_f = {steady[0]:g} d: {_fmt(steady[1], steady[2])}"
+            per_run = "; ".join(f"{r.packing_name} (jammed at {w[0]:.2f} tau): {_fmt(*w[1])} flowing, {_fmt(*w[2])} jammed"
+                                for r, w in each)
+            pooled = ""
+            if len(each) > 1:
+                pooled = (f"; over the {len(each)} jams (weighted by their errors) {_fmt(*fb)} flowing, {_fmt(*fa)} jammed,"
+                          f" a change of {_fmt(*d_ba)}")
             findings.append(Finding("P(f) jumps up at small f when the hopper jams (Fig. 4)",
                                     "r_f = 1.4 d: as the jam forms, P(f) abruptly increases at small forces",
-                                    f"r_f = {show.r_f:g} d jammed at {jt:.2f} tau; fraction f < 0.5 while flowing"
-                                    f" (1 tau after the opening to the jam) {_fmt(*fb)}, jammed (from 1 tau after the jam) {_fmt(*fa)}"
-                                    + steady_txt,
+                                    f"r_f = {show.r_f:g} d, fraction f < 0.5 while flowing (1 tau after the opening to the jam)"
+                                    f" and jammed (from 1 tau after the jam): {per_run}{pooled}" + steady_txt,
                                     verdict))
             if poured_small is not None:
                 d_pj = fa[0] - poured_small[0]
                 e_pj = math.hypot(fa[1], poured_small[1])
                 verdict = "reproduced" if d_pj > 2 * e_pj else ("not reproduced" if d_pj < -2 * e_pj else "not significant")
+                jam_what = "jammed" if len(each) == 1 else f"jammed ({len(each)} jams)"
                 findings.append(Finding("The poured P(f) is lower at small f than the jammed one (Fig. 4)",
                                         "a packing poured at r_f = d has fewer small forces than the jammed hopper and the flowing states",
-                                        f"fraction f < 0.5: poured {_fmt(*poured_small)}, jammed {_fmt(*fa)}, flowing before the jam {_fmt(*fb)}"
+                                        f"fraction f < 0.5: poured {_fmt(*poured_small)}, {jam_what} {_fmt(*fa)}, flowing before the jam {_fmt(*fb)}"
                                         + steady_txt + _poured_vs_steady(poured_small, steady),
                                         verdict))
         else:
@@ -271,3 +278,30 @@ def soft_against_stiff(s: Study) -> None:
                                 f"slope of the fraction f < 0.5 against r_f (r_f = {', '.join(f'{r:g}' for r in common)} d): stiff {_fmt(*st_c)}, soft {_fmt(*so_c)} per d"
                                 + note,
                                 verdict))
+
+
+def _jam_fractions(rd: RunData) -> tuple[float, tuple[float, float], tuple[float, float]] | None:
+    """(jam time, fraction f < THRESHOLD while flowing, the same jammed) of a jam run that jammed:
+    flowing from 1 tau after the opening (the plate's removal) to the jam, jammed from 1 tau
+    after it (NaN for a window of 30 contacts or fewer); ``None`` if it did not jam."""
+    fo = _forces(rd)
+    if fo is None or not rd.flow.get("jammed"):
+        return None
+    F, frame, t = fo
+    jt, t_end = float(rd.flow["jam_time"]), float(t.max())
+    before = (t >= min(1.0, 0.5 * jt)) & (t < jt)
+    after = t >= jt + min(1.0, 0.5 * (t_end - jt))
+    nan = (math.nan, math.nan)
+    fb = an.fraction_below(F[before], THRESHOLD, frame[before]) if np.count_nonzero(before) > 30 else nan
+    fa = an.fraction_below(F[after], THRESHOLD, frame[after]) if np.count_nonzero(after) > 30 else nan
+    return jt, fb, fa
+
+
+def _pooled(values: list[tuple[float, float]]) -> tuple[float, float]:
+    """Inverse-variance weighted mean of (value, error) pairs and its error; a lone pair as it is."""
+    ok = [(v, e) for v, e in values if math.isfinite(v) and math.isfinite(e) and e > 0]
+    if not ok:
+        return values[0] if len(values) == 1 else (math.nan, math.nan)
+    w = np.array([1.0 / e**2 for _, e in ok])
+    v = np.array([v for v, _ in ok])
+    return float((w * v).sum() / w.sum()), float(1.0 / math.sqrt(w.sum()))

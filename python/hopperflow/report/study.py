@@ -46,6 +46,12 @@ class RunData:
     record: dict[str, Any]
     folder: Path
     data: dict[str, Any] = field(default_factory=dict)
+    packing: str = ""
+    """The starting packing (one of ``Plan.packings``; "" for the study's own)."""
+
+    @property
+    def packing_name(self) -> str:
+        return self.packing or "the study's packing"
 
     @property
     def flow(self) -> dict[str, Any]:
@@ -97,7 +103,7 @@ def _load_runs(out: Path, plan: Any) -> list[RunData]:
         done = folder / "done.json"
         if not done.exists():
             continue
-        rd = RunData(spec.key, spec.group, spec.springs, spec.r_f, json.loads(done.read_text()), folder)
+        rd = RunData(spec.key, spec.group, spec.springs, spec.r_f, json.loads(done.read_text()), folder, packing=spec.packing)
         rd.data = an.load_run(folder)
         for name in list(rd.data):  # measurements whose window never began hold no data
             d = rd.data[name]
