@@ -276,6 +276,37 @@ def test_publish_copies_the_report_small(study: tuple[Path, Lines], tmp_path: Pa
     assert sum(p.stat().st_size for p in files) < 5e6
 
 
+def test_a_study_goes_on_from_its_published_records(study: tuple[Path, Lines], tmp_path: Path) -> None:
+    """On a machine that lost the study's folder, the published runs count by their records: they
+    are not run again, the flow rates come from them, and the report says which runs they are; a
+    run the record does not hold as finished is run."""
+    import csv
+
+    out, _ = study
+    pub = tmp_path / "pub"
+    rp.publish(out, pub, tiny_plan())
+    (pub / "runs" / "stiff" / "r_f-2.5" / "done.json").unlink()
+    new, pr = tmp_path / "new", Lines()
+    text = rp.reproduce(out=new, plan=tiny_plan(), timing=False, printer=pr, records=pub, only=["sweep"]).read_text()  # type: ignore[arg-type]
+    assert sorted(ln for ln in pr.lines if ln.endswith("done before, skipped")) == [
+        "stiff/r_f-1.5: done before, skipped", "stiff/r_f-2: done before, skipped"]
+    assert any(ln.startswith("stiff/r_f-2.5: opening") for ln in pr.lines)
+    assert not (new / "stiff" / "r_f-1.5" / "measure").exists() and (new / "stiff" / "r_f-2.5" / "measure").is_dir()
+    assert "| stiff/r_f-2 (record) |" in text and "| stiff/r_f-2.5 |" in text
+    line = next(ln for ln in text.splitlines() if ln.startswith("Known by their published records only"))
+    assert "stiff/r_f-1.5" in line and "stiff/r_f-2.5" not in line
+
+    def rates(folder: Path) -> dict[tuple[str, str], str]:
+        with open(folder / "data" / "flow_rate.csv") as f:
+            return {(r["springs"], r["r_f"]): r["rate"] for r in csv.DictReader(f)}
+
+    then, now = rates(out), rates(new)
+    assert now == then  # the records' rates, and r_f = 2.5 d run again bitwise as before
+    with open(new / "data" / "pf.csv") as f:
+        measured = {(r["springs"], r["r_f"]) for r in csv.DictReader(f)}
+    assert ("stiff", "2.5") in measured and ("stiff", "1.5") not in measured
+
+
 def test_publish_points_links_of_files_left_out_at_the_note(
     study: tuple[Path, Lines], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

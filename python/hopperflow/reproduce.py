@@ -483,6 +483,19 @@ def _observers(spec: RunSpec, sc: Scenario) -> list[ms.Measurement]:
     return out
 
 
+def _measured_window(run: HopperRun) -> list[float] | None:
+    """The funnel measurements' window, times since the opening [tau], as the report reads it
+    from their arrays (``RunData.window``): kept in ``done.json`` for a run known by its record."""
+    open_time = run.state.open_time
+    for name in ("forces", "impulses", "profile"):
+        for obs in run.observers:
+            if isinstance(obs, ms.Measurement) and obs.name == name and obs.begin_time is not None:
+                if open_time is None or obs.end_time is None:
+                    return None
+                return [float(obs.begin_time - open_time), float(obs.end_time - open_time)]
+    return None
+
+
 def run_spec(
     plan: Plan,
     spec: RunSpec,
@@ -550,6 +563,7 @@ def run_spec(
     wall = time.perf_counter() - t0
     fl = res.flow
     assert fl is not None
+    window = _measured_window(run)
     rec = {
         "digest": digest,
         "key": spec.key,
@@ -558,6 +572,7 @@ def run_spec(
         "r_f": spec.r_f,
         "wall_s": wall,
         "flow": asdict(fl),
+        "window": window,
         "n": sc.grains.n,
         "dt": sc.numerics.dt,
     }
@@ -567,6 +582,35 @@ def run_spec(
         f"{spec.key}: {why} after {fl.duration:.1f} tau, {fl.flow_rate:.2f} grains/tau, wall {fmt_duration(wall)}"
     )
     return rec
+
+
+#: The files of a run's record, as :func:`publish` copies them and :func:`import_records` reads them.
+RECORD_FILES = ("scenario.toml", "done.json", "flow.csv", "result.json", "estimate.json")
+#: Written into a run folder that :func:`import_records` filled: the run is known by its record only.
+RECORD_ONLY = "record-only.json"
+
+
+def import_records(out: str | Path, records: str | Path, plan: Plan) -> list[str]:
+    """Take the finished runs of a published study (``records``, a folder that :func:`publish`
+    wrote) into ``out`` where ``out`` has none of that run: its record (``done.json``, ``flow.csv``,
+    ``result.json``, the scenario and estimate) is copied, with ``record-only.json`` beside it.
+    Such a run counts as finished when its ``done.json`` has the plan's digest (else it is run
+    again), and the report takes from it what a record holds (flow rate, jam, wall time), not the
+    measurements of its ``measure/`` arrays, which stayed with the machine that ran it. Returns
+    the keys taken."""
+    src, dst = Path(records), Path(out)
+    taken = []
+    for spec in plan.runs():
+        rec, own = src / "runs" / spec.key, dst / spec.key
+        if not (rec / "done.json").exists() or (own / "done.json").exists() or (own / "checkpoints").is_dir():
+            continue
+        own.mkdir(parents=True, exist_ok=True)
+        for name in RECORD_FILES:
+            if (rec / name).exists():
+                shutil.copy2(rec / name, own / name)
+        (own / RECORD_ONLY).write_text(json.dumps({"from": str(src)}, indent=2) + "\n")
+        taken.append(spec.key)
+    return taken
 
 
 def reproduce(
@@ -579,15 +623,21 @@ def reproduce(
     timing: bool = True,
     printer: _Printer | None = None,
     plan: Plan | None = None,
+    records: str | Path | None = None,
 ) -> Path:
     """Run (or resume) the study and write figures, data and the report; returns the report's
     path. ``only``: groups ("sweep", "jam", "poured", "soft", "tracers") or runs (their folders, e.g.
-    ``stiff/r_f-3``) to run, in the plan's order; the report covers what exists."""
+    ``stiff/r_f-3``) to run, in the plan's order; the report covers what exists. ``records``: a
+    published study whose finished runs count by their records (:func:`import_records`)."""
     plan = plan or make_plan(scale)
     outp = Path(out)
     outp.mkdir(parents=True, exist_ok=True)
     pr = printer or _Printer()
     t_start = time.perf_counter()
+    if records is not None:
+        taken = import_records(outp, records, plan)
+        if taken:
+            pr.say(f"known by their records in {records}: {', '.join(taken)}")
     specs = [s for s in plan.runs() if only is None or s.group in only or s.key in only]
     (outp / "plan.json").write_text(json.dumps(asdict(plan), indent=2, default=str) + "\n")
     if not report_only:
@@ -662,7 +712,7 @@ def publish(out: str | Path, dest: str | Path, plan: Plan) -> Path:
             continue
         target = dst / "runs" / spec.key
         target.mkdir(parents=True, exist_ok=True)
-        for name in ("scenario.toml", "done.json", "flow.csv", "result.json", "estimate.json"):
+        for name in RECORD_FILES:
             if (folder / name).exists():
                 shutil.copy2(folder / name, target / name)
     return dst / "report.md"
@@ -709,6 +759,13 @@ def add_parser(sub: Any) -> None:
         help="after the report, copy it with its figures, CSV and the scenarios as run into DIR"
         " (e.g. docs/paper-scale); no checkpoints or frames",
     )
+    p.add_argument(
+        "--records",
+        default=None,
+        metavar="DIR",
+        help="a published study (e.g. docs/paper-scale): its finished runs missing from the output folder"
+        " count as done, by their records (flow rate, jams), without their measurement arrays",
+    )
     p.set_defaults(func=main)
 
 
@@ -729,7 +786,10 @@ def main(args: argparse.Namespace) -> int:
         pr.say(measured_estimate(plan, Path(out), args.threads).text())
         return 0
     try:
-        reproduce(args.scale, out, threads=args.threads, only=only, report_only=args.report_only, printer=pr)
+        if args.records is not None and not (Path(args.records) / "runs").is_dir():
+            raise ValueError(f"--records: {args.records!r} holds no runs/ folder of a published study")
+        reproduce(args.scale, out, threads=args.threads, only=only, report_only=args.report_only, printer=pr,
+                  records=args.records)
     except RunInterrupted as e:
         pr.say(f"stopped: {e}\nrun the same command again to continue")
         if args.publish:  # what has finished, reported

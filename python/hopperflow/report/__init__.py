@@ -143,6 +143,11 @@ def write_report(out: str | Path, plan: Any, wall_s: float | None = None) -> Pat
     missing = [s.key for s in plan.runs() if not (outp / s.key / "done.json").exists()]
     if missing:
         lines += ["", f"Not run (yet): {', '.join(missing)}."]
+    known = [r.key for r in runs if r.record_only]
+    if known:
+        lines += ["", f"Known by their published records only ({', '.join(known)}): they count in what a record"
+                  " holds (flow rate, Beverloo, jams, wall time); their funnel measurements, profiles and fields"
+                  " stayed with the machine that ran them and are not in these figures."]
     lines += ["", "## Figures (PNG) and their data (CSV)", ""]
     figs = sorted((outp / "figures").glob("*.png"))
     for p in figs:
@@ -155,7 +160,7 @@ def write_report(out: str | Path, plan: Any, wall_s: float | None = None) -> Pat
         fl = r.flow
         w = float(r.record.get("wall_s", 0.0))
         total += w
-        lines.append(f"| {r.key} | {r.r_f:g} | {r.springs} | {fl.get('stop_reason', '?')} | {fl.get('duration', 0):.1f} | {fl.get('flow_rate', 0):.2f} | {w:.0f} s |")
+        lines.append(f"| {r.key}{' (record)' if r.record_only else ''} | {r.r_f:g} | {r.springs} | {fl.get('stop_reason', '?')} | {fl.get('duration', 0):.1f} | {fl.get('flow_rate', 0):.2f} | {w:.0f} s |")
     lines += ["", f"Wall time of the runs: {total / 60:.1f} min" + (f"; this invocation: {wall_s / 60:.1f} min." if wall_s is not None else ".")]
     lines += _check_lines(outp, runs, plan)
     lines += discharge

@@ -50,6 +50,11 @@ class RunData:
     """The starting packing (one of ``Plan.packings``; "" for the study's own)."""
 
     @property
+    def record_only(self) -> bool:
+        """Known by its published record only (``reproduce.import_records``): no measurements."""
+        return (self.folder / "record-only.json").exists()
+
+    @property
     def packing_name(self) -> str:
         return self.packing or "the study's packing"
 
@@ -66,6 +71,9 @@ class RunData:
                 t0 = float(d["window_start_time"] - d["open_time"])
                 t1 = float(d["window_end_time"] - d["open_time"])
                 return t0, t1
+        if self.record_only and self.record.get("window") is not None:
+            t0, t1 = self.record["window"]
+            return float(t0), float(t1)
         return None
 
 
