@@ -285,11 +285,17 @@ def test_a_study_goes_on_from_its_published_records(study: tuple[Path, Lines], t
     out, _ = study
     pub = tmp_path / "pub"
     rp.publish(out, pub, tiny_plan())
-    (pub / "runs" / "stiff" / "r_f-2.5" / "done.json").unlink()
+    for key in ("stiff/r_f-2.5", "stiff/jam-r_f-1.1-pour-8"):
+        (pub / "runs" / key / "done.json").unlink()
     new, pr = tmp_path / "new", Lines()
-    text = rp.reproduce(out=new, plan=tiny_plan(), timing=False, printer=pr, records=pub, only=["sweep"]).read_text()  # type: ignore[arg-type]
+    text = rp.reproduce(out=new, plan=tiny_plan(), timing=False, printer=pr, records=pub, only=["sweep", "jam"]).read_text()  # type: ignore[arg-type]
     assert sorted(ln for ln in pr.lines if ln.endswith("done before, skipped")) == [
-        "stiff/r_f-1.5: done before, skipped", "stiff/r_f-2: done before, skipped"]
+        "stiff/jam-r_f-1.1: done before, skipped", "stiff/r_f-1.5: done before, skipped",
+        "stiff/r_f-2: done before, skipped"]
+    # the jam's P(f) from the jam measured here; the recorded one counts among the jams
+    rows = {ln.split(" | ")[0].lstrip("| "): ln for ln in text.splitlines() if ln.startswith("| ")}
+    assert "pour-8 (jammed at" in rows["P(f) jumps up at small f when the hopper jams (Fig. 4)"]
+    assert "jammed from 2 of 2 packings" in rows["Jamming below r_f = 1.5 d"]
     assert any(ln.startswith("stiff/r_f-2.5: opening") for ln in pr.lines)
     assert not (new / "stiff" / "r_f-1.5" / "measure").exists() and (new / "stiff" / "r_f-2.5" / "measure").is_dir()
     assert "| stiff/r_f-2 (record) |" in text and "| stiff/r_f-2.5 |" in text

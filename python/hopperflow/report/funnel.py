@@ -145,6 +145,8 @@ def forces_over_time(s: Study) -> None:
     figs, data, jams, poured, summary, findings = s.figs, s.data, s.jams, s.poured, s.summary, s.findings
     assert s.pf is not None
     st_small = s.pf.st_small
+    # a run known by its record only has no forces to show (reproduce.import_records)
+    jams = [r for r in jams if _forces(r) is not None] or jams
     jam_run = next((r for r in sorted(jams, key=lambda r: -r.r_f) if r.flow.get("jammed")), None)
     show = jam_run or (jams[0] if jams else None)
     poured_fo = _forces(poured) if poured is not None else None
