@@ -287,6 +287,11 @@ def test_a_study_goes_on_from_its_published_records(study: tuple[Path, Lines], t
     rp.publish(out, pub, tiny_plan())
     for key in ("stiff/r_f-2.5", "stiff/jam-r_f-1.1-pour-8"):
         (pub / "runs" / key / "done.json").unlink()
+    # the published study's first estimate (the fixture ran without timing); the new folder's own
+    # estimate, when there is one, is another machine's and must not stand for a recorded run
+    (pub / "estimate.json").write_text(json.dumps({"rows": [["stiff/r_f-2", 1.0, 600.0]]}))
+    (tmp_path / "new").mkdir()
+    (tmp_path / "new" / "estimate.json").write_text(json.dumps({"rows": [["stiff/r_f-2", 1.0, 6.0], ["stiff/r_f-1.5", 1.0, 6.0]]}))
     new, pr = tmp_path / "new", Lines()
     text = rp.reproduce(out=new, plan=tiny_plan(), timing=False, printer=pr, records=pub, only=["sweep", "jam"]).read_text()  # type: ignore[arg-type]
     assert sorted(ln for ln in pr.lines if ln.endswith("done before, skipped")) == [
@@ -296,6 +301,8 @@ def test_a_study_goes_on_from_its_published_records(study: tuple[Path, Lines], t
     rows = {ln.split(" | ")[0].lstrip("| "): ln for ln in text.splitlines() if ln.startswith("| ")}
     assert "pour-8 (jammed at" in rows["P(f) jumps up at small f when the hopper jams (Fig. 4)"]
     assert "jammed from 2 of 2 packings" in rows["Jamming below r_f = 1.5 d"]
+    assert rows["stiff/r_f-2 (record)"] and rows["stiff/r_f-2"].startswith("| stiff/r_f-2 | 10.0 min |")
+    assert not [ln for ln in text.splitlines() if ln.startswith("| stiff/r_f-1.5 |") and " min |" in ln]  # none known
     assert any(ln.startswith("stiff/r_f-2.5: opening") for ln in pr.lines)
     assert not (new / "stiff" / "r_f-1.5" / "measure").exists() and (new / "stiff" / "r_f-2.5" / "measure").is_dir()
     assert "| stiff/r_f-2 (record) |" in text and "| stiff/r_f-2.5 |" in text

@@ -596,9 +596,11 @@ def import_records(out: str | Path, records: str | Path, plan: Plan) -> list[str
     ``result.json``, the scenario and estimate) is copied, with ``record-only.json`` beside it.
     Such a run counts as finished when its ``done.json`` has the plan's digest (else it is run
     again), and the report takes from it what a record holds (flow rate, jam, wall time), not the
-    measurements of its ``measure/`` arrays, which stayed with the machine that ran it. Returns
-    the keys taken."""
+    measurements of its ``measure/`` arrays, which stayed with the machine that ran it; a run
+    without its own estimate keeps the published study's first one. Returns the keys taken."""
     src, dst = Path(records), Path(out)
+    study_est = json.loads((src / "estimate.json").read_text()) if (src / "estimate.json").exists() else {}
+    first = {str(k): float(sec) for k, _t, sec in study_est.get("rows", [])}
     taken = []
     for spec in plan.runs():
         rec, own = src / "runs" / spec.key, dst / spec.key
@@ -608,7 +610,8 @@ def import_records(out: str | Path, records: str | Path, plan: Plan) -> list[str
         for name in RECORD_FILES:
             if (rec / name).exists():
                 shutil.copy2(rec / name, own / name)
-        (own / RECORD_ONLY).write_text(json.dumps({"from": str(src)}, indent=2) + "\n")
+        # the published study's first estimate of the run, for one without its own estimate.json
+        (own / RECORD_ONLY).write_text(json.dumps({"from": str(src), "estimated_s": first.get(spec.key)}, indent=2) + "\n")
         taken.append(spec.key)
     return taken
 

@@ -154,7 +154,8 @@ def estimate_check(
     """(rows of (run, estimated s, wall s, processor s per thread), estimated total, wall total)
     over the finished runs; None without estimates. A run's estimate is the one printed by the
     invocation that started it (``<run>/estimate.json``: its timing, threads and the load of
-    the machine then), else the study's first (``estimate.json``). The processor seconds per
+    the machine then), else the study's first (``estimate.json``; for a run known by its record,
+    the first of the study that ran it, kept in ``record-only.json``). The processor seconds per
     thread (every thread's processor time over the run's threads; NaN where unknown) are what
     the run would have taken on a machine it had to itself, which the wall time is not on a
     shared one."""
@@ -162,9 +163,15 @@ def estimate_check(
     est = json.loads(path.read_text()) if path.exists() else {}
     by = {str(k): float(s) for k, _t, s in est.get("rows", [])}
     for r in runs:
-        own = out / r.key / "estimate.json"
+        own, rec = out / r.key / "estimate.json", out / r.key / "record-only.json"
         if own.exists():
             by[r.key] = float(json.loads(own.read_text())["estimated_s"])
+        elif rec.exists():  # known by its record: the estimate of the study that ran it, if any
+            first = json.loads(rec.read_text()).get("estimated_s")
+            if first is None:
+                by.pop(r.key, None)
+            else:
+                by[r.key] = float(first)
     if not by:
         return None
     rows = []
