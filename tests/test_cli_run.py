@@ -160,6 +160,7 @@ def _same_folder(a: Path, b: Path) -> None:
         for ph in ("pour", "settle", "flow"):
             r[ph].pop("wall_s")
         r["flow"].pop("cpu_s")
+        r["flow"].pop("thread_s")
     assert ra == rb
 
 

@@ -74,7 +74,7 @@ checkpoint_keep = 4
 TOTAL_STEPS = 11000
 
 #: Result fields that describe the machine's work (times, threads), not the results.
-WALL_KEYS = ("wall_s", "cpu_s", "threads")
+WALL_KEYS = ("wall_s", "cpu_s", "thread_s", "threads")
 
 Runner = Callable[..., subprocess.CompletedProcess[str]]
 

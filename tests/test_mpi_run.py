@@ -54,7 +54,7 @@ def _last_checkpoint(folder: Path) -> dict[str, np.ndarray]:
 
 def _untimed(x: object) -> object:
     if isinstance(x, dict):
-        return {k: _untimed(v) for k, v in x.items() if k not in ("wall_s", "cpu_s")}
+        return {k: _untimed(v) for k, v in x.items() if k not in ("wall_s", "cpu_s", "thread_s")}
     return x
 
 

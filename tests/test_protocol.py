@@ -109,14 +109,17 @@ def test_wide_aperture_flows(packing: Path, tmp_path: Path) -> None:
     assert f.threads == run.sim.threads >= 1 and f.cpu_s is not None
     assert 0.0 < f.cpu_s <= 1.2 * f.wall_s * f.threads + 0.5
     assert out["flow"]["cpu_s"] == f.cpu_s
+    # one thread count throughout: the share per thread is the processor time over it
+    assert f.thread_s == pytest.approx(f.cpu_s / f.threads)
 
 
 def test_processor_time_unknown_stays_unknown(packing: Path) -> None:
     # as after a resume from a checkpoint written before the processor time was kept
     run = HopperRun.from_packing(tiny(), packing, write=False)
     run.state.cpu_s["flow"] = None
+    run.state.thread_s["flow"] = None
     f = run.run().flow
-    assert f is not None and f.cpu_s is None and f.wall_s > 0
+    assert f is not None and f.cpu_s is None and f.thread_s is None and f.wall_s > 0
 
 
 def test_narrow_aperture_jams(packing: Path) -> None:

@@ -517,6 +517,10 @@ def test_a_runs_own_estimate_comes_first(tmp_path: Path) -> None:
     (tmp_path / "estimate.json").unlink()
     got = rc.estimate_check(tmp_path, runs)
     assert got is not None and [r[0] for r in got[0]] == ["b"]
+    # a run that resumed with more threads: its processor time over each part's threads
+    runs[1].flow.update(cpu_s=1500.0, threads=2, thread_s=1200.0)
+    got = rc.estimate_check(tmp_path, runs)
+    assert got is not None and got[0][0][3] == 1200.0
 
 
 @pytest.mark.skipif(not rp.REFERENCE_PACKING.exists(), reason="the shared reference packing is not there")

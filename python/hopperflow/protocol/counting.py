@@ -193,6 +193,7 @@ class FlowCounting:
             events=dict(self.state.events),
             cpu_s=self.state.cpu_s.get("flow", 0.0),
             threads=int(self.sim.threads),
+            thread_s=self.state.thread_s.get("flow", 0.0),
         )
 
     def _write_flow_csv(self, header_only: bool = False) -> None:

@@ -151,7 +151,11 @@ class FlowResult:
     resumed from a checkpoint written before they were kept): with ``wall_s``, what a machine
     shared with other work took from the run."""
     threads: int | None = None
-    """Engine threads of the run."""
+    """Engine threads of the run (of its last part, when it resumed with others)."""
+    thread_s: float | None = None
+    """Processor seconds of the flow phase over the engine threads of each part, summed over
+    resumes (the wall time the run would have taken on a machine of its own; None as for
+    ``cpu_s``)."""
 
 
 @dataclass
@@ -183,6 +187,8 @@ class _State:
     wall_s: dict[str, float] = field(default_factory=dict)
     cpu_s: dict[str, float | None] = field(default_factory=dict)
     """Processor seconds per phase (None: the phase resumed from a checkpoint without them)."""
+    thread_s: dict[str, float | None] = field(default_factory=dict)
+    """Processor seconds per phase over the engine threads of each chunk (None as for ``cpu_s``)."""
     open_time: float | None = None
     last_passage: float | None = None
     criterion_time: float | None = None

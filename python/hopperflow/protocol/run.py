@@ -165,6 +165,8 @@ class HopperRun(FlowCounting):
             saved.setdefault("started", saved.get("phase", ""))
         if "cpu_s" not in saved:  # checkpoints written before the processor time was kept
             saved["cpu_s"] = {str(saved.get("phase", "")): None}
+        if "thread_s" not in saved:  # ... or its share per thread
+            saved["thread_s"] = {str(saved.get("phase", "")): None}
         st = _State(**saved)
         for op in st.wall_log:
             _apply_wall(run.sim, op)
@@ -315,8 +317,11 @@ class HopperRun(FlowCounting):
         if cpu0 is None:
             return
         self._cpu0 = None
+        spent = _time.process_time() - cpu0
         had = self.state.cpu_s.get(phase, 0.0)
-        self.state.cpu_s[phase] = None if had is None else had + _time.process_time() - cpu0
+        self.state.cpu_s[phase] = None if had is None else had + spent
+        had = self.state.thread_s.get(phase, 0.0)
+        self.state.thread_s[phase] = None if had is None else had + spent / max(1, int(self.sim.threads))
 
     def _check_stop(self, t0: float | None = None, phase: str | None = None) -> None:
         if self.stop_at_step is not None and int(self.sim.step) >= self.stop_at_step:
