@@ -54,6 +54,7 @@ from hopperflow.protocol import Observer, RunState, Trigger
 from hopperflow.scenario import Scenario
 
 __all__ = [
+    "WINDOWED",
     "CollisionRecorder",
     "ForceSampler",
     "ImpulseRecorder",
@@ -605,6 +606,11 @@ class TracerRecorder(Measurement):
 
 
 # ---- sets and files ---------------------------------------------------------------------------
+
+
+#: The measurements that span the run's measurement window, in the order its bounds are read
+#: from them (the report's ``RunData.window``, ``done.json``'s "window").
+WINDOWED = ("forces", "impulses", "profile")
 
 
 def paper_measurements(

@@ -487,7 +487,7 @@ def _measured_window(run: HopperRun) -> list[float] | None:
     """The funnel measurements' window, times since the opening [tau], as the report reads it
     from their arrays (``RunData.window``): kept in ``done.json`` for a run known by its record."""
     open_time = run.state.open_time
-    for name in ("forces", "impulses", "profile"):
+    for name in ms.WINDOWED:
         for obs in run.observers:
             if isinstance(obs, ms.Measurement) and obs.name == name and obs.begin_time is not None:
                 if open_time is None or obs.end_time is None:

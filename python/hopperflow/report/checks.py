@@ -180,9 +180,10 @@ def estimate_check(
             # the flow phase's wall time, summed over resumes (done.json's wall_s is the last one's)
             wall = r.flow.get("wall_s") or r.record.get("wall_s", math.nan)
             cpu, threads = r.flow.get("cpu_s"), r.flow.get("threads")
-            per_thread = float(cpu) / int(threads) if cpu is not None and threads else math.nan
             if "thread_s" in r.flow:  # over the threads of each part, when it resumed with others
                 per_thread = math.nan if r.flow["thread_s"] is None else float(r.flow["thread_s"])
+            else:  # records written before thread_s
+                per_thread = float(cpu) / int(threads) if cpu is not None and threads else math.nan
             rows.append((r.key, by[r.key], float(wall), per_thread))
     return rows, sum(r[1] for r in rows), sum(r[2] for r in rows)
 

@@ -13,6 +13,7 @@ from hopperflow.report.study import (
     BINS,
     THRESHOLD,
     Finding,
+    FloatArray,
     ForceResults,
     RunData,
     Study,
@@ -145,8 +146,9 @@ def forces_over_time(s: Study) -> None:
     figs, data, jams, poured, summary, findings = s.figs, s.data, s.jams, s.poured, s.summary, s.findings
     assert s.pf is not None
     st_small = s.pf.st_small
-    # a run known by its record only has no forces to show (reproduce.import_records)
-    jams = [r for r in jams if _forces(r) is not None] or jams
+    # the forces of each jam run, once (a run known by its record only has none to show)
+    measured = {r.key: fo for r in jams if (fo := _forces(r)) is not None}
+    jams = [r for r in jams if r.key in measured] or jams
     jam_run = next((r for r in sorted(jams, key=lambda r: -r.r_f) if r.flow.get("jammed")), None)
     show = jam_run or (jams[0] if jams else None)
     poured_fo = _forces(poured) if poured is not None else None
@@ -156,10 +158,8 @@ def forces_over_time(s: Study) -> None:
         late = t >= min(1.0, float(t.max()))
         poured_curve = _curve(an.distribution(F[late], BINS, normalize=True))
         poured_small = an.fraction_below(F[late], THRESHOLD, frame[late])
-    if show is not None and _forces(show) is not None:
-        fo = _forces(show)
-        assert fo is not None
-        F, frame, t = fo
+    if show is not None and show.key in measured:
+        F, frame, t = measured[show.key]
         t_end = float(t.max())
         jt = float(show.flow["jam_time"]) if show.flow.get("jammed") else None
         if jt is not None:
@@ -194,7 +194,7 @@ def forces_over_time(s: Study) -> None:
                            poured_small=poured_small, threshold=THRESHOLD,
                            title=f"P(f) over time, r_f = {show.r_f:g} d" + (f" (jams at {jt:.2f} tau)" if jt is not None else " (did not jam)"))
         if jt is not None:
-            each = [(r, w) for r in jams if (w := _jam_fractions(r)) is not None]
+            each = [(r, w) for r in jams if r.key in measured and (w := _jam_fractions(r, measured[r.key])) is not None]
             _write_csv(data / "pf_jam_runs.csv",
                        ["run", "packing", "r_f", "jam_time", "flowing", "flowing_err", "jammed", "jammed_err"],
                        [[r.key, r.packing_name, r.r_f, w[0], *w[1], *w[2]] for r, w in each])
@@ -282,12 +282,14 @@ def soft_against_stiff(s: Study) -> None:
                                 verdict))
 
 
-def _jam_fractions(rd: RunData) -> tuple[float, tuple[float, float], tuple[float, float]] | None:
-    """(jam time, fraction f < THRESHOLD while flowing, the same jammed) of a jam run that jammed:
-    flowing from 1 tau after the opening (the plate's removal) to the jam, jammed from 1 tau
-    after it (NaN for a window of 30 contacts or fewer); ``None`` if it did not jam."""
-    fo = _forces(rd)
-    if fo is None or not rd.flow.get("jammed"):
+def _jam_fractions(
+    rd: RunData, fo: tuple[FloatArray, FloatArray, FloatArray]
+) -> tuple[float, tuple[float, float], tuple[float, float]] | None:
+    """(jam time, fraction f < THRESHOLD while flowing, the same jammed) of a jam run that jammed,
+    from its forces ``fo`` (:func:`_forces`): flowing from 1 tau after the opening (the plate's
+    removal) to the jam, jammed from 1 tau after it (NaN for a window of 30 contacts or fewer);
+    ``None`` if it did not jam."""
+    if not rd.flow.get("jammed"):
         return None
     F, frame, t = fo
     jt, t_end = float(rd.flow["jam_time"]), float(t.max())

@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from hopperflow import analysis as an
 from hopperflow import plots
+from hopperflow.measure import WINDOWED
 
 THRESHOLD = 0.5
 """f (or i) below this counts as small."""
@@ -65,7 +66,7 @@ class RunData:
 
     def window(self) -> tuple[float, float] | None:
         """Measurement window, times since the opening [tau]."""
-        for name in ("forces", "impulses", "profile"):
+        for name in WINDOWED:
             d = self.data.get(name)
             if d is not None and float(d["window_start_step"]) >= 0:
                 t0 = float(d["window_start_time"] - d["open_time"])
