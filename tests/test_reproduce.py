@@ -302,6 +302,7 @@ def test_a_study_goes_on_from_its_published_records(study: tuple[Path, Lines], t
     assert "pour-8 (jammed at" in rows["P(f) jumps up at small f when the hopper jams (Fig. 4)"]
     assert "jammed from 2 of 2 packings" in rows["Jamming below r_f = 1.5 d"]
     assert rows["stiff/r_f-2 (record)"] and rows["stiff/r_f-2"].startswith("| stiff/r_f-2 | 10.0 min |")
+    assert " | 1.0, " in rows["stiff/r_f-2"]  # the simulated time the published estimate counted on
     assert not [ln for ln in text.splitlines() if ln.startswith("| stiff/r_f-1.5 |") and " min |" in ln]  # none known
     assert any(ln.startswith("stiff/r_f-2.5: opening") for ln in pr.lines)
     assert not (new / "stiff" / "r_f-1.5" / "measure").exists() and (new / "stiff" / "r_f-2.5" / "measure").is_dir()
@@ -480,6 +481,29 @@ def test_the_estimate_counts_the_flows_neighbor_builds() -> None:
     assert "soft springs: soft packing: 5.00 M grain-steps/s" in rp.estimate(plan, 1e7, soft=soft).text()
 
 
+def test_the_estimate_bounds_the_jam_runs() -> None:
+    """A jam run is counted as jamming early; its upper bound, flowing to its run time with its
+    lists rebuilt all along, is printed beside it and in the total."""
+    plan = rp.make_plan("paper")
+    est = rp.estimate(plan, 1e7, build_s=0.05)
+    rows = {k: (t, s) for k, t, s in est.rows}
+    jams = [s.key for s in plan.runs() if s.group == "jam"]
+    assert set(est.upper) == set(jams)
+    sc = plan.scenario("stiff", {"geometry.r_f": 1.4})
+    for k in jams:
+        t, s = rows[k]
+        assert t == 10.0 + plan.scenario("stiff").protocol.jam_window < plan.jam_run_time
+        assert est.upper[k] > s * plan.jam_run_time / t  # also rebuilds past the first 10 tau
+    per_build = rp.rain_speed(sc, 1.4) / (0.5 * sc.numerics.skin) * 0.05
+    k = jams[0]
+    steps = plan.jam_run_time / sc.numerics.dt * sc.grains.n
+    assert est.upper[k] == pytest.approx(steps / 1e7 + plan.jam_run_time * per_build)
+    assert est.upper_s - est.total_s == pytest.approx(sum(est.upper[k] - rows[k][1] for k in jams))
+    text = est.text()
+    assert text.count("if it does not jam") == len(jams) and "(up to" in text.splitlines()[-1]
+    assert rp.estimate(rp.make_plan("paper"), 1e7).upper_s > 0
+
+
 def test_the_pour_time_follows_the_insertion_band() -> None:
     """The estimate's pour time (the band's room over what earlier batches still hold there)
     against a pour: 1000 grains into a tall narrow hopper, 31 batches of 1 tau."""
@@ -513,7 +537,7 @@ def test_a_runs_own_estimate_comes_first(tmp_path: Path) -> None:
     got = rc.estimate_check(tmp_path, runs)
     assert got is not None
     rows, est, wall = got
-    assert [(k, e) for k, e, _, _ in rows] == [("a", 600.0), ("b", 1200.0)] and est == 1800.0 and wall == 1800.0
+    assert [(r.run, r.estimated_s) for r in rows] == [("a", 600.0), ("b", 1200.0)] and est == 1800.0 and wall == 1800.0
     (tmp_path / "estimate.json").unlink()
     got = rc.estimate_check(tmp_path, runs)
     assert got is not None and [r[0] for r in got[0]] == ["b"]
@@ -521,6 +545,16 @@ def test_a_runs_own_estimate_comes_first(tmp_path: Path) -> None:
     runs[1].flow.update(cpu_s=1500.0, threads=2, thread_s=1200.0)
     got = rc.estimate_check(tmp_path, runs)
     assert got is not None and got[0][0][3] == 1200.0
+    # the simulated time it counted on beside the flow's: a run's own, or its record's
+    assert math.isnan(got[0][0].estimated_tau) and math.isnan(got[0][0].tau)
+    (tmp_path / "b" / "estimate.json").write_text(json.dumps({"estimated_s": 1200.0, "tau": 30.0}))
+    runs[1].flow["duration"] = 90.0
+    (row,) = rc.estimate_check(tmp_path, runs)[0]  # type: ignore[index]
+    assert (row.run, row.estimated_tau, row.tau) == ("b", 30.0, 90.0)
+    (tmp_path / "b" / "estimate.json").unlink()
+    (tmp_path / "b" / "record-only.json").write_text(json.dumps({"estimated_s": 600.0, "tau": 20.0}))
+    (row,) = rc.estimate_check(tmp_path, runs)[0]  # type: ignore[index]
+    assert (row.estimated_s, row.estimated_tau, row.tau) == (600.0, 20.0, 90.0)
 
 
 @pytest.mark.skipif(not rp.REFERENCE_PACKING.exists(), reason="the shared reference packing is not there")

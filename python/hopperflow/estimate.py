@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -48,18 +48,29 @@ class Estimate:
     """seconds per neighbor build (the flow's builds, see :func:`estimate`)"""
     soft_timing: str = ""
     """the soft springs' timing, where it was measured on their packing"""
+    upper: dict[str, float] = field(default_factory=dict)
+    """wall seconds of the runs whose length is not known in advance (a jam run: the grains
+    that get through before a jam are random), should they run to their ``run_time``"""
 
     @property
     def total_s(self) -> float:
         return sum(r[2] for r in self.rows)
+
+    @property
+    def upper_s(self) -> float:
+        """the total, should every run of :attr:`upper` run to its end"""
+        return sum(self.upper.get(k, s) for k, _t, s in self.rows)
 
     def text(self) -> str:
         lines = [f"timing: {self.timing}: {self.rate / 1e6:.2f} M grain-steps/s"
                  + (f", {self.build_s * 1e3:.0f} ms per neighbor build" if self.build_s > 0 else "")]
         if self.soft_timing:
             lines.append(f"soft springs: {self.soft_timing}")
-        lines += [f"  {k:24s} {t:9.1f} tau  {fmt_duration(s):>9s}" for k, t, s in self.rows]
-        lines.append(f"  {'total':24s} {'':13s} {fmt_duration(self.total_s):>9s}")
+        lines += [f"  {k:24s} {t:9.1f} tau  {fmt_duration(s):>9s}"
+                  + (f"  (up to {fmt_duration(self.upper[k])} if it does not jam)" if k in self.upper else "")
+                  for k, t, s in self.rows]
+        lines.append(f"  {'total':24s} {'':13s} {fmt_duration(self.total_s):>9s}"
+                     + (f"  (up to {fmt_duration(self.upper_s)})" if self.upper else ""))
         return "\n".join(lines)
 
 
@@ -186,12 +197,15 @@ def estimate(
 
     A flow also rebuilds its lists whenever its fastest grain has moved half the skin: every
     ``skin / (2 v dt)`` steps at the rain's speed v (:func:`rain_speed`, onto a pile whose top
-    is ``top``), each costing ``build_s`` (jam runs: over their first 10 tau). ``soft``: the
-    timing of the soft springs' packing (default: the stiff one's figures)."""
+    is ``top``), each costing ``build_s``. A jam run is taken to jam at 10 tau and stop
+    ``jam_window`` later; since when it jams is random, :attr:`Estimate.upper` also gives its time
+    should it flow to its ``run_time``. ``soft``: the timing of the soft springs' packing
+    (default: the stiff one's figures)."""
     C, w = fits or plan.beverloo_guess
     per = {"stiff": (rate, build_s, top)}
     per["soft"] = (soft.rate, soft.build_s, soft.top) if soft is not None else per["stiff"]
     rows: list[tuple[str, float, float]] = []
+    upper: dict[str, float] = {}
     for springs, packing in (("stiff", ""), ("soft", ""), *(("stiff", k) for k in plan.packings)):
         sc = plan.scenario(springs, packing=packing)
         n, dt = sc.grains.n, sc.numerics.dt
@@ -219,8 +233,10 @@ def estimate(
             if p.flow_criterion in ("cycled", "both"):
                 need = max(need, n / m if m > 0 else math.inf)
             t = t_flow = min(p.run_time, need + p.measure_time)
-        builds = t_flow * rain_speed(sc, spec.r_f, b_top) / (0.5 * sc.numerics.skin)
-        rows.append((spec.key, t, t / dt * n / r + builds * b_s))
+        per_build = rain_speed(sc, spec.r_f, b_top) / (0.5 * sc.numerics.skin) * b_s
+        rows.append((spec.key, t, t / dt * n / r + t_flow * per_build))
+        if spec.group == "jam" and p.run_time > t:  # flowing to its end, rebuilding all along
+            upper[spec.key] = p.run_time / dt * n / r + p.run_time * per_build
     soft_txt = "" if soft is None else (f"{soft.what}: {soft.rate / 1e6:.2f} M grain-steps/s, "
                                         f"{soft.build_s * 1e3:.0f} ms per neighbor build")
-    return Estimate(rate, timing, rows, build_s, soft_txt)
+    return Estimate(rate, timing, rows, build_s, soft_txt, upper)

@@ -600,7 +600,7 @@ def import_records(out: str | Path, records: str | Path, plan: Plan) -> list[str
     without its own estimate keeps the published study's first one. Returns the keys taken."""
     src, dst = Path(records), Path(out)
     study_est = json.loads((src / "estimate.json").read_text()) if (src / "estimate.json").exists() else {}
-    first = {str(k): float(sec) for k, _t, sec in study_est.get("rows", [])}
+    first = {str(k): (float(t), float(sec)) for k, t, sec in study_est.get("rows", [])}
     taken = []
     for spec in plan.runs():
         rec, own = src / "runs" / spec.key, dst / spec.key
@@ -611,7 +611,9 @@ def import_records(out: str | Path, records: str | Path, plan: Plan) -> list[str
             if (rec / name).exists():
                 shutil.copy2(rec / name, own / name)
         # the published study's first estimate of the run, for one without its own estimate.json
-        (own / RECORD_ONLY).write_text(json.dumps({"from": str(src), "estimated_s": first.get(spec.key)}, indent=2) + "\n")
+        tau, sec = first.get(spec.key, (None, None))
+        (own / RECORD_ONLY).write_text(
+            json.dumps({"from": str(src), "estimated_s": sec, "tau": tau}, indent=2) + "\n")
         taken.append(spec.key)
     return taken
 

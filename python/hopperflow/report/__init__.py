@@ -102,11 +102,16 @@ def _check_lines(outp: Path, runs: list[RunData], plan: Any) -> list[str]:
     if est is not None and est[0]:
         erows, e_tot, w_tot = est
         lines += ["", "## The first estimate against the wall time", "",
-                  "| run | estimated | took | took / estimated | processor time / threads | that / estimated |",
-                  "|---|---|---|---|---|---|"]
-        lines += [f"| {k} | {e / 60:.1f} min | {w / 60:.1f} min | {w / e:.2f} | "
-                  + ("-" if math.isnan(c) else f"{c / 60:.1f} min") + " | "
-                  + ("-" if math.isnan(c) else f"{c / e:.2f}") + " |" for k, e, w, c in erows if e > 0]
+                  "| run | estimated | took | took / estimated | processor time / threads | that / estimated"
+                  " | simulated: estimated, ran [tau] | took / estimated, per tau |",
+                  "|---|---|---|---|---|---|---|---|"]
+        lines += [f"| {r.run} | {r.estimated_s / 60:.1f} min | {r.wall_s / 60:.1f} min | {r.wall_s / r.estimated_s:.2f} | "
+                  + ("-" if math.isnan(r.thread_s) else f"{r.thread_s / 60:.1f} min") + " | "
+                  + ("-" if math.isnan(r.thread_s) else f"{r.thread_s / r.estimated_s:.2f}") + " | "
+                  + ("- | -" if math.isnan(r.estimated_tau) or math.isnan(r.tau)
+                     else f"{r.estimated_tau:.1f}, {r.tau:.1f} | "
+                     f"{(r.wall_s / r.tau) / (r.estimated_s / r.estimated_tau):.2f}") + " |"
+                  for r in erows if r.estimated_s > 0]
         lines += ["", f"Finished runs: estimated {e_tot / 3600:.2f} h, took {w_tot / 3600:.2f} h"
                   f" ({w_tot / e_tot:.2f} of the estimate; flow phases only, the packings are not counted)."
                   " The processor time over the threads is what a run had of the machine: it is below"
@@ -116,7 +121,9 @@ def _check_lines(outp: Path, runs: list[RunData], plan: Any) -> list[str]:
                   " is the one printed by the invocation that started it, with that invocation's threads"
                   " and timing (the run's `estimate.json`), else the study's first; it counts the"
                   " neighbor builds of the flow, one whenever the rain onto the pile has moved half the"
-                  " skin."]
+                  " skin. The last column sets the speed apart from the simulated time, which the estimate"
+                  " cannot know for a jam run (it counts on a jam at 10 tau) or a run that waits for"
+                  " every grain to cycle (at a guessed Beverloo rate)."]
     return lines
 
 

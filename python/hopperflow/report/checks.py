@@ -23,14 +23,14 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hopperflow import analysis as an
 
-__all__ = ["CheckRow", "criteria_times", "criterion_check", "discharge_section", "estimate_check"]
+__all__ = ["CheckRow", "EstimateRow", "criteria_times", "criterion_check", "discharge_section", "estimate_check"]
 
 FloatArray = NDArray[np.float64]
 
@@ -148,11 +148,22 @@ def criteria_times(runs: list[Any]) -> list[tuple[str, dict[str, float]]]:
     return out
 
 
-def estimate_check(
-    out: Path, runs: list[Any]
-) -> tuple[list[tuple[str, float, float, float]], float, float] | None:
-    """(rows of (run, estimated s, wall s, processor s per thread), estimated total, wall total)
-    over the finished runs; None without estimates. A run's estimate is the one printed by the
+class EstimateRow(NamedTuple):
+    """A finished run's first estimate beside what it took."""
+
+    run: str
+    estimated_s: float
+    wall_s: float
+    thread_s: float
+    """processor seconds per thread (NaN where unknown)"""
+    estimated_tau: float
+    """the simulated time the estimate counted on (NaN where unknown)"""
+    tau: float
+    """the simulated time of the flow (NaN where unknown)"""
+
+
+def estimate_check(out: Path, runs: list[Any]) -> tuple[list[EstimateRow], float, float] | None:
+    """(rows, estimated total, wall total) over the finished runs; None without estimates. A run's estimate is the one printed by the
     invocation that started it (``<run>/estimate.json``: its timing, threads and the load of
     the machine then), else the study's first (``estimate.json``; for a run known by its record,
     the first of the study that ran it, kept in ``record-only.json``). The processor seconds per
@@ -162,16 +173,19 @@ def estimate_check(
     path = out / "estimate.json"
     est = json.loads(path.read_text()) if path.exists() else {}
     by = {str(k): float(s) for k, _t, s in est.get("rows", [])}
+    tau = {str(k): float(t) for k, t, _s in est.get("rows", [])}
     for r in runs:
         own, rec = out / r.key / "estimate.json", out / r.key / "record-only.json"
         if own.exists():
-            by[r.key] = float(json.loads(own.read_text())["estimated_s"])
+            mine = json.loads(own.read_text())
+            by[r.key], tau[r.key] = float(mine["estimated_s"]), float(mine.get("tau", math.nan))
         elif rec.exists():  # known by its record: the estimate of the study that ran it, if any
-            first = json.loads(rec.read_text()).get("estimated_s")
-            if first is None:
+            first = json.loads(rec.read_text())
+            if first.get("estimated_s") is None:
                 by.pop(r.key, None)
             else:
-                by[r.key] = float(first)
+                by[r.key] = float(first["estimated_s"])
+                tau[r.key] = math.nan if first.get("tau") is None else float(first["tau"])
     if not by:
         return None
     rows = []
@@ -184,7 +198,9 @@ def estimate_check(
                 per_thread = math.nan if r.flow["thread_s"] is None else float(r.flow["thread_s"])
             else:  # records written before thread_s
                 per_thread = float(cpu) / int(threads) if cpu is not None and threads else math.nan
-            rows.append((r.key, by[r.key], float(wall), per_thread))
+            ran = r.flow.get("duration")
+            rows.append(EstimateRow(r.key, by[r.key], float(wall), per_thread, tau.get(r.key, math.nan),
+                                    math.nan if ran is None else float(ran)))
     return rows, sum(r[1] for r in rows), sum(r[2] for r in rows)
 
 
