@@ -13,6 +13,7 @@ import pytest
 
 from hopperflow import reproduce as rp
 from hopperflow.protocol import RunInterrupted, packing_key
+from hopperflow.report import FIGURE_DATA
 
 
 def tiny_plan() -> rp.Plan:
@@ -91,10 +92,12 @@ def test_the_study_writes_figures_data_and_report(study: tuple[Path, Lines]) -> 
         assert (out / spec.key / "done.json").exists(), spec.key
     figs = {p.stem for p in (out / "figures").glob("*.png")}
     assert {"flow_rate", "flow_curves", "pf", "pi", "pf_time", "pf_springs", "velocity_profiles", "tracers"} <= figs
-    for f in figs:
-        if f != "pf_springs":  # its data are pf.csv and pf_small.csv
-            assert (out / "data" / f"{f}.csv").exists(), f
     report = (out / "report.md").read_text()
+    for f in figs:  # each figure links its data
+        for name in FIGURE_DATA.get(f, (f,)):
+            assert (out / "data" / f"{name}.csv").exists(), f
+            assert f"(data/{name}.csv)" in next(ln for ln in report.splitlines() if ln.startswith(f"- [{f}]("))
+    assert "- [pf_springs](figures/pf_springs.png) ([pf](data/pf.csv), [pf_small](data/pf_small.csv))" in report
     assert "| Beverloo law" in report and "| Jamming below r_f = 1.5 d" in report
     assert "| P(f) rises at small f" in report and "| P(i) rises at small i" in report
     assert "a tiny test plan" in report

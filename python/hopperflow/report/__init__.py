@@ -40,7 +40,11 @@ from hopperflow.report.study import (
     load_study,
 )
 
-__all__ = ["THRESHOLD", "Finding", "analyse", "write_report"]
+__all__ = ["FIGURE_DATA", "THRESHOLD", "Finding", "analyse", "write_report"]
+
+#: The CSV files (in ``data/``, without ``.csv``) that hold a figure's data, for the figures
+#: drawn from the data of others; every other figure's is the CSV of its own name.
+FIGURE_DATA: dict[str, tuple[str, ...]] = {"pf_springs": ("pf", "pf_small")}
 
 
 def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:
@@ -158,7 +162,9 @@ def write_report(out: str | Path, plan: Any, wall_s: float | None = None) -> Pat
     lines += ["", "## Figures (PNG) and their data (CSV)", ""]
     figs = sorted((outp / "figures").glob("*.png"))
     for p in figs:
-        lines.append(f"- [{p.stem}](figures/{p.name}) ([data](data/{p.stem}.csv))" if (outp / "data" / f"{p.stem}.csv").exists() else f"- [{p.stem}](figures/{p.name})")
+        csvs = [n for n in FIGURE_DATA.get(p.stem, (p.stem,)) if (outp / "data" / f"{n}.csv").exists()]
+        links = ", ".join(f"[{'data' if n == p.stem else n}](data/{n}.csv)" for n in csvs)
+        lines.append(f"- [{p.stem}](figures/{p.name})" + (f" ({links})" if links else ""))
     if (outp / "figures" / "flow_rate.png").exists():
         lines += ["", "![flow rate](figures/flow_rate.png)"]
     lines += ["", "## Runs", "", "| run | r_f [d] | springs | stop | duration [tau] | grains/tau | wall |", "|---|---|---|---|---|---|---|"]
