@@ -152,6 +152,55 @@ def test_a_resumed_run_measures_the_same(packing: Path, measured: tuple[Path, An
             assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), f"{name}.{k}"
 
 
+def _same(a_folder: Path, b_folder: Path, names: tuple[str, ...]) -> None:
+    for name in names:
+        a, b = ms.load(a_folder, name), ms.load(b_folder, name)
+        assert set(a) == set(b), name
+        for k in a:
+            assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), f"{name}.{k}"
+
+
+def test_a_window_that_ended_stays_measured_after_a_resume(packing: Path, tmp_path: Path) -> None:
+    """A window that ends before the run does (1-2 tau after the opening) is not taken again by
+    a run resumed after it ended, and one resumed from a checkpoint inside it, after it ended,
+    goes on from that checkpoint: both measure what the uninterrupted run did."""
+    sc = tiny()
+
+    def obs() -> list[ms.Measurement]:
+        w = ms.Window(at_criterion=False, start_after=1.0, duration=1.0)
+        return [ms.ForceSampler(0.25, w), ms.VelocityProfile(0.25, w)]
+
+    names = ("forces", "profile")
+    whole = tmp_path / "whole"
+    HopperRun.from_packing(sc, packing, folder=whole, observers=obs()).run()
+    f = ms.load(whole, "forces")
+    assert float(f["window_end_time"] - f["open_time"]) == pytest.approx(2.0)
+
+    cut = tmp_path / "cut"
+    run = HopperRun.from_packing(sc, packing, folder=cut, observers=obs())
+    start = int(run.sim.step)
+    run.stop_at_step = start + 3000  # 1.5 tau after the opening: inside the window
+    with pytest.raises(RunInterrupted):
+        run.run()
+    inside = sorted((cut / "checkpoints").glob("*.h5"))
+    again = HopperRun.resume(cut / "checkpoints", observers=obs())
+    again.stop_at_step = start + 5200  # 2.6 tau: the window has ended
+    with pytest.raises(RunInterrupted):
+        again.run()
+    assert (cut / "measure" / "forces.npz").exists() and not (cut / "measure" / "forces.partial.npz").exists()
+    ended = sorted(set((cut / "checkpoints").glob("*.h5")) - set(inside))
+    HopperRun.resume(cut / "checkpoints", observers=obs()).run()  # from 2.6 tau
+    _same(whole, cut, names)
+    # killed after the window's end, before a later checkpoint: from the one inside the window
+    for ck in ended:
+        ck.unlink()
+    for ck in sorted((cut / "checkpoints").glob("*.h5")):
+        if ck not in inside:
+            ck.unlink()
+    HopperRun.resume(cut / "checkpoints", observers=obs()).run()  # from 1.5 tau
+    _same(whole, cut, names)
+
+
 def test_window_and_region() -> None:
     r = ms.Region(0.0, 4.0, r_max=1.0)
     x = np.array([[0.0, 0.0, 1.0], [2.0, 0.0, 1.0], [0.0, 0.0, 21.0], [0.0, 0.0, 5.0]])

@@ -23,9 +23,11 @@ paper's region of interest), and writes ``<run folder>/measure/<name>.npz``:
 ==================  =============================================================================
 
 Data are kept as *chunks*, one per call, each labelled with the step at which it was taken.
-After every checkpoint the chunks so far go to ``measure/<name>.partial.npz``; a run resumed
-from a checkpoint reloads them and drops those taken after the checkpoint's step (which the
-resumed run takes again, bitwise), so a resumed measurement equals an uninterrupted one. The
+After every checkpoint the chunks so far go to ``measure/<name>.partial.npz``, and a window's
+end writes them all to ``measure/<name>.npz``; a run resumed from a checkpoint reloads them
+from the one or the other and drops those taken after the checkpoint's step (which the resumed
+run takes again, bitwise), so a resumed measurement equals an uninterrupted one, whether its
+window was still open at the checkpoint or had already ended. The
 engine's buffers (ended contacts, collision intervals) are drained at every checkpoint, so that
 chunk boundaries fall on checkpoint steps. Observers never change the dynamics: they only
 switch the engine's recording on and off and read from it.
@@ -318,16 +320,21 @@ class Measurement(Observer):
         self._setup(state)
         if self.folder is None:
             return
+        # A resumed run: keep what was taken up to the checkpoint's step, from the partial file
+        # of a window still open at the last checkpoint, else from the file of one that ended
+        # (at or before the checkpoint: it stays finished; after it: it goes on from there).
         part = self.folder / f"{self.name}.partial.npz"
-        if not part.exists():
+        final = self.folder / f"{self.name}.npz"
+        src = part if part.exists() else final
+        if not src.exists():
             return
-        # A resumed run: keep what was taken up to the checkpoint's step.
         step = int(state.step)
-        with np.load(part, allow_pickle=False) as z:
+        with np.load(src, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
         begin = int(data["window_start_step"])
         if begin < 0 or begin > step:
             return
+        end = int(data["window_end_step"]) if src == final else -1
         self.begin_step, self.begin_time = begin, float(data["window_start_time"])
         ot = float(data["open_time"])
         self.open_time = None if math.isnan(ot) else ot
@@ -340,7 +347,9 @@ class Measurement(Observer):
                 break
             self.chunks.append((s, {k: data[k][offs[i] : offs[i + 1]] for k in row_keys}))
         self.restore(data)
-        if state.sim is not None and state.phase == "flow":
+        if 0 <= end <= step:
+            self.end_step, self.end_time = end, float(data["window_end_time"])
+        elif state.sim is not None and state.phase == "flow":
             self.begin_engine(state.sim)
 
     def on_checkpoint(self, state: RunState, path: Path | None) -> None:
