@@ -113,6 +113,13 @@ def test_the_study_writes_figures_data_and_report(study: tuple[Path, Lines]) -> 
     done = json.loads((out / "stiff" / "r_f-2.5" / "done.json").read_text())
     ev = done["flow"]["events"]
     assert ev["stationary"] <= ev["both"] and done["flow"]["criterion"] == "both"
+    # each window from its own criterion (or the transient's cap, the earlier), as the report says
+    head = check[0].split(",")
+    first = dict(zip(head, check[1].split(","), strict=True))
+    start = min(ev["stationary"], tiny_plan().transient_max)
+    assert float(first["stationary_from"]) == pytest.approx(start, abs=0.3)
+    assert float(first["cycled_from"]) == pytest.approx(ev["both"], abs=0.3)
+    assert f"stiff/r_f-2.5: {float(first['stationary_from']):.1f}-" in report
     assert "## When each flow criterion was met" in report
     summary = json.loads((out / "data" / "summary.json").read_text())
     assert set(summary["runs"]) == {s.key for s in tiny_plan().runs()}

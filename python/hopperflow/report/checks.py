@@ -45,6 +45,8 @@ class CheckRow:
     stationary_err: float
     cycled: float
     cycled_err: float
+    windows: tuple[tuple[float, float], tuple[float, float]] = ((math.nan, math.nan), (math.nan, math.nan))
+    """the two windows, (start, end) in tau after the opening"""
 
     @property
     def z(self) -> float:
@@ -75,26 +77,28 @@ def _force_stats(d: dict[str, Any], threshold: float) -> tuple[float, float, flo
 
 
 def _profile_stats(d: dict[str, Any], radius: float, z_f: float) -> list[tuple[str, float, float]]:
-    mean, err = an.profile(d["s"].sum(0), d["s2"].sum(0), d["count"].sum(0), min_count=5)
+    """(quantity, mean, error) of v_z on the axis at the lowest level (r < 1.5 d) and in the
+    cylinder's plug (more than 2 d above the funnel, 1.5 d from the wall): the mean over every
+    grain of the bins in every frame, its error from the block average of the frames' means,
+    which counts the correlation of successive frames."""
+    s, count = np.asarray(d["s"], dtype=np.float64), np.asarray(d["count"], dtype=np.float64)
     re = np.asarray(d["r_edges"])
     rc = 0.5 * (re[1:] + re[:-1])
     zl = np.asarray(d["z_levels"])
+    low = np.zeros(zl.size, dtype=bool)
+    low[int(np.argmin(zl))] = True
     out = []
-    low = int(np.argmin(zl))
-    c = rc < 1.5
-    w = 1.0 / np.maximum(err[low, c], 1e-12) ** 2
-    ok = np.isfinite(mean[low, c]) & np.isfinite(w)
-    if ok.any():
-        m = float(np.sum(mean[low, c][ok] * w[ok]) / np.sum(w[ok]))
-        out.append((f"v_z at r < 1.5 d, z = {zl[low]:.3g} d", m, float(1.0 / math.sqrt(np.sum(w[ok])))))
-    cyl = zl > z_f + 2.0
-    inner = rc < radius - 1.5
-    if cyl.any():
-        mm, ee = mean[np.ix_(cyl, inner)], err[np.ix_(cyl, inner)]
-        ok2 = np.isfinite(mm) & np.isfinite(ee) & (ee > 0)
-        if ok2.any():
-            w2 = 1.0 / ee[ok2] ** 2
-            out.append(("plug v_z in the cylinder", float(np.sum(mm[ok2] * w2) / np.sum(w2)), float(1.0 / math.sqrt(np.sum(w2)))))
+    for what, zs, rs in ((f"v_z at r < 1.5 d, z = {zl[low][0]:.3g} d", low, rc < 1.5),
+                         ("plug v_z in the cylinder", zl > z_f + 2.0, rc < radius - 1.5)):
+        if not (zs.any() and rs.any()):
+            continue
+        n = count[:, zs][:, :, rs].sum(axis=(1, 2))
+        v = s[:, zs][:, :, rs].sum(axis=(1, 2))
+        ok = n > 0
+        if np.count_nonzero(ok) < 2:
+            continue
+        blk = an.block_average(v[ok] / n[ok])
+        out.append((what, float(v[ok].sum() / n[ok].sum()), float(blk.error)))
     return out
 
 
@@ -103,23 +107,24 @@ def criterion_check(
 ) -> tuple[list[CheckRow], list[tuple[str, float, int]]]:
     """The rows of every run holding ``forces`` and ``forces-cycled`` (``runs``: the report's
     RunData), and per run the chi-squared of the two P(f) histograms with its degrees of freedom.
-    The profile velocity's errors are the spread over frames and bins, so they are indicative."""
+    Every error is a block average over the window's frames (the flow rate's over its samples)."""
     rows: list[CheckRow] = []
     chis: list[tuple[str, float, int]] = []
     for r in runs:
         a, b = r.data.get("forces"), r.data.get("forces-cycled")
         if a is None or b is None or np.asarray(a["fnorm"]).size == 0 or np.asarray(b["fnorm"]).size == 0:
             continue
+        wins = (_window(a), _window(b))
         fl = r.data.get("flow")
         if fl is not None:
             t, n, m = an.flow_samples(fl)
-            ra = an.flow_rate(t, n, m, t0=_window(a)[0], t1=_window(a)[1])
-            rb = an.flow_rate(t, n, m, t0=_window(b)[0], t1=_window(b)[1])
-            rows.append(CheckRow(r.key, "flow rate [grains/tau]", ra.rate, ra.error, rb.rate, rb.error))
+            ra = an.flow_rate(t, n, m, t0=wins[0][0], t1=wins[0][1])
+            rb = an.flow_rate(t, n, m, t0=wins[1][0], t1=wins[1][1])
+            rows.append(CheckRow(r.key, "flow rate [grains/tau]", ra.rate, ra.error, rb.rate, rb.error, wins))
         va, ea, fa, fea, Fa = _force_stats(a, threshold)
         vb, eb, fb, feb, Fb = _force_stats(b, threshold)
-        rows.append(CheckRow(r.key, f"fraction of f below {threshold:g}", va, ea, vb, eb))
-        rows.append(CheckRow(r.key, "<F> [mg]", fa, fea, fb, feb))
+        rows.append(CheckRow(r.key, f"fraction of f below {threshold:g}", va, ea, vb, eb, wins))
+        rows.append(CheckRow(r.key, "<F> [mg]", fa, fea, fb, feb, wins))
         ha, _ = np.histogram(Fa / Fa.mean(), bins)
         hb, _ = np.histogram(Fb / Fb.mean(), bins)
         sel = (ha + hb) >= 10
@@ -134,7 +139,7 @@ def criterion_check(
             sa, sb = _profile_stats(pa, radius, z_f), _profile_stats(pb, radius, z_f)
             for (qa, ma, ea_), (qb, mb, eb_) in zip(sa, sb, strict=False):
                 if qa == qb:
-                    rows.append(CheckRow(r.key, qa, ma, ea_, mb, eb_))
+                    rows.append(CheckRow(r.key, qa, ma, ea_, mb, eb_, wins))
     return rows, chis
 
 
