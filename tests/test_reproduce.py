@@ -574,3 +574,14 @@ def test_timing_on_the_reference_packing_for_any_plan() -> None:
     tm = rp.time_engine(tiny_plan(), None, threads=1, steps=20, reference=rp.REFERENCE_PACKING)
     assert tm.rate > 0 and tm.build_s >= 0 and "reference packing" in tm.what
     assert tm.top is not None and 140.0 < tm.top < 146.0
+
+
+def test_a_check_needs_two_windows_apart() -> None:
+    """Two windows that share some time do not check one against the other."""
+    from hopperflow.report.checks import CheckRow
+
+    apart = CheckRow("r", "q", 1.0, 0.1, 1.1, 0.1, ((80.0, 105.0), (215.0, 240.0)))
+    shared = CheckRow("r", "q", 1.0, 0.1, 1.1, 0.1, ((196.0, 221.0), (215.0, 240.0)))
+    touching = CheckRow("r", "q", 1.0, 0.1, 1.1, 0.1, ((190.0, 215.0), (215.0, 240.0)))
+    assert not apart.overlap and shared.overlap and not touching.overlap
+    assert apart.agrees() and apart.z == pytest.approx(0.1 / math.hypot(0.1, 0.1))

@@ -87,19 +87,22 @@ def _check_lines(outp: Path, runs: list[RunData], plan: Any) -> list[str]:
                     "stationary_from", "stationary_to", "cycled_from", "cycled_to"],
                    [[r.run, r.quantity, r.stationary, r.stationary_err, r.cycled, r.cycled_err, r.z,
                      *r.windows[0], *r.windows[1]] for r in rows])
-        n_ok = sum(r.agrees() for r in rows)
+        apart = [r for r in rows if not r.overlap]  # a check needs two windows, not one twice
+        n_ok = sum(r.agrees() for r in apart)
         lines += ["", "## Measurement start: \"stationary\" against full cycling", "",
                   "Where full cycling is affordable the runs measured twice: from the \"stationary\" criterion,"
                   " and again after every grain had been through the aperture (and the flow was steady).",
-                  f" {n_ok} of {len(rows)} quantities agree within 2 standard errors; each error is a block"
-                  " average over the window's frames.", "",
+                  f" {n_ok} of {len(apart)} quantities agree within 2 standard errors; each error is a block"
+                  " average over the window's frames."
+                  + (" The runs whose two windows overlap are not counted." if len(apart) < len(rows) else ""), "",
                   "| run | quantity | from \"stationary\" | after cycling | difference [sigma] |", "|---|---|---|---|---|"]
         lines += [f"| {r.run} | {r.quantity} | {_fmt(r.stationary, r.stationary_err)} | {_fmt(r.cycled, r.cycled_err)} |"
                   f" {r.z:+.1f} |" for r in rows]
-        wins = {r.run: r.windows for r in rows}
+        per_run = {r.run: r for r in rows}.values()
         lines += ["", "The windows [tau after the opening]: " + "; ".join(
-            f"{k}: {a[0]:.1f}-{a[1]:.1f} from \"stationary\", {b[0]:.1f}-{b[1]:.1f} after cycling"
-            + (" (they overlap)" if a[1] > b[0] + 1e-6 else "") for k, (a, b) in wins.items()) + "."]
+            f"{r.run}: {r.windows[0][0]:.1f}-{r.windows[0][1]:.1f} from \"stationary\","
+            f" {r.windows[1][0]:.1f}-{r.windows[1][1]:.1f} after cycling" + (" (they overlap)" if r.overlap else "")
+            for r in per_run) + "."]
         if chis:
             lines += ["", "P(f) histograms of the two windows: " + "; ".join(
                 f"{k}: chi2 = {c:.1f} for {d} dof" for k, c, d in chis) + " (frames are correlated: a guide, not a test)."]

@@ -54,6 +54,12 @@ class CheckRow:
         e = math.hypot(self.stationary_err, self.cycled_err)
         return (self.cycled - self.stationary) / e if e > 0 else math.nan
 
+    @property
+    def overlap(self) -> bool:
+        """Whether the two windows share some time (then they do not test one against the other)."""
+        (_, a1), (b0, _) = self.windows
+        return a1 > b0 + 1e-6
+
     def agrees(self, n_sigma: float = 2.0) -> bool:
         return math.isfinite(self.z) and abs(self.z) <= n_sigma
 
