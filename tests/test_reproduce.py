@@ -585,3 +585,20 @@ def test_a_check_needs_two_windows_apart() -> None:
     touching = CheckRow("r", "q", 1.0, 0.1, 1.1, 0.1, ((190.0, 215.0), (215.0, 240.0)))
     assert not apart.overlap and shared.overlap and not touching.overlap
     assert apart.agrees() and apart.z == pytest.approx(0.1 / math.hypot(0.1, 0.1))
+
+
+def test_the_estimate_waits_for_the_wall_layer_to_cycle() -> None:
+    """A run that waits for every grain to leave takes N / (flow rate) over the wall layer's
+    lag: its grains, slower than the plug, leave last."""
+    from hopperflow.estimate import WALL_LAG
+
+    plan = rp.make_plan("paper")
+    C, w = plan.beverloo_guess
+    tau = {k: t for k, t, _ in rp.estimate(plan, 1e7).rows}
+    for spec in plan.runs():
+        sc = plan.scenario(spec.springs, spec.changes, spec.packing)
+        if spec.group == "sweep" and sc.protocol.flow_criterion == "both":
+            m = C * (spec.r_f - w) ** 2.5
+            want = min(sc.protocol.run_time, sc.grains.n / m / WALL_LAG + sc.protocol.measure_time)
+            assert tau[spec.key] == pytest.approx(want), spec.key
+    assert 0.5 < WALL_LAG < 1.0

@@ -16,10 +16,15 @@ from hopperflow.scenario import Scenario
 if TYPE_CHECKING:
     from hopperflow.reproduce import Plan
 
-__all__ = ["Estimate", "Timing", "estimate", "fmt_duration", "pour_time", "rain_speed", "time_engine"]
+__all__ = ["SETTLE_TIME", "WALL_LAG", "Estimate", "Timing", "estimate", "fmt_duration", "pour_time", "rain_speed", "time_engine"]
 
 #: Simulated time from the last batch of a pour until the packing has settled [tau].
 SETTLE_TIME = 15.0
+
+#: The wall layer's speed over the plug's in the cylinder (Fig. 2 of the paper: a slower layer
+#: at the wall; the velocity profiles measure about 2/3 at both scales). Its grains are the last
+#: to leave, so every grain has cycled after N / (flow rate) over this ratio, not N / (flow rate).
+WALL_LAG = 2.0 / 3.0
 
 
 @dataclass
@@ -192,8 +197,9 @@ def estimate(
     """Wall time of every run of the plan at ``rate`` grain-steps/s: pour (:func:`pour_time`,
     with the hopper filling up evenly) and ``SETTLE_TIME`` to settle, or 20 tau of settling for a
     packing read from a file; then each flow until its
-    criterion (cycling N grains at the Beverloo rate C (r_f - w)^(5/2) when the criterion needs
-    it, at least the steady windows), plus the measurement, capped at the run time.
+    criterion (cycling N grains at the Beverloo rate C (r_f - w)^(5/2), slowed by the wall
+    layer's lag :data:`WALL_LAG`, when the criterion needs it; at least the steady windows),
+    plus the measurement, capped at the run time.
 
     A flow also rebuilds its lists whenever its fastest grain has moved half the skin: every
     ``skin / (2 v dt)`` steps at the rain's speed v (:func:`rain_speed`, onto a pile whose top
@@ -231,7 +237,7 @@ def estimate(
         else:
             need = (p.steady_windows + 1) * p.steady_window
             if p.flow_criterion in ("cycled", "both"):
-                need = max(need, n / m if m > 0 else math.inf)
+                need = max(need, n / m / WALL_LAG if m > 0 else math.inf)
             t = t_flow = min(p.run_time, need + p.measure_time)
         per_build = rain_speed(sc, spec.r_f, b_top) / (0.5 * sc.numerics.skin) * b_s
         rows.append((spec.key, t, t / dt * n / r + t_flow * per_build))

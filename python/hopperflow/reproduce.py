@@ -16,7 +16,7 @@ that sets each finding of the paper beside what the run found (:mod:`hopperflow.
 Scales (``--scale``): ``reduced`` (default; a hopper of R = 5 d, z_f = 12 d, 2000 grains, dt
 = 2e-4 tau, measurements over 25 tau: about 3 minutes on 2 idle cores) and ``paper`` (R = 10 d,
 z_f = 50 d, 160 d, 40000 grains, dt = 1e-4 tau, the paper's protocol with the "stationary"
-measurement start, checked against full cycling at r_f = 4 and 5 d: about 13 hours at 1e7
+measurement start, checked against full cycling at r_f = 4 and 5 d: about 24 hours at 1e7
 grain-steps/s; an estimate from a short timing run is printed before anything starts,
 ``--estimate`` prints it and stops). ``--publish DIR`` copies the report, figures, CSV and the
 scenarios as run into ``DIR`` (:func:`publish`).
@@ -734,7 +734,7 @@ figure (PNG) with its data (CSV) and a report (Markdown) that compares each find
 paper with what the run found.
 
 --scale reduced (default) takes a few minutes on 2 cores; --scale paper runs the paper's
-40000-grain hopper and takes about 13 hours at 1e7 grain-steps/s: the estimate from a short
+40000-grain hopper and takes about 24 hours at 1e7 grain-steps/s: the estimate from a short
 timing run is printed first (--estimate prints it and stops). Runs already finished in the output folder are skipped and
 an interrupted run resumes from its checkpoint: run the same command again."""
 
