@@ -92,8 +92,9 @@ def _check_lines(outp: Path, runs: list[RunData], plan: Any) -> list[str]:
         lines += ["", "## Measurement start: \"stationary\" against full cycling", "",
                   "Where full cycling is affordable the runs measured twice: from the \"stationary\" criterion,"
                   " and again after every grain had been through the aperture (and the flow was steady).",
-                  f" {n_ok} of {len(apart)} quantities agree within 2 standard errors; each error is a block"
-                  " average over the window's frames."
+                  f" {n_ok} of {len(apart)} quantities agree within 2 standard errors; each error counts the"
+                  " correlation of the window's frames (block averages; a jackknife over blocks of frames for"
+                  " the fraction below)."
                   + (" The runs whose two windows overlap are not counted." if len(apart) < len(rows) else ""), "",
                   "| run | quantity | from \"stationary\" | after cycling | difference [sigma] |", "|---|---|---|---|---|"]
         lines += [f"| {r.run} | {r.quantity} | {_fmt(r.stationary, r.stationary_err)} | {_fmt(r.cycled, r.cycled_err)} |"

@@ -113,7 +113,8 @@ def criterion_check(
 ) -> tuple[list[CheckRow], list[tuple[str, float, int]]]:
     """The rows of every run holding ``forces`` and ``forces-cycled`` (``runs``: the report's
     RunData), and per run the chi-squared of the two P(f) histograms with its degrees of freedom.
-    Every error is a block average over the window's frames (the flow rate's over its samples)."""
+    Every error counts the correlation of the window's frames: a block average over them (the
+    flow rate's over its samples), a jackknife over blocks of them for the fraction below."""
     rows: list[CheckRow] = []
     chis: list[tuple[str, float, int]] = []
     for r in runs:
@@ -174,8 +175,8 @@ class EstimateRow(NamedTuple):
 
 
 def estimate_check(out: Path, runs: list[Any]) -> tuple[list[EstimateRow], float, float] | None:
-    """(rows, estimated total, wall total) over the finished runs; None without estimates. A run's estimate is the one printed by the
-    invocation that started it (``<run>/estimate.json``: its timing, threads and the load of
+    """(rows, estimated total, wall total) over the finished runs; None without estimates. A
+    run's estimate is the one printed by the invocation that started it (``<run>/estimate.json``: its timing, threads and the load of
     the machine then), else the study's first (``estimate.json``; for a run known by its record,
     the first of the study that ran it, kept in ``record-only.json``). The processor seconds per
     thread (every thread's processor time over the run's threads; NaN where unknown) are what
@@ -183,20 +184,18 @@ def estimate_check(out: Path, runs: list[Any]) -> tuple[list[EstimateRow], float
     shared one."""
     path = out / "estimate.json"
     est = json.loads(path.read_text()) if path.exists() else {}
-    by = {str(k): float(s) for k, _t, s in est.get("rows", [])}
-    tau = {str(k): float(t) for k, t, _s in est.get("rows", [])}
+    # (estimated seconds, the simulated tau it counted on) per run
+    by = {str(k): (float(s), float(t)) for k, t, s in est.get("rows", [])}
     for r in runs:
         own, rec = out / r.key / "estimate.json", out / r.key / "record-only.json"
-        if own.exists():
-            mine = json.loads(own.read_text())
-            by[r.key], tau[r.key] = float(mine["estimated_s"]), float(mine.get("tau", math.nan))
-        elif rec.exists():  # known by its record: the estimate of the study that ran it, if any
-            first = json.loads(rec.read_text())
-            if first.get("estimated_s") is None:
-                by.pop(r.key, None)
-            else:
-                by[r.key] = float(first["estimated_s"])
-                tau[r.key] = math.nan if first.get("tau") is None else float(first["tau"])
+        mine = json.loads(own.read_text()) if own.exists() else json.loads(rec.read_text()) if rec.exists() else None
+        if mine is None:
+            continue
+        if mine.get("estimated_s") is None:  # a record without the estimate of the study that ran it
+            by.pop(r.key, None)
+        else:
+            t = mine.get("tau")
+            by[r.key] = (float(mine["estimated_s"]), math.nan if t is None else float(t))
     if not by:
         return None
     rows = []
@@ -210,9 +209,9 @@ def estimate_check(out: Path, runs: list[Any]) -> tuple[list[EstimateRow], float
             else:  # records written before thread_s
                 per_thread = float(cpu) / int(threads) if cpu is not None and threads else math.nan
             ran = r.flow.get("duration")
-            rows.append(EstimateRow(r.key, by[r.key], float(wall), per_thread, tau.get(r.key, math.nan),
-                                    math.nan if ran is None else float(ran)))
-    return rows, sum(r[1] for r in rows), sum(r[2] for r in rows)
+            e_s, e_tau = by[r.key]
+            rows.append(EstimateRow(r.key, e_s, float(wall), per_thread, e_tau, math.nan if ran is None else float(ran)))
+    return rows, sum(r.estimated_s for r in rows), sum(r.wall_s for r in rows)
 
 
 #: The runs of ``validation/discharge_lammps.py`` (its sample files' code names) and their
