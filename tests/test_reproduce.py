@@ -163,7 +163,13 @@ def test_the_tracers_have_a_flow_of_their_own(study: tuple[Path, Lines]) -> None
     assert times == {0.0, 1.0, 2.0, 4.0}
     report = (out / "report.md").read_text()
     row = next(ln for ln in report.splitlines() if ln.startswith("| Tracers (Fig. 1)"))
-    assert "at 4 tau" in row and row.endswith("| **reproduced** |"), row
+    assert "at 4 tau" in row, row
+    band = json.loads((out / "data" / "summary.json").read_text())["tracers"]
+    assert [round(f["time"], 6) for f in band["frames"]] == [0.0, 1.0, 2.0, 4.0]
+    want = ("not reproduced" if False in (band["plug"], band["drawn_out"])
+            else "reproduced" if band["plug"] and band["drawn_out"] else "partly")
+    assert row.endswith(f"| **{want}** |"), row
+    assert len((out / "data" / "tracers_band.csv").read_text().splitlines()) == 1 + 4
 
 
 def test_the_jams_are_told_by_packing_and_pooled(study: tuple[Path, Lines]) -> None:

@@ -27,10 +27,12 @@ Units are the paper's (d, m, tau = sqrt(d/g)). Contents:
   against all points, free of edge effects), :func:`subset_clustering_test` (are the most
   rapidly colliding grains closer to each other than random grains?),
   :func:`rapid_collider_test` (that test on the collision counts of a run);
+- tracers: :func:`band_descent` (Fig. 1's band: a plug in the cylinder, drawn out in the
+  funnel?);
 - run folders: :func:`load_run`, :func:`flow_samples`.
 
 The package's modules, each importing only those above it: :mod:`.uncertainty`, :mod:`.flow`,
-:mod:`.distributions`, :mod:`.space` and :mod:`.runs`.
+:mod:`.distributions`, :mod:`.space`, :mod:`.tracers` and :mod:`.runs`.
 """
 
 from __future__ import annotations
@@ -71,6 +73,11 @@ from hopperflow.analysis.space import (
     trend,
     windows_over_time,
 )
+from hopperflow.analysis.tracers import (
+    BandDescent,
+    BandFrame,
+    band_descent,
+)
 from hopperflow.analysis.uncertainty import (
     BlockResult,
     block_average,
@@ -78,6 +85,8 @@ from hopperflow.analysis.uncertainty import (
 )
 
 __all__ = [
+    "BandDescent",
+    "BandFrame",
     "BeverlooFit",
     "BlockResult",
     "ClusteringTest",
@@ -87,6 +96,7 @@ __all__ = [
     "RapidColliders",
     "TailFit",
     "TailTest",
+    "band_descent",
     "bin_profile",
     "block_average",
     "distribution",

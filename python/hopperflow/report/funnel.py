@@ -9,6 +9,7 @@ import numpy as np
 
 from hopperflow import analysis as an
 from hopperflow import plots
+from hopperflow.analysis.tracers import PLUG_SPREAD
 from hopperflow.report.study import (
     BINS,
     THRESHOLD,
@@ -81,17 +82,47 @@ def profiles(s: Study) -> None:
             plots.plot_tracers(figs / "tracers.png", t["x_all"], frames, radius=radius, r_f=trc.r_f, z_f=z_f, height=height)
             rows = [[float(tt), int(i), *map(float, x)] for tt, xs in frames for i, x in zip(t["ids"], xs, strict=True)]
             _write_csv(data / "tracers.csv", ["t_since_open", "id", "x", "y", "z"], rows)
-            z0 = float(np.mean(frames[0][1][:, 2]))
-            top0 = float(np.max(frames[0][1][:, 2]))
-            parts = []
-            for tt, x in frames:
-                back = x[:, 2] > top0 + 2.0  # through the aperture and back on top of the pile
-                stay = x[~back, 2]
-                med = float(np.median(stay)) if stay.size else math.nan
-                parts.append(f"{med:.1f} d at {tt:g} tau" + (f" ({int(back.sum())} back on top)" if back.any() else ""))
-            zs = ", ".join(parts)
+            band = an.band_descent(frames, radius=radius, r_f=trc.r_f, z_f=z_f)
+            _write_csv(data / "tracers_band.csv",
+                       ["t_since_open", "n_through", "n_cylinder", "n_funnel", "median_z", "descent",
+                        "descent_spread", "wall_ratio", "funnel_rise", "funnel_rise_err"],
+                       [[f.time, f.n_through, f.n_cylinder, f.n_funnel, f.median_z, f.descent, f.descent_spread,
+                         f.wall_ratio, f.funnel_rise, f.funnel_rise_err] for f in band.frames])
+            summary["tracers"] = {"thickness": band.thickness, "plug": band.plug, "drawn_out": band.drawn_out,
+                                  "frames": [vars(f) for f in band.frames]}
             findings.append(Finding("Tracers (Fig. 1)", "a band of grains (120 d < z < 130 d) descends as a plug in the cylinder and is drawn out in the funnel",
-                                    f"{frames[0][1].shape[0]} tracers tagged at mean z = {z0:.1f} d; median height {zs}", "reproduced" if len(frames) > 2 else "partly"))
+                                    _band_found(band, frames[0][1]), _band_verdict(band)))
+
+
+def _band_verdict(band: an.BandDescent) -> str:
+    if band.plug is False or band.drawn_out is False:
+        return "not reproduced"
+    return "reproduced" if band.plug and band.drawn_out else "partly"
+
+
+def _band_found(band: an.BandDescent, x0: FloatArray) -> str:
+    """What the band did, frame by frame, in words."""
+    parts = [f"{x0.shape[0]} tracers tagged at mean z = {float(np.mean(x0[:, 2])):.1f} d (10-90 % thickness {band.thickness:.1f} d)"]
+    for f in band.frames[1:]:
+        bits = [f"median z {f.median_z:.1f} d"]
+        if math.isfinite(f.descent):
+            bits.append(f"the cylinder's interior down {f.descent:.1f} d with an interquartile spread of {f.descent_spread:.2f} d"
+                        f" ({100 * f.descent_spread / f.descent:.1f} %)" if f.descent > 0 else f"the cylinder's interior down {f.descent:.1f} d")
+        if math.isfinite(f.wall_ratio):
+            bits.append(f"the wall layer at {f.wall_ratio:.2f} of it")
+        if math.isfinite(f.funnel_rise):
+            bits.append(f"in the funnel ({f.n_funnel} grains) the band rises {f.funnel_rise:.1f} ± {f.funnel_rise_err:.1f} d from the axis to the cone")
+        if f.n_through:
+            bits.append(f"{f.n_through} through the aperture")
+        parts.append(f"at {f.time:g} tau: " + ", ".join(bits))
+    pct = f"{100 * PLUG_SPREAD:g} %"
+    plug = {True: f"a plug in the cylinder (spread under {pct} of the descent)", False: f"no plug in the cylinder (spread over {pct} of the descent)",
+            None: "not yet far enough down the cylinder to tell a plug"}[band.plug]
+    drawn = {True: "drawn out in the funnel (a rise larger than its thickness by over 2 sigma)",
+             False: "not drawn out in the funnel (a rise short of its thickness by over 2 sigma)",
+             None: "not yet in the funnel" if not any(math.isfinite(f.funnel_rise) for f in band.frames)
+             else "its rise in the funnel too uncertain to tell whether it is drawn out"}[band.drawn_out]
+    return "; ".join(parts) + f". The band: {plug}; {drawn}"
 
 
 def force_distribution(s: Study) -> ForceResults:
