@@ -573,6 +573,18 @@ def test_a_runs_own_estimate_comes_first(tmp_path: Path) -> None:
     assert (row.estimated_s, row.estimated_tau, row.tau) == (600.0, 20.0, 90.0)
 
 
+def test_the_processor_time_is_summed_over_the_runs_that_record_it() -> None:
+    from hopperflow.report import _processor_total
+    from hopperflow.report.checks import EstimateRow
+
+    nan = math.nan
+    rows = [EstimateRow("a", 3600.0, 7200.0, 3960.0, nan, nan), EstimateRow("b", 1800.0, 1800.0, nan, nan, nan),
+            EstimateRow("c", 3600.0, 3600.0, 3600.0, nan, nan)]
+    assert _processor_total(rows) == (" Over the 2 runs that record their processor time: estimated 2.00 h,"
+                                      " processor time over the threads 2.10 h (1.05 of the estimate).")
+    assert _processor_total(rows[1:2]) == ""
+
+
 @pytest.mark.skipif(not rp.REFERENCE_PACKING.exists(), reason="the shared reference packing is not there")
 def test_timing_on_the_reference_packing_for_any_plan() -> None:
     """Without a cached packing the timing runs the shared 40000-grain reference packing in

@@ -138,8 +138,19 @@ def _check_lines(outp: Path, runs: list[RunData], plan: Any) -> list[str]:
                   " neighbor builds of the flow, one whenever the rain onto the pile has moved half the"
                   " skin. The last column sets the speed apart from the simulated time, which the estimate"
                   " cannot know for a jam run (it counts on a jam at 10 tau) or a run that waits for"
-                  " every grain to cycle (at a guessed Beverloo rate)."]
+                  " every grain to cycle (at a guessed Beverloo rate)." + _processor_total(erows)]
     return lines
+
+
+def _processor_total(rows: list[Any]) -> str:
+    """The processor time over the threads against the estimate, summed over the runs that record
+    it: what the study would have taken with the machine to itself."""
+    known = [r for r in rows if r.estimated_s > 0 and math.isfinite(r.thread_s)]
+    if not known:
+        return ""
+    e, t = sum(r.estimated_s for r in known), sum(r.thread_s for r in known)
+    return (f" Over the {len(known)} runs that record their processor time: estimated {e / 3600:.2f} h,"
+            f" processor time over the threads {t / 3600:.2f} h ({t / e:.2f} of the estimate).")
 
 
 def write_report(out: str | Path, plan: Any, wall_s: float | None = None) -> Path:
