@@ -9,7 +9,7 @@ import numpy as np
 
 from hopperflow import analysis as an
 from hopperflow import plots
-from hopperflow.analysis.tracers import PLUG_SPREAD
+from hopperflow.analysis.tracers import MIN_GRAINS, PLUG_SPREAD
 from hopperflow.report.study import (
     BINS,
     THRESHOLD,
@@ -105,13 +105,15 @@ def _band_found(band: an.BandDescent, x0: FloatArray) -> str:
     parts = [f"{x0.shape[0]} tracers tagged at mean z = {float(np.mean(x0[:, 2])):.1f} d (10-90 % thickness {band.thickness:.1f} d)"]
     for f in band.frames[1:]:
         bits = [f"median z {f.median_z:.1f} d"]
+        if f.n_funnel:
+            bits.append(f"{f.n_cylinder} in the cylinder, {f.n_funnel} in the funnel")
         if math.isfinite(f.descent):
             bits.append(f"the cylinder's interior down {f.descent:.1f} d with an interquartile spread of {f.descent_spread:.2f} d"
                         f" ({100 * f.descent_spread / f.descent:.1f} %)" if f.descent > 0 else f"the cylinder's interior down {f.descent:.1f} d")
         if math.isfinite(f.wall_ratio):
             bits.append(f"the wall layer at {f.wall_ratio:.2f} of it")
         if math.isfinite(f.funnel_rise):
-            bits.append(f"in the funnel ({f.n_funnel} grains) the band rises {f.funnel_rise:.1f} ± {f.funnel_rise_err:.1f} d from the axis to the cone")
+            bits.append(f"in the funnel the band rises {f.funnel_rise:.1f} ± {f.funnel_rise_err:.1f} d from the axis to the cone")
         if f.n_through:
             bits.append(f"{f.n_through} through the aperture")
         parts.append(f"at {f.time:g} tau: " + ", ".join(bits))
@@ -120,9 +122,20 @@ def _band_found(band: an.BandDescent, x0: FloatArray) -> str:
             None: "not yet far enough down the cylinder to tell a plug"}[band.plug]
     drawn = {True: "drawn out in the funnel (a rise larger than its thickness by over 2 sigma)",
              False: "not drawn out in the funnel (a rise short of its thickness by over 2 sigma)",
-             None: "not yet in the funnel" if not any(math.isfinite(f.funnel_rise) for f in band.frames)
-             else "its rise in the funnel too uncertain to tell whether it is drawn out"}[band.drawn_out]
+             None: _band_undecided(band)}[band.drawn_out]
     return "; ".join(parts) + f". The band: {plug}; {drawn}"
+
+
+def _band_undecided(band: an.BandDescent) -> str:
+    """Why the band's frames cannot tell whether it is drawn out in the funnel."""
+    if any(math.isfinite(f.funnel_rise) for f in band.frames):
+        return "its rise in the funnel too uncertain to tell whether it is drawn out"
+    if not any(f.n_funnel for f in band.frames):
+        return "not yet in the funnel"
+    last = band.frames[-1]
+    n = last.n_through + last.n_cylinder + last.n_funnel
+    return (f"no frame holds {MIN_GRAINS} of its interior grains in the funnel, so whether it is drawn out there"
+            f" is not measured (at {last.time:g} tau {last.n_through} of its {n} grains had been through the aperture)")
 
 
 def force_distribution(s: Study) -> ForceResults:
