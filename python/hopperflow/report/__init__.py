@@ -44,7 +44,8 @@ __all__ = ["FIGURE_DATA", "THRESHOLD", "Finding", "analyse", "write_report"]
 
 #: The CSV files (in ``data/``, without ``.csv``) that hold a figure's data, for the figures
 #: drawn from more data than their own, or from others'; every other figure's is the CSV of its own name.
-FIGURE_DATA: dict[str, tuple[str, ...]] = {"pf_springs": ("pf", "pf_small"), "tracers": ("tracers", "tracers_band")}
+FIGURE_DATA: dict[str, tuple[str, ...]] = {"pf_springs": ("pf", "pf_small"), "tracers": ("tracers", "tracers_band"),
+                                             "tracers_ovito": ("tracers", "tracers_band")}
 
 
 def analyse(out: str | Path, plan: Any) -> tuple[list[Finding], dict[str, Any]]:

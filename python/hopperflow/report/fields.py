@@ -336,10 +336,6 @@ def add_to(out: Path, plan: Any, findings: list[Any], summary: dict[str, Any]) -
             render.render_tracers(figs / "tracers_ovito.png", x_all, rows, frames, radius=R, height=float(sc.geometry.height),
                                   title=f"tracer band (Fig. 1), r_f = {plan.tracer_r_f:g} d, rendered by OVITO (Tachyon);"
                                         " first panel: a slab |y| < 1 d of every grain")
-            if (data / "tracers.csv").exists():  # the figure's data: those of tracers.png
-                import shutil
-
-                shutil.copyfile(data / "tracers.csv", data / "tracers_ovito.csv")
             md += ["### The tracer band rendered by OVITO (Fig. 1)", "", "![tracers, OVITO](figures/tracers_ovito.png)", ""]
         elif why is not None:
             md += ["### The tracer band rendered by OVITO (Fig. 1)", "", f"Not rendered: OVITO is not usable here ({why}).", ""]
