@@ -192,6 +192,24 @@ def test_start_from_lammps_data(packing: Path, tmp_path: Path) -> None:
         HopperRun.from_lammps_data(tiny(**{"geometry.height": 24.0}), data, write=False)
 
 
+def test_a_flow_stops_at_its_run_time_despite_the_rounding_of_its_clock(packing: Path, tmp_path: Path) -> None:
+    """The flow's clock is a sum of steps. A long run's sum ends a little short of its
+    run_time; that shortfall (here made by shifting the opening time by 0.3 of a step) must not
+    add a chunk of one step and a second sample at the same time."""
+    sc = tiny(**{"protocol.run_time": 1.0})
+    dt = sc.numerics.dt
+    run = HopperRun.from_packing(sc, packing, folder=tmp_path / "f")
+    run.open()
+    assert run.state.open_time is not None
+    run.state.open_time += 0.3 * dt
+    step0 = int(run.sim.step)
+    f = run.run().flow
+    assert f is not None and f.stop_reason == "run_time"
+    assert int(run.sim.step) - step0 == round(1.0 / dt)
+    times = [ln.split(",")[0] for ln in (tmp_path / "f" / "flow.csv").read_text().splitlines()[1:]]
+    assert len(times) == len(set(times)) == 1 + round(1.0 / sc.protocol.sample_interval)
+
+
 def test_passages_count_periodic_crossings() -> None:
     L, zc = 20.0, -1.0
     u0 = np.array([5.0, 0.2, 15.0, 0.5, -0.5])

@@ -678,6 +678,9 @@ class HopperRun(FlowCounting):
         assert self.state.open_time is not None
         t_open = self.state.open_time
         n_total = self.n
+        # the flow's time is a sum of steps: a limit within half a step counts as reached (else
+        # the rounding of a long run's sum adds a chunk of one step and a sample at the same time)
+        tol = 0.5 * sc.numerics.dt
         stop = ""
         while True:
             dt_chunk = 0.0
@@ -686,14 +689,14 @@ class HopperRun(FlowCounting):
                 # stop conditions checked on the current sample
                 last = self.state.last_passage
                 since = elapsed - (last if last is not None else 0.0)
-                if since >= p.jam_window - 1e-9:
+                if since >= p.jam_window - tol:
                     stop = "jammed"
                     break
                 ct = self.state.criterion_time
-                if ct is not None and elapsed >= ct + p.measure_time - 1e-9:
+                if ct is not None and elapsed >= ct + p.measure_time - tol:
                     stop = "criterion"
                     break
-                if elapsed >= p.run_time - 1e-9:
+                if elapsed >= p.run_time - tol:
                     stop = "run_time"
                     break
                 dt_chunk = min(p.sample_interval, p.run_time - elapsed)
