@@ -620,3 +620,18 @@ def test_the_estimate_waits_for_the_wall_layer_to_cycle() -> None:
             want = min(sc.protocol.run_time, sc.grains.n / m / WALL_LAG + sc.protocol.measure_time)
             assert tau[spec.key] == pytest.approx(want), spec.key
     assert 0.5 < WALL_LAG < 1.0
+
+
+def test_the_flow_progress_tells_the_time_from_the_opening() -> None:
+    import io
+
+    from hopperflow.protocol import Progress
+
+    out = io.StringIO()
+    pr = rp._Printer(every=0.0, stream=out)
+    pr(Progress(phase="flow", time=683.9, phase_time=681.0, step=1, steps_per_s=1000.0,
+                grain_steps_per_s=4e7, n_grains=40000, n_target=40000, n_through=40592))
+    pr(Progress(phase="settle", time=12.5, phase_time=2.5, step=1, steps_per_s=1000.0,
+                grain_steps_per_s=4e7, n_grains=40000, n_target=40000))
+    assert out.getvalue().splitlines() == ["[flow] t = 681.0 tau after the opening, 40.00 M grain-steps/s, through 40592",
+                                           "[settle] t = 12.5 tau, 40.00 M grain-steps/s, N = 40000/40000"]

@@ -386,8 +386,10 @@ class _Printer:
         now = time.perf_counter()
         if now - self._last >= self.every:
             self._last = now
+            # a flow's time is told from its opening, as its criteria, run time and records are
+            when = f"{p.phase_time:.1f} tau after the opening" if p.phase == "flow" else f"{p.time:.1f} tau"
             extra = f", through {p.n_through}" if p.phase == "flow" else f", N = {p.n_grains}/{p.n_target}"
-            self.say(f"[{p.phase}] t = {p.time:.1f} tau, {p.grain_steps_per_s / 1e6:.2f} M grain-steps/s{extra}")
+            self.say(f"[{p.phase}] t = {when}, {p.grain_steps_per_s / 1e6:.2f} M grain-steps/s{extra}")
 
 
 @contextmanager
