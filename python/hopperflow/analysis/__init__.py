@@ -22,7 +22,7 @@ Units are the paper's (d, m, tau = sqrt(d/g)). Contents:
   tested against it by the likelihood ratio: faster, slower or exponential, with a p-value),
   :func:`power_law_mle` and :func:`power_law_binned` (P(tau_c) ~ tau_c^-alpha),
   :func:`windows_over_time` (P(f) over time), :func:`trend` (a weighted slope with error);
-- space: :func:`bin_profile` / :func:`profile` (v_z(r) in height bands),
+- space: :func:`wall_radius` (the cone and cylinder at a height), :func:`bin_profile` / :func:`profile` (v_z(r) in height bands),
   :func:`pair_correlation` (periodic box), :func:`relative_pair_correlation` (a subset
   against all points, free of edge effects), :func:`subset_clustering_test` (are the most
   rapidly colliding grains closer to each other than random grains?),
@@ -71,6 +71,7 @@ from hopperflow.analysis.space import (
     relative_pair_correlation,
     subset_clustering_test,
     trend,
+    wall_radius,
     windows_over_time,
 )
 from hopperflow.analysis.tracers import (
@@ -118,5 +119,6 @@ __all__ = [
     "tail_fit",
     "tail_test",
     "trend",
+    "wall_radius",
     "windows_over_time",
 ]

@@ -1,4 +1,5 @@
-"""Space: profiles, pair correlations, the clustering of rapid colliders, windows and trends."""
+"""Space: the hopper's wall radius, profiles, pair correlations, the clustering of rapid colliders,
+windows and trends."""
 
 from __future__ import annotations
 
@@ -12,6 +13,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from hopperflow.analysis.distributions import PowerLawFit
 from hopperflow.analysis.uncertainty import FloatArray
+
+
+def wall_radius(z: ArrayLike, *, radius: float, r_f: float, z_f: float) -> FloatArray:
+    """The hopper's wall radius at heights ``z`` [d]: the cone from ``r_f`` at z = 0 (and below)
+    to ``radius`` at ``z_f``, the cylinder above."""
+    zz = np.asarray(z, dtype=np.float64)
+    out: FloatArray = np.where(zz < z_f, r_f + (radius - r_f) * np.clip(zz, 0.0, None) / z_f, radius)
+    return out
 
 
 def bin_profile(

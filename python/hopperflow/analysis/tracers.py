@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hopperflow.analysis.space import wall_radius
 from hopperflow.analysis.uncertainty import FloatArray
 
 #: A band moves as a plug when the interquartile range of its interior's descent stays under
@@ -105,7 +106,7 @@ def band_descent(
         through |= z > z_prev + 1.0
         z_prev = z
         r = np.hypot(x[:, 0], x[:, 1])
-        wall_r = np.where(z < z_f, r_f + (radius - r_f) * np.clip(z, 0.0, None) / z_f, radius)
+        wall_r = wall_radius(z, radius=radius, r_f=r_f, z_f=z_f)
         first = ~through
         cyl, fun = first & (z >= z_f), first & (z < z_f)
         inner = wall_r - r > interior

@@ -23,6 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
+from hopperflow import analysis as an  # noqa: E402
 from hopperflow import fields as fd  # noqa: E402
 
 __all__ = ["add_to", "check_packing", "plot_maps"]
@@ -39,8 +40,7 @@ checks the balance at rest (1e-6 per grain) in a softer pile."""
 
 def _wall_radius(sc: Any, z: FloatArray, r_f: float) -> FloatArray:
     g = sc.geometry
-    out: FloatArray = np.where(z < g.z_f, r_f + (g.radius - r_f) * np.clip(z, 0, None) / g.z_f, g.radius)
-    return out
+    return an.wall_radius(z, radius=g.radius, r_f=r_f, z_f=g.z_f)
 
 
 def _surface(fl: fd.Fields) -> FloatArray:
@@ -286,8 +286,6 @@ def add_to(out: Path, plan: Any, findings: list[Any], summary: dict[str, Any]) -
         found = [f"{sums.frames} frames over {sums.t_last - sums.t_first:.1f} τ of the window"]
         prof = flow / "measure" / "profile.npz"
         if prof.exists():
-            from hopperflow import analysis as an
-
             p = ms.load(flow, "profile")
             mean, _err = an.profile(p["s"].sum(0), p["s2"].sum(0), p["count"].sum(0), min_count=50)
             diffs = []
